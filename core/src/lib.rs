@@ -1,0 +1,22 @@
+//! radlab-core: the pure heart of radlab.
+//!
+//! Everything here is deterministic and free of I/O beyond the byte buffers
+//! and readers it is handed: no async, no clocks, no global RNG (randomness
+//! comes from seeded generators passed in).
+//!
+//! - [`boreas`]: Boreas / Boreas-RT codecs (radar polar PNG, lidar `.bin`,
+//!   pose CSVs, calibration, label files), pose interpolation and
+//!   polar-to-Cartesian rendering.
+//! - [`geometry`]: rigid transforms, boxes, rotated bird's-eye-view IoU.
+//! - [`metrics`]: detection AP and tracking metrics (HOTA, CLEAR, Identity).
+//! - [`sim`]: the Boreas-RT drive simulator with ground truth.
+//! - [`labels`]: radlab-json, the canonical label file.
+
+pub mod boreas;
+pub mod error;
+pub mod geometry;
+pub mod labels;
+pub mod metrics;
+pub mod sim;
+
+pub use error::{Error, Result};

@@ -1,0 +1,1 @@
+//! radlab-store (under construction)

@@ -1,0 +1,1 @@
+//! radlab-workers (under construction)
