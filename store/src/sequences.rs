@@ -1,0 +1,502 @@
+//! Sequences and their sensor data: files, poses, radar scans, lidar frames
+//! and detection sets.
+
+use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
+use radlab_core::boreas::labels::BoreasLabel;
+use radlab_core::boreas::poses::PoseSample;
+use serde::{Deserialize, Serialize};
+use sqlx::{FromRow, SqliteConnection, SqlitePool};
+
+use crate::{Error, Result};
+
+/// Calibration of a sequence as stored (and served by `GET /sequences/{id}`).
+#[allow(non_snake_case)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CalibrationRecord {
+    /// 4x4 row-major, maps lidar-frame points into the Applanix frame.
+    pub T_applanix_lidar: [f64; 16],
+    /// 4x4 row-major, maps lidar-frame points into the radar frame.
+    pub T_radar_lidar: [f64; 16],
+    pub radar_offset_m: f64,
+    pub radar_doppler_beta_s: f64,
+    pub wheel_radius_m: f64,
+}
+
+/// Row-major 4x4 of a rigid transform.
+pub fn isometry_to_rows(t: &Isometry3<f64>) -> [f64; 16] {
+    let m = t.to_homogeneous();
+    let mut out = [0.0; 16];
+    for r in 0..4 {
+        for c in 0..4 {
+            out[r * 4 + c] = m[(r, c)];
+        }
+    }
+    out
+}
+
+/// A stored sequence.
+#[derive(Debug, Clone, FromRow, Serialize)]
+pub struct SequenceRow {
+    pub id: i64,
+    pub name: String,
+    pub root_path: String,
+    pub copied: i64,
+    pub start_us: Option<i64>,
+    pub end_us: Option<i64>,
+    pub calibration_json: String,
+    pub created_us: i64,
+}
+
+impl SequenceRow {
+    pub fn calibration(&self) -> Result<CalibrationRecord> {
+        serde_json::from_str(&self.calibration_json).map_err(|e| Error::Corrupt {
+            table: "sequences",
+            column: "calibration_json",
+            message: e.to_string(),
+        })
+    }
+}
+
+/// Counts of what a sequence holds.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct SequenceCounts {
+    pub radar_scans: i64,
+    pub lidar_frames: i64,
+    pub detection_sets: i64,
+    pub label_versions: i64,
+}
+
+pub async fn insert_sequence(
+    conn: &mut SqliteConnection,
+    name: &str,
+    root_path: &str,
+    copied: bool,
+    calibration: &CalibrationRecord,
+    created_us: i64,
+) -> Result<i64> {
+    let calib = serde_json::to_string(calibration).expect("calibration serialises");
+    let id: i64 = sqlx::query_scalar(
+        "INSERT INTO sequences (name, root_path, copied, calibration_json, created_us) \
+         VALUES (?, ?, ?, ?, ?) RETURNING id",
+    )
+    .bind(name)
+    .bind(root_path)
+    .bind(copied as i64)
+    .bind(calib)
+    .bind(created_us)
+    .fetch_one(&mut *conn)
+    .await
+    .map_err(|e| match &e {
+        sqlx::Error::Database(d) if d.is_unique_violation() => {
+            Error::Conflict(format!("a sequence named {name:?} already exists (from another directory)"))
+        }
+        _ => Error::Db(e),
+    })?;
+    Ok(id)
+}
+
+pub async fn set_sequence_span(conn: &mut SqliteConnection, id: i64, start_us: i64, end_us: i64) -> Result<()> {
+    sqlx::query("UPDATE sequences SET start_us = ?, end_us = ? WHERE id = ?")
+        .bind(start_us)
+        .bind(end_us)
+        .bind(id)
+        .execute(&mut *conn)
+        .await?;
+    Ok(())
+}
+
+const SEQ_COLS: &str = "SELECT id, name, root_path, copied, start_us, end_us, calibration_json, created_us FROM sequences";
+
+pub async fn find_sequence_by_root(pool: &SqlitePool, root_path: &str) -> Result<Option<SequenceRow>> {
+    Ok(sqlx::query_as(sqlx::AssertSqlSafe(format!("{SEQ_COLS} WHERE root_path = ?")))
+        .bind(root_path)
+        .fetch_optional(pool)
+        .await?)
+}
+
+pub async fn get_sequence(pool: &SqlitePool, id: i64) -> Result<SequenceRow> {
+    sqlx::query_as(sqlx::AssertSqlSafe(format!("{SEQ_COLS} WHERE id = ?")))
+        .bind(id)
+        .fetch_optional(pool)
+        .await?
+        .ok_or(Error::NotFound {
+            what: "sequence",
+            id: id.to_string(),
+        })
+}
+
+/// Resolve a sequence given as an id or a name.
+pub async fn resolve_sequence(pool: &SqlitePool, id_or_name: &str) -> Result<SequenceRow> {
+    if let Ok(id) = id_or_name.parse::<i64>()
+        && let Ok(row) = get_sequence(pool, id).await
+    {
+        return Ok(row);
+    }
+    sqlx::query_as(sqlx::AssertSqlSafe(format!("{SEQ_COLS} WHERE name = ?")))
+        .bind(id_or_name)
+        .fetch_optional(pool)
+        .await?
+        .ok_or(Error::NotFound {
+            what: "sequence",
+            id: id_or_name.to_string(),
+        })
+}
+
+pub async fn list_sequences(pool: &SqlitePool, offset: i64, limit: i64) -> Result<(Vec<SequenceRow>, i64)> {
+    let rows = sqlx::query_as(sqlx::AssertSqlSafe(format!("{SEQ_COLS} ORDER BY id LIMIT ? OFFSET ?")))
+        .bind(limit)
+        .bind(offset)
+        .fetch_all(pool)
+        .await?;
+    let total: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM sequences").fetch_one(pool).await?;
+    Ok((rows, total))
+}
+
+pub async fn sequence_counts(pool: &SqlitePool, id: i64) -> Result<SequenceCounts> {
+    let (radar_scans, lidar_frames, detection_sets, label_versions): (i64, i64, i64, i64) = sqlx::query_as(
+        "SELECT (SELECT COUNT(*) FROM radar_scans WHERE sequence_id = ?1), \
+                (SELECT COUNT(*) FROM lidar_frames WHERE sequence_id = ?1), \
+                (SELECT COUNT(*) FROM detection_sets WHERE sequence_id = ?1), \
+                (SELECT COUNT(*) FROM label_versions WHERE sequence_id = ?1)",
+    )
+    .bind(id)
+    .fetch_one(pool)
+    .await?;
+    Ok(SequenceCounts {
+        radar_scans,
+        lidar_frames,
+        detection_sets,
+        label_versions,
+    })
+}
+
+/// A file of a sequence, as recorded at ingest.
+#[derive(Debug, Clone, FromRow, Serialize)]
+pub struct FileRow {
+    pub id: i64,
+    pub sequence_id: i64,
+    pub rel_path: String,
+    pub storage: String,
+    pub location: String,
+    pub size_bytes: i64,
+    pub blake3: String,
+}
+
+pub async fn insert_file(
+    conn: &mut SqliteConnection,
+    sequence_id: i64,
+    rel_path: &str,
+    storage: &str,
+    location: &str,
+    size_bytes: i64,
+    blake3_hex: &str,
+) -> Result<i64> {
+    Ok(sqlx::query_scalar(
+        "INSERT INTO files (sequence_id, rel_path, storage, location, size_bytes, blake3) \
+         VALUES (?, ?, ?, ?, ?, ?) RETURNING id",
+    )
+    .bind(sequence_id)
+    .bind(rel_path)
+    .bind(storage)
+    .bind(location)
+    .bind(size_bytes)
+    .bind(blake3_hex)
+    .fetch_one(&mut *conn)
+    .await?)
+}
+
+pub async fn get_file(pool: &SqlitePool, id: i64) -> Result<FileRow> {
+    sqlx::query_as("SELECT id, sequence_id, rel_path, storage, location, size_bytes, blake3 FROM files WHERE id = ?")
+        .bind(id)
+        .fetch_optional(pool)
+        .await?
+        .ok_or(Error::NotFound {
+            what: "file",
+            id: id.to_string(),
+        })
+}
+
+/// Store the pose samples of one sensor.
+pub async fn insert_poses(conn: &mut SqliteConnection, sequence_id: i64, sensor: &str, poses: &[PoseSample]) -> Result<()> {
+    for p in poses {
+        let t = &p.T_enu_sensor.translation.vector;
+        let q = p.T_enu_sensor.rotation.quaternion();
+        sqlx::query(
+            "INSERT INTO poses (sequence_id, sensor, t_us, x_m, y_m, z_m, qw, qx, qy, qz, \
+             vx_enu_mps, vy_enu_mps, vz_enu_mps, wx_radps, wy_radps, wz_radps) \
+             VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+        )
+        .bind(sequence_id)
+        .bind(sensor)
+        .bind(p.t_us)
+        .bind(t.x)
+        .bind(t.y)
+        .bind(t.z)
+        .bind(q.w)
+        .bind(q.i)
+        .bind(q.j)
+        .bind(q.k)
+        .bind(p.v_enu_mps.x)
+        .bind(p.v_enu_mps.y)
+        .bind(p.v_enu_mps.z)
+        .bind(p.w_sensor_radps.x)
+        .bind(p.w_sensor_radps.y)
+        .bind(p.w_sensor_radps.z)
+        .execute(&mut *conn)
+        .await?;
+    }
+    Ok(())
+}
+
+#[derive(FromRow)]
+struct PoseDbRow {
+    t_us: i64,
+    x_m: f64,
+    y_m: f64,
+    z_m: f64,
+    qw: f64,
+    qx: f64,
+    qy: f64,
+    qz: f64,
+    vx_enu_mps: f64,
+    vy_enu_mps: f64,
+    vz_enu_mps: f64,
+    wx_radps: f64,
+    wy_radps: f64,
+    wz_radps: f64,
+}
+
+/// All pose samples of one sensor, in time order.
+pub async fn load_poses(pool: &SqlitePool, sequence_id: i64, sensor: &str) -> Result<Vec<PoseSample>> {
+    let rows: Vec<PoseDbRow> = sqlx::query_as(
+        "SELECT t_us, x_m, y_m, z_m, qw, qx, qy, qz, vx_enu_mps, vy_enu_mps, vz_enu_mps, wx_radps, wy_radps, wz_radps \
+         FROM poses WHERE sequence_id = ? AND sensor = ? ORDER BY t_us",
+    )
+    .bind(sequence_id)
+    .bind(sensor)
+    .fetch_all(pool)
+    .await?;
+    Ok(rows
+        .into_iter()
+        .map(|r| PoseSample {
+            t_us: r.t_us,
+            T_enu_sensor: Isometry3::from_parts(
+                Translation3::new(r.x_m, r.y_m, r.z_m),
+                UnitQuaternion::from_quaternion(Quaternion::new(r.qw, r.qx, r.qy, r.qz)),
+            ),
+            v_enu_mps: Vector3::new(r.vx_enu_mps, r.vy_enu_mps, r.vz_enu_mps),
+            w_sensor_radps: Vector3::new(r.wx_radps, r.wy_radps, r.wz_radps),
+        })
+        .collect())
+}
+
+/// One radar scan as listed by the API.
+#[derive(Debug, Clone, FromRow, Serialize)]
+pub struct RadarScanRow {
+    pub id: i64,
+    pub sequence_id: i64,
+    pub idx: i64,
+    pub timestamp_us: i64,
+    pub file_id: i64,
+    pub num_azimuths: i64,
+    pub num_bins: i64,
+    pub resolution_m: f64,
+    pub first_row_us: i64,
+    pub last_row_us: i64,
+}
+
+#[derive(Debug, Clone)]
+pub struct NewRadarScan {
+    pub idx: i64,
+    pub timestamp_us: i64,
+    pub file_id: i64,
+    pub num_azimuths: i64,
+    pub num_bins: i64,
+    pub resolution_m: f64,
+    pub first_row_us: i64,
+    pub last_row_us: i64,
+}
+
+pub async fn insert_radar_scan(conn: &mut SqliteConnection, sequence_id: i64, s: &NewRadarScan) -> Result<i64> {
+    Ok(sqlx::query_scalar(
+        "INSERT INTO radar_scans (sequence_id, idx, timestamp_us, file_id, num_azimuths, num_bins, resolution_m, \
+         first_row_us, last_row_us) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?) RETURNING id",
+    )
+    .bind(sequence_id)
+    .bind(s.idx)
+    .bind(s.timestamp_us)
+    .bind(s.file_id)
+    .bind(s.num_azimuths)
+    .bind(s.num_bins)
+    .bind(s.resolution_m)
+    .bind(s.first_row_us)
+    .bind(s.last_row_us)
+    .fetch_one(&mut *conn)
+    .await?)
+}
+
+const SCAN_COLS: &str = "SELECT id, sequence_id, idx, timestamp_us, file_id, num_azimuths, num_bins, resolution_m, \
+                         first_row_us, last_row_us FROM radar_scans";
+
+pub async fn list_radar_scans(pool: &SqlitePool, sequence_id: i64, offset: i64, limit: i64) -> Result<(Vec<RadarScanRow>, i64)> {
+    let rows = sqlx::query_as(sqlx::AssertSqlSafe(format!(
+        "{SCAN_COLS} WHERE sequence_id = ? AND idx >= ? ORDER BY idx LIMIT ?"
+    )))
+    .bind(sequence_id)
+    .bind(offset)
+    .bind(limit)
+    .fetch_all(pool)
+    .await?;
+    let total: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM radar_scans WHERE sequence_id = ?")
+        .bind(sequence_id)
+        .fetch_one(pool)
+        .await?;
+    Ok((rows, total))
+}
+
+pub async fn get_radar_scan(pool: &SqlitePool, id: i64) -> Result<RadarScanRow> {
+    sqlx::query_as(sqlx::AssertSqlSafe(format!("{SCAN_COLS} WHERE id = ?")))
+        .bind(id)
+        .fetch_optional(pool)
+        .await?
+        .ok_or(Error::NotFound {
+            what: "radar scan",
+            id: id.to_string(),
+        })
+}
+
+/// One lidar frame as listed by the API.
+#[derive(Debug, Clone, FromRow, Serialize)]
+pub struct LidarFrameRow {
+    pub id: i64,
+    pub sequence_id: i64,
+    pub idx: i64,
+    pub timestamp_us: i64,
+    pub file_id: i64,
+    pub num_points: i64,
+}
+
+pub async fn insert_lidar_frame(
+    conn: &mut SqliteConnection,
+    sequence_id: i64,
+    idx: i64,
+    timestamp_us: i64,
+    file_id: i64,
+    num_points: i64,
+) -> Result<i64> {
+    Ok(sqlx::query_scalar(
+        "INSERT INTO lidar_frames (sequence_id, idx, timestamp_us, file_id, num_points) VALUES (?, ?, ?, ?, ?) RETURNING id",
+    )
+    .bind(sequence_id)
+    .bind(idx)
+    .bind(timestamp_us)
+    .bind(file_id)
+    .bind(num_points)
+    .fetch_one(&mut *conn)
+    .await?)
+}
+
+const FRAME_COLS: &str = "SELECT id, sequence_id, idx, timestamp_us, file_id, num_points FROM lidar_frames";
+
+pub async fn list_lidar_frames(pool: &SqlitePool, sequence_id: i64, offset: i64, limit: i64) -> Result<(Vec<LidarFrameRow>, i64)> {
+    let rows = sqlx::query_as(sqlx::AssertSqlSafe(format!(
+        "{FRAME_COLS} WHERE sequence_id = ? AND idx >= ? ORDER BY idx LIMIT ?"
+    )))
+    .bind(sequence_id)
+    .bind(offset)
+    .bind(limit)
+    .fetch_all(pool)
+    .await?;
+    let total: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM lidar_frames WHERE sequence_id = ?")
+        .bind(sequence_id)
+        .fetch_one(pool)
+        .await?;
+    Ok((rows, total))
+}
+
+pub async fn get_lidar_frame(pool: &SqlitePool, id: i64) -> Result<LidarFrameRow> {
+    sqlx::query_as(sqlx::AssertSqlSafe(format!("{FRAME_COLS} WHERE id = ?")))
+        .bind(id)
+        .fetch_optional(pool)
+        .await?
+        .ok_or(Error::NotFound {
+            what: "lidar frame",
+            id: id.to_string(),
+        })
+}
+
+/// Timestamps of all lidar frames of a sequence (for validating detections).
+pub async fn lidar_frame_timestamps(conn: &mut SqliteConnection, sequence_id: i64) -> Result<Vec<i64>> {
+    Ok(sqlx::query_scalar("SELECT timestamp_us FROM lidar_frames WHERE sequence_id = ? ORDER BY timestamp_us")
+        .bind(sequence_id)
+        .fetch_all(&mut *conn)
+        .await?)
+}
+
+/// A detection set as listed.
+#[derive(Debug, Clone, FromRow, Serialize)]
+pub struct DetectionSetRow {
+    pub id: i64,
+    pub sequence_id: i64,
+    pub view: String,
+    pub num_boxes: i64,
+    pub created_us: i64,
+}
+
+/// Store one detector view: `frames` are (lidar frame timestamp, boxes).
+pub async fn insert_detection_set(
+    conn: &mut SqliteConnection,
+    sequence_id: i64,
+    view: &str,
+    frames: &[(i64, Vec<BoreasLabel>)],
+    created_us: i64,
+) -> Result<i64> {
+    let num_boxes: usize = frames.iter().map(|(_, b)| b.len()).sum();
+    let id: i64 = sqlx::query_scalar(
+        "INSERT INTO detection_sets (sequence_id, view, num_boxes, created_us) VALUES (?, ?, ?, ?) RETURNING id",
+    )
+    .bind(sequence_id)
+    .bind(view)
+    .bind(num_boxes as i64)
+    .bind(created_us)
+    .fetch_one(&mut *conn)
+    .await
+    .map_err(|e| match &e {
+        sqlx::Error::Database(d) if d.is_unique_violation() => {
+            Error::Conflict(format!("detection view {view:?} already exists for sequence {sequence_id}"))
+        }
+        _ => Error::Db(e),
+    })?;
+    for (t_us, boxes) in frames {
+        for b in boxes {
+            sqlx::query(
+                "INSERT INTO detections (detection_set_id, frame_timestamp_us, class, x, y, z, l, w, h, yaw, score, num_points) \
+                 VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            )
+            .bind(id)
+            .bind(*t_us)
+            .bind(&b.class)
+            .bind(b.x)
+            .bind(b.y)
+            .bind(b.z)
+            .bind(b.l)
+            .bind(b.w)
+            .bind(b.h)
+            .bind(b.rotation_z)
+            .bind(b.score.unwrap_or(1.0))
+            .bind(b.num_points.map(|n| n as i64))
+            .execute(&mut *conn)
+            .await?;
+        }
+    }
+    Ok(id)
+}
+
+pub async fn list_detection_sets(pool: &SqlitePool, sequence_id: i64) -> Result<Vec<DetectionSetRow>> {
+    Ok(sqlx::query_as(
+        "SELECT id, sequence_id, view, num_boxes, created_us FROM detection_sets WHERE sequence_id = ? ORDER BY view",
+    )
+    .bind(sequence_id)
+    .fetch_all(pool)
+    .await?)
+}
