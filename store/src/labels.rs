@@ -343,3 +343,25 @@ pub async fn load_document(pool: &SqlitePool, version: i64, sequence_name: Optio
     }
     Ok(doc)
 }
+
+/// The scan / frame timestamp of `version` nearest to `t_us`, if any.
+pub async fn nearest_label_frame(pool: &SqlitePool, version: i64, t_us: i64) -> Result<Option<i64>> {
+    let before: Option<i64> = sqlx::query_scalar(
+        "SELECT MAX(frame_timestamp_us) FROM label_scans WHERE label_version_id = ? AND frame_timestamp_us <= ?",
+    )
+    .bind(version)
+    .bind(t_us)
+    .fetch_one(pool)
+    .await?;
+    let after: Option<i64> = sqlx::query_scalar(
+        "SELECT MIN(frame_timestamp_us) FROM label_scans WHERE label_version_id = ? AND frame_timestamp_us >= ?",
+    )
+    .bind(version)
+    .bind(t_us)
+    .fetch_one(pool)
+    .await?;
+    Ok(match (before, after) {
+        (Some(b), Some(a)) => Some(if t_us - b <= a - t_us { b } else { a }),
+        (b, a) => b.or(a),
+    })
+}

@@ -76,6 +76,14 @@ impl Store {
     }
 }
 
+impl Store {
+    /// A round trip to the database.
+    pub async fn ping(&self) -> Result<()> {
+        let _: i64 = sqlx::query_scalar("SELECT 1").fetch_one(&self.pool).await?;
+        Ok(())
+    }
+}
+
 /// Microseconds since the Unix epoch, now.
 pub fn now_us() -> i64 {
     let d = std::time::SystemTime::now()

@@ -13,3 +13,5 @@ pub struct BevBox {
     pub w: f64,
     pub yaw: f64,
 }
+
+pub mod frames;
