@@ -404,7 +404,52 @@ impl PoseTrack {
     /// the samples' velocities at the sample times; at a sample time the
     /// sample itself is returned. Outside the span:
     /// `Err(Error::Invalid { field: "timestamp_us", .. })`.
+    ///
+    /// Accuracy, checked by dropping every other real sample and predicting
+    /// it (tests/real_data.rs): on boreas-2021-09-02 the position error is
+    /// about half (lidar, 10 Hz) to a fifth (radar, 4 Hz) of linear
+    /// interpolation's, a few mm; the rotation matches the geodesic (SLERP)
+    /// within noise (~1e-3 rad; the recorded roll/pitch rates carry
+    /// vibration). The velocity is the trajectory's derivative, so it inherits
+    /// 1.5x any disagreement between a file's positions and velocity columns;
+    /// use [`Self::velocity_blend`] for the recorded velocities instead.
     pub fn interpolate(&self, t_us: i64) -> Result<PoseSample> {
+        self.check_span(t_us)?;
+        let i = match self.samples.binary_search_by_key(&t_us, |s| s.t_us) {
+            Ok(i) => return Ok(self.samples[i].clone()),
+            Err(i) => i, // samples[i-1].t < t < samples[i].t, 1 <= i < len
+        };
+        Ok(interpolate_segment(
+            &self.samples[i - 1],
+            &self.samples[i],
+            t_us,
+        ))
+    }
+}
+
+impl PoseTrack {
+    /// Linear blend of the *recorded* velocities of the neighbouring samples
+    /// at `t_us`: `(v_enu_mps, w_sensor_radps)`. Unlike the velocities of
+    /// [`Self::interpolate`] (the derivative of the interpolated trajectory)
+    /// this ignores the positions, so it is the better velocity estimate for
+    /// files whose velocity columns disagree with their positions
+    /// (boreas-objects-v1: up to 1.3 m/s). Same span rule as `interpolate`.
+    pub fn velocity_blend(&self, t_us: i64) -> Result<(Vector3<f64>, Vector3<f64>)> {
+        self.check_span(t_us)?;
+        match self.samples.binary_search_by_key(&t_us, |s| s.t_us) {
+            Ok(i) => Ok((self.samples[i].v_enu_mps, self.samples[i].w_sensor_radps)),
+            Err(i) => {
+                let (a, b) = (&self.samples[i - 1], &self.samples[i]);
+                let tau = (t_us - a.t_us) as f64 / (b.t_us - a.t_us) as f64;
+                Ok((
+                    a.v_enu_mps.lerp(&b.v_enu_mps, tau),
+                    a.w_sensor_radps.lerp(&b.w_sensor_radps, tau),
+                ))
+            }
+        }
+    }
+
+    fn check_span(&self, t_us: i64) -> Result<()> {
         let (a, b) = self.span_us();
         if t_us < a || t_us > b {
             return Err(Error::invalid(
@@ -415,15 +460,7 @@ impl PoseTrack {
                 ),
             ));
         }
-        let i = match self.samples.binary_search_by_key(&t_us, |s| s.t_us) {
-            Ok(i) => return Ok(self.samples[i].clone()),
-            Err(i) => i, // samples[i-1].t < t < samples[i].t, 1 <= i < len
-        };
-        Ok(interpolate_segment(
-            &self.samples[i - 1],
-            &self.samples[i],
-            t_us,
-        ))
+        Ok(())
     }
 }
 
