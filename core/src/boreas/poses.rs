@@ -363,6 +363,11 @@ impl PoseTrack {
         })
     }
 
+    /// Parses a pose CSV ([`parse_pose_csv`]) into a track.
+    pub fn parse(text: &str, source_name: &str) -> Result<Self> {
+        PoseTrack::new(parse_pose_csv(text, source_name)?, source_name)
+    }
+
     /// The samples, sorted by time.
     pub fn samples(&self) -> &[PoseSample] {
         &self.samples

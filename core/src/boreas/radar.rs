@@ -430,6 +430,31 @@ mod tests {
     }
 
     #[test]
+    fn rejects_colour_and_16_bit() {
+        for (color, depth, bpp) in [
+            (png::ColorType::Rgb, png::BitDepth::Eight, 3),
+            (png::ColorType::Grayscale, png::BitDepth::Sixteen, 2),
+        ] {
+            let (w, h) = (6859u32, 400u32);
+            let mut out = Vec::new();
+            let mut enc = png::Encoder::new(&mut out, w, h);
+            enc.set_color(color);
+            enc.set_depth(depth);
+            let mut wr = enc.write_header().unwrap();
+            wr.write_image_data(&vec![0; (w * h) as usize * bpp])
+                .unwrap();
+            wr.finish().unwrap();
+            let e = decode_radar_png(&out, "colour.png", &RadarDecodeOptions::default())
+                .unwrap_err()
+                .to_string();
+            assert!(
+                e.contains("colour.png") && e.contains("8-bit greyscale"),
+                "{e}"
+            );
+        }
+    }
+
+    #[test]
     fn encode_rejects_bad_scans() {
         let mut scan = synthetic_scan(0);
         scan.timestamps_us[10] = scan.timestamps_us[9];
