@@ -236,3 +236,45 @@ mod tests {
         }
     }
 }
+
+#[cfg(test)]
+mod proptests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn label() -> impl Strategy<Value = BoreasLabel> {
+        (
+            "[0-9a-f]{8}(-[0-9a-f]{4}){3}-[0-9a-f]{12}",
+            0usize..4,
+            prop::array::uniform3(1e-3f64..50.0),
+            prop::array::uniform3(-100.0f64..100.0),
+            -3.15f64..3.15,
+            prop::option::of(any::<u32>()),
+            prop::option::of(0.0f64..=1.0),
+        )
+            .prop_map(|(uuid, c, lwh, xyz, yaw, n, score)| BoreasLabel {
+                uuid,
+                class: KNOWN_CLASSES[c].to_string(),
+                l: lwh[0],
+                w: lwh[1],
+                h: lwh[2],
+                x: xyz[0],
+                y: xyz[1],
+                z: xyz[2],
+                rotation_z: yaw,
+                num_points: n,
+                score,
+            })
+    }
+
+    proptest! {
+        // No regression files: this crate keeps its property tests stateless.
+        #![proptest_config(ProptestConfig { failure_persistence: None, ..ProptestConfig::default() })]
+        #[test]
+        fn write_parse_is_exact(labels in prop::collection::vec(label(), 0..20)) {
+            let mut text = String::new();
+            write_label_file(&labels, &mut text);
+            prop_assert_eq!(parse_label_file(&text, "p.txt").unwrap(), labels);
+        }
+    }
+}

@@ -124,3 +124,30 @@ mod tests {
         assert!(e.contains("c.bin") && e.contains("point 3"), "{e}");
     }
 }
+
+#[cfg(test)]
+mod proptests {
+    use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        // No regression files: this crate keeps its property tests stateless.
+        #![proptest_config(ProptestConfig { failure_persistence: None, ..ProptestConfig::default() })]
+        /// Decoding then encoding reproduces the bytes exactly (finite x, y, z).
+        #[test]
+        fn bytes_round_trip(raw in prop::collection::vec(any::<[f32; 6]>(), 0..200)) {
+            let mut bytes = Vec::new();
+            for p in &raw {
+                for (k, v) in p.iter().enumerate() {
+                    let v = if k < 3 && !v.is_finite() { 1.0 } else { *v };
+                    bytes.extend_from_slice(&v.to_le_bytes());
+                }
+            }
+            let points = decode_lidar_bin(&bytes, "p.bin").unwrap();
+            prop_assert_eq!(points.len(), raw.len());
+            let mut out = Vec::new();
+            encode_lidar_bin(&points, &mut out);
+            prop_assert_eq!(out, bytes);
+        }
+    }
+}

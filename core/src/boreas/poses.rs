@@ -704,3 +704,105 @@ mod tests {
         );
     }
 }
+
+#[cfg(test)]
+mod proptests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn columns() -> impl Strategy<Value = [f64; 12]> {
+        (
+            prop::array::uniform3(-1e6f64..1e6),
+            prop::array::uniform3(-40.0f64..40.0),
+            -3.1f64..3.1,
+            -1.5f64..1.5,
+            -3.1f64..3.1,
+            prop::array::uniform3(-2.0f64..2.0),
+        )
+            .prop_map(|(p, v, r, pi, h, w)| {
+                [
+                    p[0], p[1], p[2], v[0], v[1], v[2], r, pi, h, w[0], w[1], w[2],
+                ]
+            })
+    }
+
+    proptest! {
+        // No regression files: this crate keeps its property tests stateless.
+        #![proptest_config(ProptestConfig { failure_persistence: None, ..ProptestConfig::default() })]
+        #[test]
+        fn write_parse_round_trip(
+            t0 in 1_500_000_000_000_000i64..1_800_000_000_000_000,
+            steps in prop::collection::vec(1i64..1_000_000, 1..10),
+            cols in prop::collection::vec(columns(), 10),
+        ) {
+            let mut t = t0;
+            let samples: Vec<PoseSample> = steps
+                .iter()
+                .zip(&cols)
+                .map(|(dt, c)| {
+                    t += dt;
+                    PoseSample::from_boreas_columns(t, c)
+                })
+                .collect();
+            let mut text = String::new();
+            write_pose_csv(&samples, &mut text);
+            let back = parse_pose_csv(&text, "p.csv").unwrap();
+            prop_assert_eq!(back.len(), samples.len());
+            for (a, b) in samples.iter().zip(&back) {
+                prop_assert_eq!(a.t_us, b.t_us);
+                let dp = a.T_enu_sensor.translation.vector - b.T_enu_sensor.translation.vector;
+                prop_assert!(dp.norm() < 1e-9);
+                prop_assert!(a.T_enu_sensor.rotation.angle_to(&b.T_enu_sensor.rotation) < 1e-9);
+                prop_assert!((a.v_enu_mps - b.v_enu_mps).norm() < 1e-9);
+                prop_assert!((a.w_sensor_radps - b.w_sensor_radps).norm() < 1e-9);
+            }
+        }
+
+        /// Exact at the samples and continuous on both sides of them, for any
+        /// (even physically inconsistent) samples.
+        #[test]
+        fn interpolation_exact_and_continuous(
+            c0 in columns(), c1 in columns(), c2 in columns(),
+            h1 in 10_000i64..500_000, h2 in 10_000i64..500_000,
+        ) {
+            let s = [
+                PoseSample::from_boreas_columns(0, &c0),
+                PoseSample::from_boreas_columns(h1, &c1),
+                PoseSample::from_boreas_columns(h1 + h2, &c2),
+            ];
+            let track = PoseTrack::new(s.to_vec(), "synthetic").unwrap();
+            // First-order bounds on the spline's speed, rate and acceleration over a
+            // segment (1 us is <= 1e-4 of a segment, hence the 1e-3 relative slack).
+            let bounds = |a: &PoseSample, b: &PoseSample| {
+                let h = (b.t_us - a.t_us) as f64 * 1e-6;
+                let dp = (b.T_enu_sensor.translation.vector - a.T_enu_sensor.translation.vector).norm();
+                let (v0, v1) = (a.v_enu_mps.norm(), b.v_enu_mps.norm());
+                let xi = a.T_enu_sensor.rotation.angle_to(&b.T_enu_sensor.rotation);
+                let (w0, w1) = (a.w_sensor_radps.norm(), b.w_sensor_radps.norm());
+                let speed = 1.5 * dp / h + v0 + v1;
+                let rate = 2.0 * (1.5 * xi / h + w0 + 10.0 * w1);
+                let accel = (6.0 * dp / h + 4.0 * v0 + 2.0 * v1) / h;
+                (speed, rate, accel)
+            };
+            for (k, sk) in s.iter().enumerate() {
+                let at = track.interpolate(sk.t_us).unwrap();
+                prop_assert_eq!(&at, sk);
+                for dt in [-1i64, 1] {
+                    let seg = match (k, dt) {
+                        (0, -1) | (2, 1) => continue,
+                        (_, -1) => (&s[k - 1], sk),
+                        _ => (sk, &s[k + 1]),
+                    };
+                    let (speed, rate, accel) = bounds(seg.0, seg.1);
+                    let near = track.interpolate(sk.t_us + dt).unwrap();
+                    let dp = (near.T_enu_sensor.translation.vector - sk.T_enu_sensor.translation.vector).norm();
+                    prop_assert!(dp <= speed * 1e-6 * (1.0 + 1e-3) + 1e-9, "{} > {}", dp, speed * 1e-6);
+                    let da = near.T_enu_sensor.rotation.angle_to(&sk.T_enu_sensor.rotation);
+                    prop_assert!(da <= rate * 1e-6 * (1.0 + 1e-3) + 1e-9, "{} > {}", da, rate * 1e-6);
+                    let dv = (near.v_enu_mps - sk.v_enu_mps).norm();
+                    prop_assert!(dv <= accel * 1e-6 * (1.0 + 1e-3) + 1e-9, "{} > {}", dv, accel * 1e-6);
+                }
+            }
+        }
+    }
+}
