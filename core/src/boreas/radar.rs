@@ -44,6 +44,9 @@ pub const ALLOWED_BINS: [usize; 2] = [CIR204_BINS, RAS6_BINS];
 /// Fewest azimuth rows a scan may have (the scan timestamp is row `floor(M/2) - 1`,
 /// and a Boreas scan has 400 rows; fewer than 200 means a broken file).
 pub const MIN_AZIMUTHS: usize = 200;
+/// Most azimuth rows a scan may have: one per encoder count. Guards against
+/// corrupt headers that would make the decoder allocate gigabytes.
+pub const MAX_AZIMUTHS: usize = ENCODER_SIZE as usize;
 
 /// Chirp direction of one azimuth (Boreas-RT triangular modulation).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -163,7 +166,7 @@ fn allowed_widths_text() -> String {
 /// Decodes a Boreas radar polar PNG.
 ///
 /// Validates: a PNG at all, 8-bit greyscale, width 11 + 3360 or 11 + 6848,
-/// at least 200 rows, row timestamps strictly increasing. Every error names
+/// 200 to 5600 rows, row timestamps strictly increasing. Every error names
 /// `source_name` and where the problem is.
 ///
 /// The image is decoded once into a single buffer; metadata is parsed in one
@@ -180,10 +183,12 @@ pub fn decode_radar_png(
             format!("not a readable PNG ({} bytes): {e}", png_bytes.len()),
         )
     };
-    let decoder = png::Decoder::new(Cursor::new(png_bytes));
-    let mut reader = decoder.read_info().map_err(|e| png_err("PNG header", e))?;
+    let mut decoder = png::Decoder::new(Cursor::new(png_bytes));
     let (width, height, color, depth) = {
-        let info = reader.info();
+        // Only IHDR: the dimensions are checked before anything is allocated.
+        let info = decoder
+            .read_header_info()
+            .map_err(|e| png_err("PNG header", e))?;
         (
             info.width as usize,
             info.height as usize,
@@ -208,13 +213,16 @@ pub fn decode_radar_png(
             ),
         ));
     }
-    if height < MIN_AZIMUTHS {
+    if !(MIN_AZIMUTHS..=MAX_AZIMUTHS).contains(&height) {
         return Err(Error::format(
             source_name,
             Some("PNG header".into()),
-            format!("radar PNG has {height} azimuth rows; at least {MIN_AZIMUTHS} are required"),
+            format!(
+                "radar PNG has {height} azimuth rows; expected {MIN_AZIMUTHS} to {MAX_AZIMUTHS}"
+            ),
         ));
     }
+    let mut reader = decoder.read_info().map_err(|e| png_err("PNG header", e))?;
     let mut buf = vec![0u8; width * height];
     reader
         .next_frame(&mut buf)
@@ -315,10 +323,10 @@ fn validate_scan(scan: &RadarScan) -> Result<()> {
             ),
         ));
     }
-    if rows < MIN_AZIMUTHS {
+    if !(MIN_AZIMUTHS..=MAX_AZIMUTHS).contains(&rows) {
         return Err(Error::invalid(
             "timestamps_us",
-            format!("{rows} azimuth rows; at least {MIN_AZIMUTHS} are required"),
+            format!("{rows} azimuth rows; expected {MIN_AZIMUTHS} to {MAX_AZIMUTHS}"),
         ));
     }
     if let Some(row) = (1..rows).find(|&r| scan.timestamps_us[r] <= scan.timestamps_us[r - 1]) {
@@ -452,6 +460,41 @@ mod tests {
                 "{e}"
             );
         }
+    }
+
+    fn crc32(bytes: &[u8]) -> u32 {
+        let mut c = 0xFFFF_FFFFu32;
+        for &b in bytes {
+            c ^= u32::from(b);
+            for _ in 0..8 {
+                c = if c & 1 != 0 {
+                    0xEDB8_8320 ^ (c >> 1)
+                } else {
+                    c >> 1
+                };
+            }
+        }
+        !c
+    }
+
+    #[test]
+    fn huge_height_is_rejected_before_allocating() {
+        // PNG signature + IHDR claiming 6859 x 10_000_000 8-bit grey, no image data.
+        let mut png = vec![0x89, b'P', b'N', b'G', 0x0D, 0x0A, 0x1A, 0x0A];
+        let mut ihdr = b"IHDR".to_vec();
+        ihdr.extend_from_slice(&6859u32.to_be_bytes());
+        ihdr.extend_from_slice(&10_000_000u32.to_be_bytes());
+        ihdr.extend_from_slice(&[8, 0, 0, 0, 0]);
+        png.extend_from_slice(&13u32.to_be_bytes());
+        png.extend_from_slice(&ihdr);
+        png.extend_from_slice(&crc32(&ihdr).to_be_bytes());
+        let e = decode_radar_png(&png, "huge.png", &RadarDecodeOptions::default())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("huge.png") && e.contains("10000000 azimuth rows"),
+            "{e}"
+        );
     }
 
     #[test]
