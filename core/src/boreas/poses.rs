@@ -10,9 +10,11 @@
 //!   a decimal number is seconds (`gps_post_process.csv`), an integer with
 //!   up to 17 digits is µs (the sensor pose files, 16 digits), an integer
 //!   with 18 or more digits is ns (some pyboreas demo files, 19 digits).
-//!   Every row must use the same notation. Everything becomes integer µs
-//!   (seconds are converted from their decimal text exactly; ns are rounded
-//!   to the nearest µs).
+//!   Every row must use the same notation (a seconds file may have rows
+//!   without decimals after a first row with them; Python-written seconds
+//!   always carry a decimal point). Everything becomes integer µs (seconds
+//!   are converted from their decimal text exactly; ns are rounded to the
+//!   nearest µs).
 //! - `x, y, z`: sensor position in ENU, m. `vx, vy, vz`: sensor velocity
 //!   over ground, expressed in ENU, m/s.
 //! - `roll, pitch, heading`, rad: `C_enu_sensor = Cx(roll) · Cy(pitch) · Cz(heading)`
@@ -27,7 +29,14 @@
 //!   would make it negative.
 //! - `wz, wy, wx` (note the reversed order): angular velocity of the sensor
 //!   w.r.t. ENU, expressed in the sensor frame, rad/s; i.e.
-//!   `d/dt C_enu_sensor = C_enu_sensor · ω^`.
+//!   `d/dt C_enu_sensor = C_enu_sensor · ω^`. Checked on real data: while
+//!   turning, the yaw rate finite-differenced from consecutive rotations
+//!   matches the recorded one (with the opposite sign an ENU-frame reading
+//!   would give for the z-down radar).
+//!
+//! [`PoseTrack::interpolate`] is a cubic Hermite spline on position (with
+//! the ENU velocities) and on SO(3) (with the body rates); see its docs for
+//! the choice and its measured accuracy.
 
 #![allow(non_snake_case)]
 
