@@ -80,10 +80,14 @@ pub fn decode_lidar_bin(bytes: &[u8], source_name: &str) -> Result<Vec<LidarPoin
 
 /// Appends `points` to `out` in the Velodyne `.bin` layout.
 pub fn encode_lidar_bin(points: &[LidarPoint], out: &mut Vec<u8>) {
-    out.reserve(points.len() * LIDAR_POINT_BYTES);
-    for p in points {
-        for v in [p.x, p.y, p.z, p.intensity, p.laser_id, p.t_s] {
-            out.extend_from_slice(&v.to_le_bytes());
+    let start = out.len();
+    out.resize(start + points.len() * LIDAR_POINT_BYTES, 0);
+    for (c, p) in out[start..].chunks_exact_mut(LIDAR_POINT_BYTES).zip(points) {
+        for (k, v) in [p.x, p.y, p.z, p.intensity, p.laser_id, p.t_s]
+            .into_iter()
+            .enumerate()
+        {
+            c[4 * k..4 * k + 4].copy_from_slice(&v.to_le_bytes());
         }
     }
 }
