@@ -116,6 +116,12 @@ impl RadarScan {
     pub fn range_m(&self, bin: usize) -> f64 {
         bin as f64 * self.resolution_m + self.range_offset_m
     }
+
+    /// Inverse of [`Self::range_m`]: the fractional bin at `range_m`,
+    /// `(range_m − range_offset_m) / resolution_m` (may be out of `0..num_bins`).
+    pub fn fractional_bin(&self, range_m: f64) -> f64 {
+        (range_m - self.range_offset_m) / self.resolution_m
+    }
 }
 
 /// Row whose timestamp is the scan's timestamp: `floor(M/2) - 1`.
@@ -419,6 +425,7 @@ mod tests {
         assert_eq!(back.chirp(1), Chirp::Up);
         assert!((back.azimuth_rad(0) - 7.0 * 2.0 * PI / 5600.0).abs() < 1e-15);
         assert!((back.range_m(10) - (10.0 * RES_AFTER_M - 0.31)).abs() < 1e-12);
+        assert!((back.fractional_bin(back.range_m(123)) - 123.0).abs() < 1e-9);
     }
 
     #[test]
