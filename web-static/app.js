@@ -1,0 +1,164 @@
+// radlab review UI: plain JS, no build step. Routes:
+//   #/                         sequence list
+//   #/sequences/{id}/scans/{i} radar scan i of a sequence, with the boxes of
+//                              a chosen label version (?version=V)
+"use strict";
+
+const API = "/api/v1";
+const app = document.getElementById("app");
+const crumbs = document.getElementById("crumbs");
+
+async function getJson(path) {
+  const r = await fetch(API + path);
+  const body = await r.json().catch(() => ({}));
+  if (!r.ok) throw new Error((body.error && body.error.message) || `${r.status} on ${path}`);
+  return body;
+}
+
+function el(tag, attrs = {}, ...children) {
+  const e = document.createElement(tag);
+  for (const [k, v] of Object.entries(attrs)) {
+    if (k === "text") e.textContent = v; else e.setAttribute(k, v);
+  }
+  for (const c of children) e.append(c);
+  return e;
+}
+
+function fmtTime(us) {
+  if (us == null) return "–";
+  const d = new Date(Math.floor(us / 1000));
+  return d.toISOString().replace("T", " ").replace("Z", "") + ` UTC (${us} µs)`;
+}
+
+// Pixel geometry of the Cartesian image (pyboreas): x forward is up the
+// image, y right; pixel (row i, column j) centre is at x = c - i*res,
+// y = -c + j*res with c = (W/2 - 0.5)*res for even W, floor(W/2)*res for odd.
+function metricToSvg(x, y, res, width) {
+  const c = width % 2 === 0 ? (width / 2 - 0.5) * res : Math.floor(width / 2) * res;
+  return [(y + c) / res + 0.5, (c - x) / res + 0.5];
+}
+
+async function showSequences() {
+  crumbs.textContent = "sequences";
+  const list = await getJson("/sequences?limit=1000");
+  if (list.items.length === 0) {
+    app.replaceChildren(el("p", { class: "muted", text: "No sequences yet. Ingest one with `radlab ingest PATH` or POST /api/v1/sequences." }));
+    return;
+  }
+  const rows = list.items.map((s) => el("tr", { "data-sequence-id": s.id },
+    el("td", {}, el("a", { href: `#/sequences/${s.id}/scans/0`, class: "seq-link", text: s.name })),
+    el("td", { text: s.counts.radar_scans }), el("td", { text: s.counts.lidar_frames }),
+    el("td", { text: s.counts.label_versions }),
+    el("td", { text: s.duration_s == null ? "–" : s.duration_s.toFixed(1) + " s" })));
+  app.replaceChildren(el("h2", { text: `Sequences (${list.total})` }),
+    el("table", { id: "sequences" }, el("thead", {}, el("tr", {}, ...["name", "radar scans", "lidar frames", "label versions", "duration"].map((h) => el("th", { text: h })))),
+      el("tbody", {}, ...rows)));
+}
+
+const state = { seq: null, versions: [], scanTotal: 0 };
+
+async function showScan(seqId, idx, versionParam) {
+  if (!state.seq || state.seq.id !== seqId) {
+    state.seq = await getJson(`/sequences/${seqId}`);
+    state.versions = (await getJson(`/sequences/${seqId}/label-versions`)).items;
+  }
+  const list = await getJson(`/sequences/${seqId}/radar-scans?offset=${idx}&limit=1`);
+  state.scanTotal = list.total;
+  crumbs.replaceChildren(el("a", { href: "#/", text: "sequences" }), " / ", state.seq.name);
+  if (list.items.length === 0) {
+    app.replaceChildren(el("p", { class: "muted", text: list.total === 0 ? "This sequence has no radar scans." : `No scan ${idx}.` }));
+    return;
+  }
+  const scan = list.items[0];
+  const version = versionParam != null ? Number(versionParam) : (state.versions.length ? state.versions[state.versions.length - 1].id : null);
+  const res = 0.2384, width = 640;
+
+  const img = el("img", { id: "radar-image", alt: `radar scan ${idx}`, src: `${API}/radar-scans/${scan.id}/cartesian.png?resolution_m=${res}&width_px=${width}` });
+  const svg = document.createElementNS("http://www.w3.org/2000/svg", "svg");
+  svg.setAttribute("id", "boxes");
+  svg.setAttribute("viewBox", `0 0 ${width} ${width}`);
+  const select = el("select", { id: "version-select" }, el("option", { value: "", text: "(no boxes)" }),
+    ...state.versions.map((v) => el("option", { value: v.id, text: `#${v.id} ${v.kind} (${v.stats.num_boxes} boxes)` })));
+  select.value = version == null ? "" : String(version);
+  select.addEventListener("change", () => go(seqId, idx, select.value || null));
+  const prev = el("button", { id: "prev", text: "◀ prev" });
+  const next = el("button", { id: "next", text: "next ▶" });
+  prev.disabled = idx <= 0;
+  next.disabled = idx >= state.scanTotal - 1;
+  prev.addEventListener("click", () => go(seqId, idx - 1, select.value || null));
+  next.addEventListener("click", () => go(seqId, idx + 1, select.value || null));
+  const boxCount = el("dd", { id: "box-count", text: "–" });
+  const side = el("div", { class: "side" },
+    el("dl", {},
+      el("dt", { text: "scan" }), el("dd", { id: "scan-index", text: `${idx + 1} of ${state.scanTotal}` }),
+      el("dt", { text: "scan time (row 199)" }), el("dd", { id: "scan-time", "data-timestamp-us": scan.timestamp_us, text: fmtTime(scan.timestamp_us) }),
+      el("dt", { text: "azimuth rows span" }), el("dd", { text: `${((scan.last_row_us - scan.first_row_us) / 1000).toFixed(1)} ms, ${scan.num_azimuths} × ${scan.num_bins} bins @ ${scan.resolution_m} m` }),
+      el("dt", { text: "label version" }), el("dd", {}, select),
+      el("dt", { text: "boxes drawn" }), boxCount),
+    el("p", {}, prev, " ", next), el("p", { class: "muted" }, "Keys: ", el("kbd", { text: "←" }), " / ", el("kbd", { text: "→" }), " previous / next scan"));
+  app.replaceChildren(el("div", { class: "scan-view" }, el("div", { class: "stage" }, img, svg), side));
+
+  if (version != null) {
+    try {
+      const b = await getJson(`/radar-scans/${scan.id}/boxes?version=${version}`);
+      for (const box of b.boxes) drawBox(svg, box, res, width);
+      boxCount.textContent = String(b.boxes.length);
+      boxCount.setAttribute("data-count", String(b.boxes.length));
+    } catch (e) {
+      boxCount.replaceChildren(el("span", { class: "error", text: e.message }));
+    }
+  } else {
+    boxCount.textContent = "0";
+    boxCount.setAttribute("data-count", "0");
+  }
+}
+
+function drawBox(svg, b, res, width) {
+  const c = Math.cos(b.yaw), s = Math.sin(b.yaw);
+  const hl = b.l / 2, hw = b.w / 2;
+  // Radar frame: yaw from +x toward +y; width axis is (-sin, cos).
+  const corners = [[hl, hw], [hl, -hw], [-hl, -hw], [-hl, hw]].map(([a, d]) =>
+    metricToSvg(b.x + a * c - d * s, b.y + a * s + d * c, res, width));
+  const poly = document.createElementNS("http://www.w3.org/2000/svg", "polygon");
+  poly.setAttribute("class", "box");
+  poly.setAttribute("points", corners.map((p) => p.map((v) => v.toFixed(2)).join(",")).join(" "));
+  if (b.track_id) poly.setAttribute("data-track-id", b.track_id);
+  const title = document.createElementNS("http://www.w3.org/2000/svg", "title");
+  title.textContent = `${b.class}${b.track_id ? " " + b.track_id : ""}${b.score != null ? " score " + b.score.toFixed(2) : ""}`;
+  poly.append(title);
+  const [hx, hy] = metricToSvg(b.x, b.y, res, width);
+  const [fx, fy] = metricToSvg(b.x + hl * c, b.y + hl * s, res, width);
+  const line = document.createElementNS("http://www.w3.org/2000/svg", "line");
+  line.setAttribute("class", "heading");
+  line.setAttribute("x1", hx); line.setAttribute("y1", hy); line.setAttribute("x2", fx); line.setAttribute("y2", fy);
+  svg.append(poly, line);
+}
+
+function go(seqId, idx, version) {
+  location.hash = `#/sequences/${seqId}/scans/${idx}` + (version != null ? `?version=${version}` : "");
+}
+
+async function route() {
+  const h = location.hash || "#/";
+  const [path, query] = h.slice(1).split("?");
+  const params = new URLSearchParams(query || "");
+  const m = path.match(/^\/sequences\/(\d+)\/scans\/(\d+)$/);
+  try {
+    if (m) await showScan(Number(m[1]), Number(m[2]), params.get("version"));
+    else await showSequences();
+    document.body.setAttribute("data-ready", h);
+  } catch (e) {
+    app.replaceChildren(el("p", { class: "error", text: e.message }));
+    document.body.setAttribute("data-ready", h);
+  }
+}
+
+document.addEventListener("keydown", (e) => {
+  const m = (location.hash || "").match(/^#\/sequences\/(\d+)\/scans\/(\d+)(?:\?version=(\d+))?/);
+  if (!m || e.target.tagName === "SELECT") return;
+  const idx = Number(m[2]);
+  if (e.key === "ArrowRight" && idx < state.scanTotal - 1) go(Number(m[1]), idx + 1, m[3] || null);
+  if (e.key === "ArrowLeft" && idx > 0) go(Number(m[1]), idx - 1, m[3] || null);
+});
+window.addEventListener("hashchange", () => { document.body.removeAttribute("data-ready"); route(); });
+route();
