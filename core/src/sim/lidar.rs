@@ -1,0 +1,213 @@
+//! 128-beam spinning lidar (Velodyne Alpha Prime as on Boreas-RT), 10 Hz.
+//!
+//! - Beams: 128 elevations from −25° to +15°, dense near the horizon
+//!   (24 beams over −25..−8°, 80 over −8..+2°, 24 over +2..+15°);
+//!   `laser_id` is the beam index sorted by elevation (0 = lowest).
+//! - Rotation: 1800 columns per revolution (0.2°), clockwise seen from
+//!   above; the frame spans 100 ms and its timestamp is the **middle** of
+//!   the sweep (Boreas convention). Column j is fired at
+//!   `t_mid + (j + 0.5)/1800·0.1 s − 0.05 s` — rolling shutter: every point
+//!   is computed from the ego and traffic poses at its own column time and
+//!   expressed in the lidar frame *at that time* (raw, not deskewed), with
+//!   `t_s` its offset from the file timestamp.
+//! - Geometry: the ground plane z = 0, static boxes and vehicle boxes, by
+//!   analytic ray casting with per-sector culling; range noise σ 2 cm;
+//!   1.5 % random dropouts; maximum range 150 m.
+//! - Tiny mode: only 8 beams (every 16th) × every 7th column (258 steps)
+//!   are written, but vehicle point counts (`numPoints` of the labels) are
+//!   still counted on the full pattern so truth does not depend on the mode.
+
+use nalgebra::{Point3, Vector3};
+
+use super::cast::{self, SectorIndex};
+use super::frames::Rig;
+use super::rng::{FastRng, stream};
+use super::world::World;
+use crate::boreas::lidar::LidarPoint;
+
+pub const NUM_BEAMS: usize = 128;
+pub const NUM_COLUMNS: usize = 1800;
+pub const FRAME_PERIOD_US: i64 = 100_000;
+pub const MAX_RANGE_M: f64 = 150.0;
+pub const RANGE_NOISE_M: f64 = 0.02;
+const DROPOUT: f64 = 0.015;
+const TINY_BEAM_STEP: usize = 16;
+const TINY_COLUMN_STEP: usize = 7;
+
+/// Elevation of beam i, rad.
+pub fn beam_elevation_rad(i: usize) -> f64 {
+    let deg = if i < 24 {
+        -25.0 + 17.0 * i as f64 / 24.0
+    } else if i < 104 {
+        -8.0 + 10.0 * (i - 24) as f64 / 80.0
+    } else {
+        2.2 + 12.8 * (i - 104) as f64 / 23.0
+    };
+    deg.to_radians()
+}
+
+/// Per-frame output: points and per-vehicle point counts (full pattern).
+#[derive(Debug, Clone, Default)]
+pub struct RenderedFrame {
+    pub points: Vec<LidarPoint>,
+    /// (vehicle index, number of full-pattern returns on it).
+    pub vehicle_points: Vec<(u32, u32)>,
+}
+
+/// Renders the lidar frame with mid-sweep time `t_mid_us`.
+#[allow(clippy::too_many_arguments)]
+pub fn render_frame(
+    world: &World,
+    rig: &Rig,
+    seed: u64,
+    frame_index: u64,
+    t_mid_us: i64,
+    start_us: i64,
+    tiny: bool,
+    out: &mut RenderedFrame,
+) {
+    out.points.clear();
+    let to_s = |t_us: i64| (t_us - start_us) as f64 * 1e-6;
+    let t_mid = to_s(t_mid_us);
+    let mid = rig.t_enu_sensor(&world.ego, t_mid, &rig.t_applanix_lidar);
+    let origin = mid.translation.vector.xy();
+    let ego_speed = world.ego.state(t_mid).v_xy_mps.norm();
+    let mut statics = SectorIndex::new(720);
+    for (i, o) in world.obstacles.iter().enumerate() {
+        if (o.center_xy_m - origin).norm() - o.length_m > MAX_RANGE_M + 5.0 {
+            continue;
+        }
+        let c = cast::corners(o.center_xy_m, o.yaw_rad, o.length_m, o.width_m);
+        statics.insert(i as u32, origin, &c, ego_speed * 0.055 + 0.3);
+    }
+    let mut movers = SectorIndex::new(720);
+    for (i, v) in world.vehicles.iter().enumerate() {
+        let st = v.state(t_mid);
+        if (st.xy_m - origin).norm() - v.length_m > MAX_RANGE_M + 5.0 {
+            continue;
+        }
+        let c = cast::corners(st.xy_m, st.yaw_rad, v.length_m, v.width_m);
+        movers.insert(
+            i as u32,
+            origin,
+            &c,
+            (ego_speed + st.v_xy_mps.norm()) * 0.055 + 0.5,
+        );
+    }
+    let elev: Vec<(f64, f64)> = (0..NUM_BEAMS)
+        .map(|i| beam_elevation_rad(i).sin_cos())
+        .collect();
+    let mut counts: Vec<(u32, u32)> = Vec::new();
+    let mut vstates: Vec<(u32, super::traj::PlanarState)> = Vec::new();
+    for col in 0..NUM_COLUMNS {
+        let on_tiny_col = col % TINY_COLUMN_STEP == 0;
+        let dt_s = ((col as f64 + 0.5) / NUM_COLUMNS as f64 - 0.5) * FRAME_PERIOD_US as f64 * 1e-6;
+        let t = t_mid + dt_s;
+        // Clockwise from above: azimuth (CCW from lidar x) decreases; start behind.
+        let phi =
+            std::f64::consts::PI - std::f64::consts::TAU * (col as f64 + 0.5) / NUM_COLUMNS as f64;
+        let pose = rig.t_enu_sensor(&world.ego, t, &rig.t_applanix_lidar);
+        let o = pose.translation.vector;
+        let horiz = pose.rotation * Vector3::new(phi.cos(), phi.sin(), 0.0);
+        let bearing = horiz.y.atan2(horiz.x);
+        let cand_static = statics.query(bearing);
+        let cand_veh = movers.query(bearing);
+        if tiny && !on_tiny_col && cand_veh.is_empty() {
+            continue;
+        }
+        vstates.clear();
+        for &i in cand_veh {
+            vstates.push((i, world.vehicles[i as usize].state(t)));
+        }
+        let mut rng = FastRng::new(seed, stream::LIDAR_COLUMN, frame_index * 4096 + col as u64);
+        for (beam, &(se, ce)) in elev.iter().enumerate() {
+            let emit = !tiny || (on_tiny_col && beam % TINY_BEAM_STEP == 0);
+            if !emit && vstates.is_empty() {
+                continue;
+            }
+            let d_l = Vector3::new(ce * phi.cos(), ce * phi.sin(), se);
+            let d = pose.rotation * d_l;
+            let mut best = MAX_RANGE_M;
+            let mut what: Option<(Option<u32>, f32, f64)> = None; // (vehicle, intensity, cos)
+            if d.z < -1e-6 {
+                let tg = -o.z / d.z;
+                if tg < best {
+                    best = tg;
+                    what = Some((None, 12.0, -d.z));
+                }
+            }
+            for &i in cand_static {
+                let ob = &world.obstacles[i as usize];
+                if d.z >= 0.0 && ob.z_max_m < o.z {
+                    continue;
+                }
+                if let Some(h) = cast::ray_box_3d(
+                    o,
+                    d,
+                    ob.center_xy_m,
+                    ob.yaw_rad,
+                    ob.length_m / 2.0,
+                    ob.width_m / 2.0,
+                    ob.z_min_m,
+                    ob.z_max_m,
+                ) && h.t_in_m < best
+                {
+                    best = h.t_in_m;
+                    what = Some((None, ob.lidar_intensity(), h.cos_incidence));
+                }
+            }
+            for &(i, st) in &vstates {
+                let v = &world.vehicles[i as usize];
+                if d.z >= 0.0 && v.height_m < o.z {
+                    continue;
+                }
+                if let Some(h) = cast::ray_box_3d(
+                    o,
+                    d,
+                    st.xy_m,
+                    st.yaw_rad,
+                    v.length_m / 2.0,
+                    v.width_m / 2.0,
+                    0.0,
+                    v.height_m,
+                ) && h.t_in_m < best
+                {
+                    best = h.t_in_m;
+                    what = Some((Some(i), v.lidar_intensity, h.cos_incidence));
+                }
+            }
+            let Some((veh, intensity, cos_i)) = what else {
+                continue;
+            };
+            if let Some(vi) = veh {
+                match counts.iter_mut().find(|(j, _)| *j == vi) {
+                    Some(c) => c.1 += 1,
+                    None => counts.push((vi, 1)),
+                }
+            }
+            if !emit {
+                continue;
+            }
+            let drop = rng.uniform() < DROPOUT;
+            let noise = rng.normal() * RANGE_NOISE_M;
+            let inten_noise = rng.uniform();
+            if drop {
+                continue;
+            }
+            let r = best + noise;
+            let p_l: Point3<f64> = Point3::from(d_l * r);
+            let inten = (intensity as f64 * (0.4 + 0.6 * cos_i) * (0.85 + 0.3 * inten_noise))
+                .clamp(0.0, 255.0);
+            out.points.push(LidarPoint {
+                x: p_l.x as f32,
+                y: p_l.y as f32,
+                z: p_l.z as f32,
+                intensity: inten as f32,
+                laser_id: beam as f32,
+                t_s: dt_s as f32,
+            });
+        }
+    }
+    counts.sort_unstable();
+    out.vehicle_points = counts;
+}
