@@ -155,8 +155,7 @@ impl RadarModel {
                 let seg = (k as f64 - 240.0) / 480.0;
                 let i = seg.floor().clamp(0.0, 12.0) as usize;
                 let f = (seg - i as f64).clamp(0.0, 1.0);
-                let med =
-                    REAL_SEGMENT_MEDIAN_U8[i] * (1.0 - f) + REAL_SEGMENT_MEDIAN_U8[i + 1] * f - 2.0;
+                let med = REAL_SEGMENT_MEDIAN_U8[i] * (1.0 - f) + REAL_SEGMENT_MEDIAN_U8[i + 1] * f;
                 // Exponential intensity: median(20log10 I) = 20log10(mean) + 20log10(ln 2).
                 let mean_db20 = med - 20.0 * std::f64::consts::LN_2.log10();
                 10f64.powf(mean_db20 / 20.0) as f32

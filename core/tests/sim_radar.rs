@@ -1,0 +1,365 @@
+//! Faithfulness checks of the simulated radar: layout against the real RAS6
+//! frame, vehicle returns inside the truth boxes at t*, the Doppler range
+//! shift between up/down rows, and determinism of every written byte.
+
+use std::collections::BTreeMap;
+use std::hash::{Hash, Hasher};
+use std::path::PathBuf;
+
+use radlab_core::boreas::radar::{self, RadarDecodeOptions, RadarScan};
+use radlab_core::labels::{LabelBox, LabelDocument};
+use radlab_core::sim::{MemorySink, Scenario, SimConfig, simulate};
+
+fn shared_dir() -> PathBuf {
+    if let Ok(dir) = std::env::var("RADLAB_SHARED_DIR") {
+        return PathBuf::from(dir);
+    }
+    for rel in ["/../../shared", "/../../../shared"] {
+        let p = PathBuf::from(format!("{}{rel}", env!("CARGO_MANIFEST_DIR")));
+        if p.join("data/real").is_dir() {
+            return p;
+        }
+    }
+    panic!("shared data not found: set RADLAB_SHARED_DIR");
+}
+
+fn sim(scenario: Scenario, seconds: f64, seed: u64) -> MemorySink {
+    let cfg = SimConfig {
+        scenario,
+        seconds,
+        seed,
+        tiny_lidar: true,
+        ..SimConfig::default()
+    };
+    let mut sink = MemorySink::default();
+    simulate(&cfg, &mut sink).unwrap();
+    sink
+}
+
+fn scans(sink: &MemorySink) -> Vec<RadarScan> {
+    sink.files
+        .iter()
+        .filter(|(k, _)| k.starts_with("radar/"))
+        .map(|(k, v)| radar::decode_radar_png(v, k, &RadarDecodeOptions::default()).unwrap())
+        .collect()
+}
+
+/// Median of the power bytes per 480-bin segment.
+fn segment_medians(scan: &RadarScan) -> Vec<u8> {
+    (0..14)
+        .map(|seg| {
+            let mut v: Vec<u8> = (0..scan.num_azimuths())
+                .flat_map(|r| scan.row_power(r)[seg * 480..(seg + 1) * 480].to_vec())
+                .collect();
+            v.sort_unstable();
+            v[v.len() / 2]
+        })
+        .collect()
+}
+
+#[test]
+fn simulated_png_follows_the_real_ras6_layout() {
+    let real_bytes =
+        std::fs::read(shared_dir().join("data/real/ras6_polar_stationary.png")).unwrap();
+    let real = radar::decode_radar_png(
+        &real_bytes,
+        "ras6_polar_stationary.png",
+        &RadarDecodeOptions::default(),
+    )
+    .unwrap();
+    let sink = sim(Scenario::Highway, 1.2, 11);
+    let (name, bytes) = sink
+        .files
+        .iter()
+        .find(|(k, _)| k.starts_with("radar/"))
+        .unwrap();
+    // Raw PNG header: 8-bit grey, 6859 x 400, like the real file.
+    let header = |b: &[u8]| {
+        let d = png::Decoder::new(std::io::Cursor::new(b.to_vec()));
+        let r = d.read_info().unwrap();
+        let i = r.info();
+        (i.width, i.height, i.color_type, i.bit_depth)
+    };
+    assert_eq!(header(bytes), header(&real_bytes));
+    assert_eq!(header(bytes).0, 6859);
+    let s = radar::decode_radar_png(bytes, name, &RadarDecodeOptions::default()).unwrap();
+    assert_eq!(s.num_azimuths(), real.num_azimuths());
+    assert_eq!(s.num_bins, real.num_bins);
+    assert_eq!(s.resolution_m, real.resolution_m);
+    assert_eq!(s.encoders, real.encoders, "encoder 7 + 14 i");
+    // File name = row 199's timestamp.
+    assert_eq!(name, &format!("radar/{}.png", s.timestamps_us[199]));
+    // Chirp bytes alternate strictly between 0 and 255 (like the real frame).
+    for sc in [&s, &real] {
+        assert!(sc.chirp_bytes.iter().all(|&c| c == 0 || c == 255));
+        assert!(sc.chirp_bytes.windows(2).all(|w| w[0] != w[1]));
+    }
+    // Row spacing: real median 625 us; simulated exactly 625 us.
+    let mut real_dt: Vec<i64> = real.timestamps_us.windows(2).map(|w| w[1] - w[0]).collect();
+    real_dt.sort_unstable();
+    assert_eq!(real_dt[real_dt.len() / 2], 625);
+    assert!(s.timestamps_us.windows(2).all(|w| w[1] - w[0] == 625));
+    let span_real = real.timestamps_us[399] - real.timestamps_us[0];
+    let span_sim = s.timestamps_us[399] - s.timestamps_us[0];
+    assert!(
+        (span_real - span_sim).abs() < 1000,
+        "scan spans {span_real} vs {span_sim} us"
+    );
+    // Both parities occur over a drive (random per scan).
+    let all = scans(&sink);
+    let parities: std::collections::BTreeSet<u8> = all.iter().map(|x| x.chirp_bytes[0]).collect();
+    eprintln!(
+        "first-row chirp bytes over {} scans: {parities:?}",
+        all.len()
+    );
+    // Power: noise floor per 21 m segment close to the real frame's.
+    let m_real = segment_medians(&real);
+    let m_sim = segment_medians(&s);
+    let max_sim = *s.power.iter().max().unwrap();
+    eprintln!(
+        "segment medians real {m_real:?}\nsegment medians sim  {m_sim:?}\nmax power real {} sim {max_sim}",
+        real.power.iter().max().unwrap()
+    );
+    for (a, b) in m_real.iter().zip(&m_sim).skip(2) {
+        assert!(
+            (*a as i32 - *b as i32).abs() <= 6,
+            "noise floor {b} vs real {a}"
+        );
+    }
+    assert!(
+        (100..=200).contains(&max_sim),
+        "max power {max_sim} (real 160)"
+    );
+}
+
+/// Whether radar-frame point (x, y) lies in box b (yaw from +x toward +y).
+fn inside(b: &LabelBox, x: f64, y: f64, margin: f64) -> bool {
+    let (s, c) = b.yaw.sin_cos();
+    let dx = x - b.x;
+    let dy = y - b.y;
+    let u = c * dx + s * dy;
+    let v = -s * dx + c * dy;
+    u.abs() <= b.l / 2.0 + margin && v.abs() <= b.w / 2.0 + margin
+}
+
+#[test]
+fn vehicle_power_inside_truth_boxes_is_far_above_background() {
+    for scenario in [Scenario::Highway, Scenario::Urban] {
+        let sink = sim(scenario, 2.0, 5);
+        let doc = LabelDocument::from_json_slice(
+            &sink.files["groundtruth/radar_boxes.json"],
+            "radar_boxes.json",
+        )
+        .unwrap();
+        let by_ts: BTreeMap<i64, &radlab_core::labels::LabelScan> =
+            doc.scans.iter().map(|s| (s.timestamp_us, s)).collect();
+        let (mut in_sum, mut in_n, mut in_lin) = (0f64, 0usize, 0f64);
+        let (mut bg_sum, mut bg_n, mut bg_lin) = (0f64, 0usize, 0f64);
+        for scan in scans(&sink) {
+            let truth = by_ts[&scan.timestamp_us()];
+            for row in 0..scan.num_azimuths() {
+                let az = scan.azimuth_rad(row);
+                let (sa, ca) = az.sin_cos();
+                let p = scan.row_power(row);
+                for (k, &v) in p.iter().enumerate().take(2300).skip(115) {
+                    // 5 m .. 100 m
+                    let r = scan.range_m(k);
+                    let (x, y) = (r * ca, r * sa);
+                    let lin = 10f64.powf(v as f64 / 20.0);
+                    if truth.boxes.iter().any(|b| inside(b, x, y, 0.0)) {
+                        in_sum += v as f64;
+                        in_lin += lin;
+                        in_n += 1;
+                    } else if !truth.boxes.iter().any(|b| inside(b, x, y, 4.0)) {
+                        bg_sum += v as f64;
+                        bg_lin += lin;
+                        bg_n += 1;
+                    }
+                }
+            }
+        }
+        let ratio_u8 = (in_sum / in_n as f64) / (bg_sum / bg_n as f64);
+        let ratio_lin = (in_lin / in_n as f64) / (bg_lin / bg_n as f64);
+        eprintln!(
+            "{scenario}: mean power inside truth boxes at t* {:.1} vs background {:.1} (u8 ratio {ratio_u8:.2}, linear-power ratio {ratio_lin:.0}, {in_n} box pixels)",
+            in_sum / in_n as f64,
+            bg_sum / bg_n as f64
+        );
+        assert!(in_n > 1000);
+        assert!(ratio_u8 > 1.5, "u8 ratio {ratio_u8}");
+        assert!(ratio_lin > 20.0, "linear ratio {ratio_lin}");
+    }
+}
+
+/// Zero-mean, thresholded profile between bins lo..hi.
+fn features(p: &[u8], lo: usize, hi: usize) -> Vec<f64> {
+    let mut sorted: Vec<u8> = p[lo..hi].to_vec();
+    sorted.sort_unstable();
+    let med = sorted[sorted.len() / 2] as f64;
+    p[lo..hi]
+        .iter()
+        .map(|&v| (v as f64 - med - 25.0).max(0.0))
+        .collect()
+}
+
+/// Lag d (sub-bin, parabolic) maximising Σ a[k]·b[k + d] for |d| ≤ pad.
+fn best_lag(a: &[f64], b: &[f64], pad: i64) -> Option<f64> {
+    let n = a.len() as i64;
+    let corr = |d: i64| -> f64 {
+        (0..n)
+            .filter(|&k| k + d >= 0 && k + d < n)
+            .map(|k| a[k as usize] * b[(k + d) as usize])
+            .sum()
+    };
+    let cs: Vec<f64> = (-pad..=pad).map(corr).collect();
+    let (imax, &cmax) = cs.iter().enumerate().max_by(|x, y| x.1.total_cmp(y.1))?;
+    if cmax <= 0.0 || imax == 0 || imax + 1 == cs.len() {
+        return None;
+    }
+    let (l, c, r) = (cs[imax - 1], cs[imax], cs[imax + 1]);
+    let den = l - 2.0 * c + r;
+    let frac = if den.abs() > 1e-12 {
+        0.5 * (l - r) / den
+    } else {
+        0.0
+    };
+    Some(imax as f64 - pad as f64 + frac)
+}
+
+#[test]
+fn up_down_range_shift_matches_beta_times_ego_radial_velocity() {
+    let sink = sim(Scenario::Highway, 1.5, 21);
+    let beta = 0.049;
+    let ego: serde_json::Value =
+        serde_json::from_slice(&sink.files["groundtruth/ego_velocity.json"]).unwrap();
+    let ego_by_ts: BTreeMap<i64, (f64, f64)> = ego["scans"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| {
+            (
+                s["timestamp_us"].as_i64().unwrap(),
+                (s["vx"].as_f64().unwrap(), s["vy"].as_f64().unwrap()),
+            )
+        })
+        .collect();
+    // For three consecutive rows i-1, i, i+1 the adjacent-pair lags are
+    // g + s·δ and g − s·δ, with g the geometric shift between neighbouring
+    // azimuths (a guard rail's range changes with azimuth) and δ = 2βu/res
+    // the Doppler shift between an up row and the following down row; so
+    // (lag(i,i+1) − lag(i−1,i))/2 = ∓δ isolates the Doppler term.
+    let mut errors = Vec::new();
+    let (mut ata, mut atb) = (
+        nalgebra::Matrix2::<f64>::zeros(),
+        nalgebra::Vector2::<f64>::zeros(),
+    );
+    let mut truth_v = Vec::new();
+    for scan in scans(&sink) {
+        let (vx, vy) = ego_by_ts[&scan.timestamp_us()];
+        truth_v.push((vx, vy));
+        // Clutter window 4 .. 60 m.
+        let (lo, hi) = (98, 1376);
+        let feats: Vec<Vec<f64>> = (0..scan.num_azimuths())
+            .map(|i| features(scan.row_power(i), lo, hi))
+            .collect();
+        let lags: Vec<Option<f64>> = (0..scan.num_azimuths() - 1)
+            .map(|i| best_lag(&feats[i], &feats[i + 1], 100))
+            .collect();
+        for i in 1..scan.num_azimuths() - 1 {
+            let (Some(l0), Some(l1)) = (lags[i - 1], lags[i]) else {
+                continue;
+            };
+            let th = scan.azimuth_rad(i);
+            // Row i up: features in row i+1 (down) sit δ farther: lag(i,i+1) = g + δ, lag(i−1,i) = g − δ.
+            let sign = if scan.chirp_bytes[i] == 255 {
+                1.0
+            } else {
+                -1.0
+            };
+            let delta_bins = sign * 0.5 * (l1 - l0);
+            let u_meas = delta_bins * scan.resolution_m / (2.0 * beta);
+            let u_true = vx * th.cos() + vy * th.sin();
+            errors.push(delta_bins - 2.0 * beta * u_true / scan.resolution_m);
+            if (u_meas - u_true).abs() < 6.0 {
+                let a = nalgebra::Vector2::new(th.cos(), th.sin());
+                ata += a * a.transpose();
+                atb += a * u_meas;
+            }
+        }
+    }
+    let v_fit = ata.try_inverse().unwrap() * atb;
+    let v_true = truth_v
+        .iter()
+        .fold((0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
+    let v_true = (
+        v_true.0 / truth_v.len() as f64,
+        v_true.1 / truth_v.len() as f64,
+    );
+    let mut abs: Vec<f64> = errors.iter().map(|e| e.abs()).collect();
+    abs.sort_by(f64::total_cmp);
+    let median = abs[abs.len() / 2];
+    let within = abs.iter().filter(|&&e| e <= 1.5).count() as f64 / abs.len() as f64;
+    let mut signed = errors.clone();
+    signed.sort_by(f64::total_cmp);
+    eprintln!(
+        "Doppler check: {} row triples; |measured - 2*beta*u/res| median {median:.2} bins, {:.0}% within 1.5 bins, signed median {:.2} bins; \
+         least-squares ego velocity from the shifts ({:.2}, {:.2}) m/s vs truth ({:.2}, {:.2}) m/s",
+        errors.len(),
+        within * 100.0,
+        signed[signed.len() / 2],
+        v_fit.x,
+        v_fit.y,
+        v_true.0,
+        v_true.1
+    );
+    assert!(errors.len() > 300);
+    assert!(median < 1.0, "median Doppler shift error {median} bins");
+    assert!(within > 0.6, "{within}");
+    assert!(
+        (v_fit.x - v_true.0).abs() < 0.5 && (v_fit.y - v_true.1).abs() < 0.5,
+        "fit {v_fit} vs {v_true:?}"
+    );
+}
+
+fn digest(sink: &MemorySink) -> u64 {
+    let mut h = std::collections::hash_map::DefaultHasher::new();
+    for (k, v) in &sink.files {
+        k.hash(&mut h);
+        v.hash(&mut h);
+    }
+    h.finish()
+}
+
+#[test]
+fn same_seed_gives_the_same_bytes() {
+    for tiny in [true, false] {
+        let cfg = SimConfig {
+            scenario: Scenario::Mixed,
+            seconds: if tiny { 1.3 } else { 0.4 },
+            seed: 99,
+            tiny_lidar: tiny,
+            ..SimConfig::default()
+        };
+        let mut a = MemorySink::default();
+        let mut b = MemorySink::default();
+        simulate(&cfg, &mut a).unwrap();
+        simulate(&cfg, &mut b).unwrap();
+        assert_eq!(a.files.len(), b.files.len());
+        assert_eq!(digest(&a), digest(&b), "tiny={tiny}");
+        let mut c = MemorySink::default();
+        simulate(
+            &SimConfig {
+                seed: 100,
+                ..cfg.clone()
+            },
+            &mut c,
+        )
+        .unwrap();
+        assert_ne!(digest(&a), digest(&c));
+        eprintln!(
+            "tiny={tiny}: {} files, digest {:016x}",
+            a.files.len(),
+            digest(&a)
+        );
+    }
+}
