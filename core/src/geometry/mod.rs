@@ -1,5 +1,9 @@
 //! Geometry shared by every stage: planar boxes and (later) rigid transforms.
 
+pub mod iou;
+
+pub use iou::{bev_intersection_area, bev_iou};
+
 /// A rotated rectangle in a bird's-eye-view plane.
 ///
 /// `yaw` is the angle of the length axis measured from +x toward +y (for the
