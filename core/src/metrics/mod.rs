@@ -1,1 +1,4 @@
-//! (module under construction)
+//! Detection AP and tracking metrics (HOTA, CLEAR, Identity) with TrackEval's
+//! conventions (module under construction).
+
+pub mod assignment;
