@@ -277,10 +277,10 @@ fn main() {
     );
 
     let reps = 3;
-    let t_det = time("evaluate(Detection)   [IoU + AP x3]", reps, || {
+    let _t_det = time("evaluate(Detection)   [IoU + AP x3]", reps, || {
         evaluate(&frames, EvalKind::Detection)
     });
-    let t_trk = time(
+    let _t_trk = time(
         "evaluate(Tracking)    [IoU + HOTA/CLEAR/ID/MAE_V]",
         reps,
         || evaluate(&frames, EvalKind::Tracking),
@@ -288,7 +288,6 @@ fn main() {
     let t_both = time("evaluate(Both)        [whole metrics object]", reps, || {
         evaluate(&frames, EvalKind::Both)
     });
-    let _ = t_det;
 
     let ev = evaluate_detailed(&frames, EvalKind::Both);
     let report = ev.report();
@@ -315,20 +314,41 @@ fn main() {
         if t_both < 2.0 { "OK" } else { "TOO SLOW" }
     );
 
+    // TrackEval keeps dense (gt ids x tracker ids) arrays per alpha and a
+    // dense (G + K)^2 identity matrix: the full sequence (thousands of ids)
+    // needs tens of GB there, so the comparison uses a prefix.
     let path = std::env::var("RADLAB_BENCH_DUMP")
         .unwrap_or_else(|_| "/tmp/radlab_metrics_bench.json".into());
     if path != "-" {
-        let t = Instant::now();
+        let n: usize = std::env::var("RADLAB_BENCH_DUMP_FRAMES")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(1000);
+        let prefix = &frames[..n.min(frames.len())];
+        let t_p_trk = time(
+            &format!("evaluate(Tracking) on the {}-frame prefix", prefix.len()),
+            reps,
+            || evaluate(prefix, EvalKind::Tracking),
+        );
+        let t_p_both = time(
+            &format!("evaluate(Both) on the {}-frame prefix", prefix.len()),
+            reps,
+            || evaluate(prefix, EvalKind::Both),
+        );
+        let ev = evaluate_detailed(prefix, EvalKind::Both);
         let t_res = ev.tracking.as_ref().expect("tracking evaluated");
         let summary = serde_json::json!({
-            "report": report_json,
+            "report": ev.report(),
+            "counts": ev.counts,
             "HOTA": t_res.hota,
             "CLEAR": t_res.clear,
             "Identity": t_res.identity,
         });
-        dump(&path, &frames, &summary, t_both, t_trk);
+        let t = Instant::now();
+        dump(&path, prefix, &summary, t_p_both, t_p_trk);
         println!(
-            "wrote {path} ({:.1} s) for core/benches/trackeval_compare.py",
+            "wrote {path} ({} frames, {:.1} s) for core/benches/trackeval_compare.py",
+            prefix.len(),
             t.elapsed().as_secs_f64()
         );
     }
