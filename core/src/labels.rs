@@ -136,12 +136,20 @@ impl LabelDocument {
             return Err(Error::format(
                 source_name,
                 Some("field version".into()),
-                format!("unsupported version {} (this radlab reads {FORMAT_VERSION})", self.version),
+                format!(
+                    "unsupported version {} (this radlab reads {FORMAT_VERSION})",
+                    self.version
+                ),
             ));
         }
         for (si, scan) in self.scans.iter().enumerate() {
             for (bi, b) in scan.boxes.iter().enumerate() {
-                let at = || Some(format!("scans[{si}] (timestamp_us {}), boxes[{bi}]", scan.timestamp_us));
+                let at = || {
+                    Some(format!(
+                        "scans[{si}] (timestamp_us {}), boxes[{bi}]",
+                        scan.timestamp_us
+                    ))
+                };
                 if let Err(msg) = b.check() {
                     return Err(Error::format(source_name, at(), msg));
                 }
@@ -154,7 +162,14 @@ impl LabelDocument {
 impl LabelBox {
     /// Finite pose, positive size, score in [0, 1].
     pub fn check(&self) -> std::result::Result<(), String> {
-        let finite = [("x", Some(self.x)), ("y", Some(self.y)), ("z", self.z), ("yaw", Some(self.yaw)), ("vx", self.vx), ("vy", self.vy)];
+        let finite = [
+            ("x", Some(self.x)),
+            ("y", Some(self.y)),
+            ("z", self.z),
+            ("yaw", Some(self.yaw)),
+            ("vx", self.vx),
+            ("vy", self.vy),
+        ];
         for (name, v) in finite {
             if let Some(v) = v
                 && !v.is_finite()
@@ -166,7 +181,9 @@ impl LabelBox {
             if let Some(v) = v
                 && !(v.is_finite() && v > 0.0)
             {
-                return Err(format!("field {name} must be a positive size in metres, found {v}"));
+                return Err(format!(
+                    "field {name} must be a positive size in metres, found {v}"
+                ));
             }
         }
         if let Some(s) = self.score
@@ -216,18 +233,31 @@ mod tests {
     #[test]
     fn bad_box_names_scan_and_box() {
         let bad = EXAMPLE.replace("\"l\": 4.6", "\"l\": -4.6");
-        let err = LabelDocument::from_json_slice(bad.as_bytes(), "bad.json").unwrap_err().to_string();
+        let err = LabelDocument::from_json_slice(bad.as_bytes(), "bad.json")
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("bad.json"), "{err}");
-        assert!(err.contains("scans[0]") && err.contains("boxes[0]") && err.contains("field l"), "{err}");
+        assert!(
+            err.contains("scans[0]") && err.contains("boxes[0]") && err.contains("field l"),
+            "{err}"
+        );
     }
 
     #[test]
     fn not_radlab_json_is_rejected() {
-        let err = LabelDocument::from_json_slice(b"{\"frames\": []}", "other.json").unwrap_err().to_string();
-        assert!(err.contains("other.json") && err.contains("radlab-json"), "{err}");
-        let err = LabelDocument::from_json_slice(EXAMPLE.replace("radlab-json", "kitti").as_bytes(), "k.json")
+        let err = LabelDocument::from_json_slice(b"{\"frames\": []}", "other.json")
             .unwrap_err()
             .to_string();
+        assert!(
+            err.contains("other.json") && err.contains("radlab-json"),
+            "{err}"
+        );
+        let err = LabelDocument::from_json_slice(
+            EXAMPLE.replace("radlab-json", "kitti").as_bytes(),
+            "k.json",
+        )
+        .unwrap_err()
+        .to_string();
         assert!(err.contains("field format"), "{err}");
     }
 }

@@ -7,6 +7,8 @@ use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use radlab_core::labels::LabelDocument;
+use radlab_core::metrics::{EvalKind, evaluate, frames_from_documents};
+use radlab_core::sim::{Scenario, SimConfig, SimSink, simulate};
 use radlab_store::{Store, labels, now_us, sequences};
 use radlab_workers::ingest::{IngestOptions, ingest_sequence};
 use radlab_workers::runner::{WorkerConfig, run_worker};
@@ -19,10 +21,20 @@ use crate::api::{AppState, router};
 #[command(name = "radlab", version, about)]
 pub struct Cli {
     /// Database URL.
-    #[arg(long, env = "RADLAB_DB", default_value = "sqlite://radlab-data/radlab.db", global = true)]
+    #[arg(
+        long,
+        env = "RADLAB_DB",
+        default_value = "sqlite://radlab-data/radlab.db",
+        global = true
+    )]
     pub db: String,
     /// Data directory (blob store, demo drives).
-    #[arg(long, env = "RADLAB_DATA_DIR", default_value = "radlab-data", global = true)]
+    #[arg(
+        long,
+        env = "RADLAB_DATA_DIR",
+        default_value = "radlab-data",
+        global = true
+    )]
     pub data_dir: PathBuf,
     #[command(subcommand)]
     pub command: Command,
@@ -61,6 +73,41 @@ pub enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Simulate a Boreas-RT drive with ground truth.
+    Simulate {
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value = "mixed")]
+        scenario: String,
+        #[arg(long, default_value_t = 20.0)]
+        seconds: f64,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Small lidar point files (8 beams).
+        #[arg(long)]
+        tiny_lidar: bool,
+    },
+    /// Simulate a short drive, ingest it, run the stages that exist, serve it.
+    Demo {
+        #[arg(long, default_value = "127.0.0.1:8080")]
+        addr: SocketAddr,
+        #[arg(long, default_value_t = 20.0)]
+        seconds: f64,
+        #[arg(long, default_value_t = 7)]
+        seed: u64,
+        /// Stop after preparing the data instead of serving it.
+        #[arg(long)]
+        no_serve: bool,
+    },
+    /// Evaluate predictions against a reference (radlab-json files).
+    Eval {
+        #[arg(long)]
+        reference: PathBuf,
+        #[arg(long)]
+        predictions: PathBuf,
+        #[arg(long, default_value = "both")]
+        kind: String,
+    },
     /// Create a label version from a radlab-json file.
     ImportLabels {
         seq: String,
@@ -89,7 +136,11 @@ pub fn progress_bar(what: &str) -> ProgressBar {
 
 fn ingest_roots() -> Vec<PathBuf> {
     match std::env::var("RADLAB_INGEST_ROOTS") {
-        Ok(v) if !v.trim().is_empty() => v.split(':').filter(|s| !s.is_empty()).map(PathBuf::from).collect(),
+        Ok(v) if !v.trim().is_empty() => v
+            .split(':')
+            .filter(|s| !s.is_empty())
+            .map(PathBuf::from)
+            .collect(),
         _ => vec![std::env::current_dir().unwrap_or_else(|_| PathBuf::from("."))],
     }
 }
@@ -98,13 +149,14 @@ async fn shutdown_signal() {
     let ctrl_c = tokio::signal::ctrl_c();
     #[cfg(unix)]
     {
-        let mut term = match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
-            Ok(s) => s,
-            Err(_) => {
-                ctrl_c.await.ok();
-                return;
-            }
-        };
+        let mut term =
+            match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+                Ok(s) => s,
+                Err(_) => {
+                    ctrl_c.await.ok();
+                    return;
+                }
+            };
         tokio::select! {
             _ = ctrl_c => {}
             _ = term.recv() => {}
@@ -119,20 +171,36 @@ fn worker_id(prefix: &str) -> String {
 }
 
 /// Serve the API and UI with `workers` embedded workers until SIGINT/SIGTERM.
-pub async fn serve(store: Store, addr: SocketAddr, workers: usize, banner: Option<&str>) -> Result<()> {
+pub async fn serve(
+    store: Store,
+    addr: SocketAddr,
+    workers: usize,
+    banner: Option<&str>,
+) -> Result<()> {
     let (stop_tx, stop_rx) = watch::channel(false);
     let mut worker_tasks = Vec::new();
     if workers > 0 {
         let cfg = WorkerConfig::new(worker_id("serve"), workers);
-        worker_tasks.push(tokio::spawn(run_worker(store.clone(), cfg, stop_rx.clone())));
+        worker_tasks.push(tokio::spawn(run_worker(
+            store.clone(),
+            cfg,
+            stop_rx.clone(),
+        )));
     }
     let app = router(AppState::new(store, ingest_roots()));
-    let listener = tokio::net::TcpListener::bind(addr).await.with_context(|| format!("cannot listen on {addr}"))?;
+    let listener = tokio::net::TcpListener::bind(addr)
+        .await
+        .with_context(|| format!("cannot listen on {addr}"))?;
     let local = listener.local_addr()?;
     let url = format!("http://{local}/");
-    eprintln!("radlab serving on {url}{}", banner.map(|b| format!(" ({b})")).unwrap_or_default());
+    eprintln!(
+        "radlab serving on {url}{}",
+        banner.map(|b| format!(" ({b})")).unwrap_or_default()
+    );
     stdout_json(&serde_json::json!({"url": url}));
-    axum::serve(listener, app).with_graceful_shutdown(shutdown_signal()).await?;
+    axum::serve(listener, app)
+        .with_graceful_shutdown(shutdown_signal())
+        .await?;
     stop_tx.send(true).ok();
     for t in worker_tasks {
         t.await??;
@@ -151,8 +219,14 @@ pub async fn run(cli: Cli) -> Result<()> {
             let store = Store::open(&cli.db, &cli.data_dir).await?;
             let (stop_tx, stop_rx) = watch::channel(false);
             let id = worker_id("worker");
-            eprintln!("radlab worker {id} running {concurrency} job(s) at a time; SIGINT/SIGTERM to stop");
-            let task = tokio::spawn(run_worker(store, WorkerConfig::new(id, concurrency), stop_rx));
+            eprintln!(
+                "radlab worker {id} running {concurrency} job(s) at a time; SIGINT/SIGTERM to stop"
+            );
+            let task = tokio::spawn(run_worker(
+                store,
+                WorkerConfig::new(id, concurrency),
+                stop_rx,
+            ));
             shutdown_signal().await;
             eprintln!("stopping: finishing the jobs in hand");
             stop_tx.send(true).ok();
@@ -173,7 +247,11 @@ pub async fn run(cli: Cli) -> Result<()> {
             }
             Ok(())
         }
-        Command::Export { version, format, out } => {
+        Command::Export {
+            version,
+            format,
+            out,
+        } => {
             if format != "radlab-json" {
                 bail!("--format {format}: unsupported export format (supported: radlab-json)");
             }
@@ -182,17 +260,69 @@ pub async fn run(cli: Cli) -> Result<()> {
             let s = sequences::get_sequence(&store.pool, v.sequence_id).await?;
             let doc = labels::load_document(&store.pool, version, Some(&s.name)).await?;
             let tmp = out.with_extension("partial");
-            std::fs::write(&tmp, serde_json::to_vec(&doc)?).with_context(|| format!("cannot write {}", tmp.display()))?;
-            std::fs::rename(&tmp, &out).with_context(|| format!("cannot write {}", out.display()))?;
+            std::fs::write(&tmp, serde_json::to_vec(&doc)?)
+                .with_context(|| format!("cannot write {}", tmp.display()))?;
+            std::fs::rename(&tmp, &out)
+                .with_context(|| format!("cannot write {}", out.display()))?;
             stdout_json(&serde_json::json!({"path": out}));
+            Ok(())
+        }
+        Command::Simulate {
+            out,
+            scenario,
+            seconds,
+            seed,
+            tiny_lidar,
+        } => {
+            let path = simulate_cli(&out, &scenario, seconds, seed, tiny_lidar)?;
+            stdout_json(&serde_json::json!({"path": path}));
+            Ok(())
+        }
+        Command::Demo {
+            addr,
+            seconds,
+            seed,
+            no_serve,
+        } => demo(&cli.db, &cli.data_dir, addr, seconds, seed, no_serve).await,
+        Command::Eval {
+            reference,
+            predictions,
+            kind,
+        } => {
+            let kind = match kind.as_str() {
+                "detection" => EvalKind::Detection,
+                "tracking" => EvalKind::Tracking,
+                "both" => EvalKind::Both,
+                other => bail!("--kind {other:?}: expected detection, tracking or both"),
+            };
+            let read = |p: &Path| -> Result<LabelDocument> {
+                let bytes =
+                    std::fs::read(p).with_context(|| format!("cannot read {}", p.display()))?;
+                Ok(LabelDocument::from_json_slice(
+                    &bytes,
+                    &p.display().to_string(),
+                )?)
+            };
+            let (r, p) = (read(&reference)?, read(&predictions)?);
+            let frames = frames_from_documents(
+                &r,
+                &p,
+                &reference.display().to_string(),
+                &predictions.display().to_string(),
+            )?;
+            let report = evaluate(&frames, kind);
+            stdout_json(&serde_json::to_value(&report)?);
             Ok(())
         }
         Command::ImportLabels { seq, file, kind } => {
             let store = Store::open(&cli.db, &cli.data_dir).await?;
             let s = sequences::resolve_sequence(&store.pool, &seq).await?;
-            let bytes = std::fs::read(&file).with_context(|| format!("cannot read {}", file.display()))?;
+            let bytes =
+                std::fs::read(&file).with_context(|| format!("cannot read {}", file.display()))?;
             let doc = LabelDocument::from_json_slice(&bytes, &file.display().to_string())?;
-            let kind = kind.or(doc.kind.clone()).unwrap_or_else(|| "predictions".into());
+            let kind = kind
+                .or(doc.kind.clone())
+                .unwrap_or_else(|| "predictions".into());
             let mut tx = store.pool.begin().await?;
             let new = labels::NewLabelVersion {
                 sequence_id: s.id,
@@ -212,8 +342,123 @@ pub async fn run(cli: Cli) -> Result<()> {
     }
 }
 
+/// Writes simulator output into a directory; each file lands atomically
+/// (written to a temporary name, then renamed).
+#[derive(Debug)]
+struct DirSink {
+    root: PathBuf,
+}
+
+impl SimSink for DirSink {
+    fn write_file(&mut self, relative_path: &str, bytes: &[u8]) -> radlab_core::Result<()> {
+        let path = self.root.join(relative_path);
+        let fail = |e: std::io::Error| {
+            radlab_core::Error::format(
+                path.display().to_string(),
+                None,
+                format!("cannot write: {e}"),
+            )
+        };
+        if let Some(parent) = path.parent() {
+            std::fs::create_dir_all(parent).map_err(fail)?;
+        }
+        let tmp = path.with_extension("partial");
+        std::fs::write(&tmp, bytes).map_err(fail)?;
+        std::fs::rename(&tmp, &path).map_err(fail)?;
+        Ok(())
+    }
+}
+
+/// Run the simulator into `out/<name>`; returns the sequence directory.
+pub fn simulate_cli(
+    out: &Path,
+    scenario: &str,
+    seconds: f64,
+    seed: u64,
+    tiny_lidar: bool,
+) -> Result<PathBuf> {
+    let scenario: Scenario = scenario
+        .parse()
+        .map_err(|e| anyhow::anyhow!("--scenario: {e}"))?;
+    let config = SimConfig {
+        scenario,
+        seconds,
+        seed,
+        tiny_lidar,
+        ..SimConfig::default()
+    };
+    let root = out.join(&config.name);
+    if root.exists() {
+        bail!(
+            "{} already exists: simulate into a new --out directory or remove it",
+            root.display()
+        );
+    }
+    eprintln!(
+        "simulating {seconds} s of {scenario:?} (seed {seed}) into {}",
+        root.display()
+    );
+    let started = std::time::Instant::now();
+    let summary = simulate(&config, &mut DirSink { root: root.clone() })?;
+    eprintln!(
+        "wrote {} radar scans, {} lidar frames, {} vehicles, {} files in {:.1} s",
+        summary.radar_scans,
+        summary.lidar_frames,
+        summary.vehicles,
+        summary.files,
+        started.elapsed().as_secs_f64()
+    );
+    Ok(root)
+}
+
+/// `radlab demo`: a simulated drive, ingested and served.
+async fn demo(
+    db: &str,
+    data_dir: &Path,
+    addr: SocketAddr,
+    seconds: f64,
+    seed: u64,
+    no_serve: bool,
+) -> Result<()> {
+    let store = Store::open(db, data_dir).await?;
+    let drives = data_dir.join("demo");
+    let name = SimConfig::default().name;
+    let root = drives.join(format!("seed{seed}-{seconds}s")).join(&name);
+    if !root.join("calib").is_dir() {
+        let tmp = drives.join(format!("seed{seed}-{seconds}s.partial"));
+        if tmp.exists() {
+            std::fs::remove_dir_all(&tmp)
+                .with_context(|| format!("cannot clear {}", tmp.display()))?;
+        }
+        simulate_cli(&tmp, "mixed", seconds, seed, true)?;
+        std::fs::rename(&tmp, root.parent().unwrap_or(&drives))
+            .with_context(|| format!("cannot move the drive into {}", root.display()))?;
+    } else {
+        eprintln!("reusing the simulated drive in {}", root.display());
+    }
+    let out = ingest_cli(
+        &store,
+        &root,
+        Some(format!("demo-{name}-seed{seed}")),
+        false,
+    )
+    .await?;
+    let url = format!("http://{addr}/#/sequences/{}/scans/0", out.sequence_id);
+    if no_serve {
+        stdout_json(&serde_json::json!({"sequence_id": out.sequence_id, "url": url}));
+        return Ok(());
+    }
+    eprintln!("review the demo drive at {url}");
+    serve(store, addr, 1, Some("demo")).await
+}
+
 /// Ingest with a progress bar on stderr.
-pub async fn ingest_cli(store: &Store, path: &Path, name: Option<String>, copy: bool) -> Result<radlab_workers::ingest::IngestOutcome> {
+pub async fn ingest_cli(
+    store: &Store,
+    path: &Path,
+    name: Option<String>,
+    copy: bool,
+) -> Result<radlab_workers::ingest::IngestOutcome> {
     let bar = progress_bar("ingest");
     let progress = {
         let bar = bar.clone();
@@ -228,7 +473,11 @@ pub async fn ingest_cli(store: &Store, path: &Path, name: Option<String>, copy: 
     let out = out?;
     eprintln!(
         "{} sequence {} ({:?}): {} radar scans, {} lidar frames, {} label versions, {} detection sets",
-        if out.created { "ingested" } else { "already ingested:" },
+        if out.created {
+            "ingested"
+        } else {
+            "already ingested:"
+        },
         out.sequence_id,
         out.name,
         out.radar_scans,

@@ -70,7 +70,9 @@ impl From<radlab_store::Error> for ApiError {
             E::FileChanged { .. } => (StatusCode::CONFLICT, "file_changed"),
             E::Core(inner) => return ApiError::from_core_ref(inner, e.to_string()),
             E::Io { .. } => (StatusCode::INTERNAL_SERVER_ERROR, "io_error"),
-            E::Db(_) | E::Migrate(_) | E::Blob(_) | E::Corrupt { .. } => (StatusCode::INTERNAL_SERVER_ERROR, "internal"),
+            E::Db(_) | E::Migrate(_) | E::Blob(_) | E::Corrupt { .. } => {
+                (StatusCode::INTERNAL_SERVER_ERROR, "internal")
+            }
         };
         ApiError {
             status,

@@ -5,7 +5,10 @@ use clap::Parser;
 #[tokio::main]
 async fn main() -> std::process::ExitCode {
     tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_env("RADLAB_LOG").unwrap_or_else(|_| "warn,radlab=info".into()))
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_env("RADLAB_LOG")
+                .unwrap_or_else(|_| "warn,radlab=info".into()),
+        )
         .with_writer(std::io::stderr)
         .init();
     let cli = radlab_server::cli::Cli::parse();

@@ -22,14 +22,19 @@ impl Store {
     pub async fn read_file(&self, file: &FileRow) -> Result<Vec<u8>> {
         let bytes = match file.storage.as_str() {
             "blob" => {
-                let got = self.blobs.get(&BlobPath::from(file.location.as_str())).await?;
+                let got = self
+                    .blobs
+                    .get(&BlobPath::from(file.location.as_str()))
+                    .await?;
                 got.bytes().await?.to_vec()
             }
             _ => {
                 let path = file.location.clone();
-                tokio::task::spawn_blocking(move || std::fs::read(&path).map_err(|e| Error::io(path, e)))
-                    .await
-                    .map_err(|e| Error::Conflict(format!("file reader task failed: {e}")))??
+                tokio::task::spawn_blocking(move || {
+                    std::fs::read(&path).map_err(|e| Error::io(path, e))
+                })
+                .await
+                .map_err(|e| Error::Conflict(format!("file reader task failed: {e}")))??
             }
         };
         verify(file, &bytes)?;
@@ -39,7 +44,9 @@ impl Store {
     /// Copy `bytes` into the blob store under their content hash.
     pub async fn put_blob(&self, blake3_hex: &str, bytes: Vec<u8>) -> Result<String> {
         let key = blob_key(blake3_hex);
-        self.blobs.put(&BlobPath::from(key.as_str()), bytes.into()).await?;
+        self.blobs
+            .put(&BlobPath::from(key.as_str()), bytes.into())
+            .await?;
         Ok(key)
     }
 }
@@ -49,7 +56,11 @@ pub fn verify(file: &FileRow, bytes: &[u8]) -> Result<()> {
     if bytes.len() as i64 != file.size_bytes {
         return Err(Error::FileChanged {
             path: file.location.clone(),
-            detail: format!("size is {} bytes, was {} at ingest", bytes.len(), file.size_bytes),
+            detail: format!(
+                "size is {} bytes, was {} at ingest",
+                bytes.len(),
+                file.size_bytes
+            ),
         });
     }
     let h = hash_hex(bytes);

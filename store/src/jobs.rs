@@ -46,7 +46,10 @@ fn as_json<S: serde::Serializer>(s: &str, ser: S) -> std::result::Result<S::Ok, 
     serde::Serialize::serialize(&v, ser)
 }
 
-fn as_opt_json<S: serde::Serializer>(s: &Option<String>, ser: S) -> std::result::Result<S::Ok, S::Error> {
+fn as_opt_json<S: serde::Serializer>(
+    s: &Option<String>,
+    ser: S,
+) -> std::result::Result<S::Ok, S::Error> {
     match s {
         Some(s) => as_json(s, ser),
         None => ser.serialize_none(),
@@ -58,7 +61,9 @@ impl Job {
         serde_json::from_str(&self.params).unwrap_or(serde_json::Value::Null)
     }
     pub fn result_value(&self) -> Option<serde_json::Value> {
-        self.result.as_deref().and_then(|r| serde_json::from_str(r).ok())
+        self.result
+            .as_deref()
+            .and_then(|r| serde_json::from_str(r).ok())
     }
 }
 
@@ -102,9 +107,13 @@ pub async fn enqueue(pool: &SqlitePool, job: &NewJob) -> Result<(Job, bool)> {
     match res {
         Ok(j) => Ok((j, true)),
         // Two requests raced on one key: the loser returns the winner's job.
-        Err(sqlx::Error::Database(d)) if d.is_unique_violation() && job.idempotency_key.is_some() => {
+        Err(sqlx::Error::Database(d))
+            if d.is_unique_violation() && job.idempotency_key.is_some() =>
+        {
             let key = job.idempotency_key.as_deref().unwrap_or_default();
-            let existing = find_by_idempotency_key(pool, key).await?.ok_or_else(|| Error::Conflict(d.to_string()))?;
+            let existing = find_by_idempotency_key(pool, key)
+                .await?
+                .ok_or_else(|| Error::Conflict(d.to_string()))?;
             Ok((existing, false))
         }
         Err(e) => Err(e.into()),
@@ -112,24 +121,33 @@ pub async fn enqueue(pool: &SqlitePool, job: &NewJob) -> Result<(Job, bool)> {
 }
 
 pub async fn find_by_idempotency_key(pool: &SqlitePool, key: &str) -> Result<Option<Job>> {
-    Ok(sqlx::query_as(sqlx::AssertSqlSafe(format!("SELECT {JOB_COLS} FROM jobs WHERE idempotency_key = ?")))
-        .bind(key)
-        .fetch_optional(pool)
-        .await?)
+    Ok(sqlx::query_as(sqlx::AssertSqlSafe(format!(
+        "SELECT {JOB_COLS} FROM jobs WHERE idempotency_key = ?"
+    )))
+    .bind(key)
+    .fetch_optional(pool)
+    .await?)
 }
 
 pub async fn get_job(pool: &SqlitePool, id: i64) -> Result<Job> {
-    sqlx::query_as(sqlx::AssertSqlSafe(format!("SELECT {JOB_COLS} FROM jobs WHERE id = ?")))
-        .bind(id)
-        .fetch_optional(pool)
-        .await?
-        .ok_or(Error::NotFound {
-            what: "job",
-            id: id.to_string(),
-        })
+    sqlx::query_as(sqlx::AssertSqlSafe(format!(
+        "SELECT {JOB_COLS} FROM jobs WHERE id = ?"
+    )))
+    .bind(id)
+    .fetch_optional(pool)
+    .await?
+    .ok_or(Error::NotFound {
+        what: "job",
+        id: id.to_string(),
+    })
 }
 
-pub async fn list_jobs(pool: &SqlitePool, status: Option<&str>, offset: i64, limit: i64) -> Result<(Vec<Job>, i64)> {
+pub async fn list_jobs(
+    pool: &SqlitePool,
+    status: Option<&str>,
+    offset: i64,
+    limit: i64,
+) -> Result<(Vec<Job>, i64)> {
     let rows = sqlx::query_as(sqlx::AssertSqlSafe(format!(
         "SELECT {JOB_COLS} FROM jobs WHERE (?1 IS NULL OR status = ?1) ORDER BY id DESC LIMIT ?2 OFFSET ?3"
     )))
@@ -138,10 +156,11 @@ pub async fn list_jobs(pool: &SqlitePool, status: Option<&str>, offset: i64, lim
     .bind(offset)
     .fetch_all(pool)
     .await?;
-    let total: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM jobs WHERE (?1 IS NULL OR status = ?1)")
-        .bind(status)
-        .fetch_one(pool)
-        .await?;
+    let total: i64 =
+        sqlx::query_scalar("SELECT COUNT(*) FROM jobs WHERE (?1 IS NULL OR status = ?1)")
+            .bind(status)
+            .fetch_one(pool)
+            .await?;
     Ok((rows, total))
 }
 
@@ -167,9 +186,17 @@ pub async fn claim(pool: &SqlitePool, worker: &str, lease_us: i64) -> Result<Opt
 
 /// Renew the lease; `false` when the job is no longer this worker's (lease
 /// lost) or a cancel was requested.
-pub async fn heartbeat(pool: &SqlitePool, id: i64, worker: &str, lease_us: i64, progress: Option<(f64, &str)>) -> Result<bool> {
+pub async fn heartbeat(
+    pool: &SqlitePool,
+    id: i64,
+    worker: &str,
+    lease_us: i64,
+    progress: Option<(f64, &str)>,
+) -> Result<bool> {
     let now = now_us();
-    let (p, msg) = progress.map(|(p, m)| (Some(p.clamp(0.0, 1.0)), Some(m))).unwrap_or((None, None));
+    let (p, msg) = progress
+        .map(|(p, m)| (Some(p.clamp(0.0, 1.0)), Some(m)))
+        .unwrap_or((None, None));
     let n = sqlx::query(
         "UPDATE jobs SET lease_expires_us = ?1 + ?2, heartbeat_us = ?1, progress = COALESCE(?3, progress), \
                 message = COALESCE(?4, message) \
@@ -189,7 +216,12 @@ pub async fn heartbeat(pool: &SqlitePool, id: i64, worker: &str, lease_us: i64, 
 
 /// Record success, inside the transaction that wrote the job's output.
 /// Returns `false` (and the caller must roll back) when the lease was lost.
-pub async fn succeed(conn: &mut SqliteConnection, id: i64, worker: &str, result: &serde_json::Value) -> Result<bool> {
+pub async fn succeed(
+    conn: &mut SqliteConnection,
+    id: i64,
+    worker: &str,
+    result: &serde_json::Value,
+) -> Result<bool> {
     let n = sqlx::query(
         "UPDATE jobs SET status = 'succeeded', progress = 1, message = 'done', result_json = ?1, finished_us = ?2, \
                 lease_owner = NULL, lease_expires_us = NULL \
@@ -207,7 +239,13 @@ pub async fn succeed(conn: &mut SqliteConnection, id: i64, worker: &str, result:
 
 /// Record a failure: retried later with exponential backoff while attempts
 /// remain and `retryable`, else failed for good.
-pub async fn fail(pool: &SqlitePool, id: i64, worker: &str, error: &str, retryable: bool) -> Result<()> {
+pub async fn fail(
+    pool: &SqlitePool,
+    id: i64,
+    worker: &str,
+    error: &str,
+    retryable: bool,
+) -> Result<()> {
     let now = now_us();
     sqlx::query(
         "UPDATE jobs SET \
@@ -243,10 +281,12 @@ pub async fn mark_cancelled(pool: &SqlitePool, id: i64) -> Result<()> {
 /// Ask for cancellation: a queued job is cancelled at once, a running one
 /// at its next progress step.
 pub async fn request_cancel(pool: &SqlitePool, id: i64) -> Result<Job> {
-    sqlx::query("UPDATE jobs SET cancel_requested = 1 WHERE id = ? AND status IN ('queued', 'running')")
-        .bind(id)
-        .execute(pool)
-        .await?;
+    sqlx::query(
+        "UPDATE jobs SET cancel_requested = 1 WHERE id = ? AND status IN ('queued', 'running')",
+    )
+    .bind(id)
+    .execute(pool)
+    .await?;
     sqlx::query("UPDATE jobs SET status = 'cancelled', finished_us = ?1, message = 'cancelled' WHERE id = ?2 AND status = 'queued'")
         .bind(now_us())
         .bind(id)

@@ -5,7 +5,9 @@
 
 use std::collections::{BTreeMap, BTreeSet};
 
-use radlab_core::labels::{DopplerEstimate, EgoVelocity, LabelBox, LabelDocument, LabelFrame, LabelScan};
+use radlab_core::labels::{
+    DopplerEstimate, EgoVelocity, LabelBox, LabelDocument, LabelFrame, LabelScan,
+};
 use serde::Serialize;
 use sqlx::{FromRow, SqliteConnection, SqlitePool};
 
@@ -79,8 +81,13 @@ impl TryFrom<VersionDbRow> for LabelVersion {
             id: r.id,
             kind: r.kind,
             sequence_id: r.sequence_id,
-            frame: if r.frame == "radar" { LabelFrame::Radar } else { LabelFrame::Lidar },
-            parents: serde_json::from_str(&r.parents_json).map_err(|e| corrupt("parents_json", e))?,
+            frame: if r.frame == "radar" {
+                LabelFrame::Radar
+            } else {
+                LabelFrame::Lidar
+            },
+            parents: serde_json::from_str(&r.parents_json)
+                .map_err(|e| corrupt("parents_json", e))?,
             job_id: r.job_id,
             params: serde_json::from_str(&r.params_json).map_err(|e| corrupt("params_json", e))?,
             code_version: r.code_version,
@@ -122,9 +129,17 @@ pub fn summarise(scans: &[LabelScan]) -> serde_json::Value {
 
 /// Write a new version with all its boxes. Call inside a transaction so the
 /// version appears whole or not at all.
-pub async fn insert_label_version(conn: &mut SqliteConnection, v: &NewLabelVersion<'_>, scans: &[LabelScan]) -> Result<i64> {
+pub async fn insert_label_version(
+    conn: &mut SqliteConnection,
+    v: &NewLabelVersion<'_>,
+    scans: &[LabelScan],
+) -> Result<i64> {
     if !KINDS.contains(&v.kind) {
-        return Err(Error::Conflict(format!("unknown label version kind {:?} (known: {})", v.kind, KINDS.join(", "))));
+        return Err(Error::Conflict(format!(
+            "unknown label version kind {:?} (known: {})",
+            v.kind,
+            KINDS.join(", ")
+        )));
     }
     let stats = summarise(scans);
     let id: i64 = sqlx::query_scalar(
@@ -166,7 +181,13 @@ pub async fn insert_label_version(conn: &mut SqliteConnection, v: &NewLabelVersi
     Ok(id)
 }
 
-async fn insert_box(conn: &mut SqliteConnection, version: i64, frame_ts: i64, ordinal: i64, b: &LabelBox) -> Result<()> {
+async fn insert_box(
+    conn: &mut SqliteConnection,
+    version: i64,
+    frame_ts: i64,
+    ordinal: i64,
+    b: &LabelBox,
+) -> Result<()> {
     sqlx::query(
         "INSERT INTO label_boxes (label_version_id, frame_timestamp_us, ordinal, track_id, class, x, y, z, yaw, l, w, h, \
          vx, vy, score, t_us, doppler_v_long, doppler_pairs_used, doppler_pairs_total, source) \
@@ -201,14 +222,15 @@ const VERSION_COLS: &str = "SELECT id, kind, sequence_id, frame, parents_json, j
                             created_us, stats_json FROM label_versions";
 
 pub async fn get_label_version(pool: &SqlitePool, id: i64) -> Result<LabelVersion> {
-    let row: VersionDbRow = sqlx::query_as(sqlx::AssertSqlSafe(format!("{VERSION_COLS} WHERE id = ?")))
-        .bind(id)
-        .fetch_optional(pool)
-        .await?
-        .ok_or(Error::NotFound {
-            what: "label version",
-            id: id.to_string(),
-        })?;
+    let row: VersionDbRow =
+        sqlx::query_as(sqlx::AssertSqlSafe(format!("{VERSION_COLS} WHERE id = ?")))
+            .bind(id)
+            .fetch_optional(pool)
+            .await?
+            .ok_or(Error::NotFound {
+                what: "label version",
+                id: id.to_string(),
+            })?;
     row.try_into()
 }
 
@@ -281,7 +303,11 @@ const BOX_COLS: &str = "SELECT frame_timestamp_us, track_id, class, x, y, z, yaw
                         doppler_v_long, doppler_pairs_used, doppler_pairs_total, source FROM label_boxes";
 
 /// The boxes of one scan / frame of a version, in their stored order.
-pub async fn boxes_for_frame(pool: &SqlitePool, version: i64, frame_timestamp_us: i64) -> Result<Vec<LabelBox>> {
+pub async fn boxes_for_frame(
+    pool: &SqlitePool,
+    version: i64,
+    frame_timestamp_us: i64,
+) -> Result<Vec<LabelBox>> {
     let rows: Vec<BoxDbRow> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
         "{BOX_COLS} WHERE label_version_id = ? AND frame_timestamp_us = ? ORDER BY ordinal"
     )))
@@ -293,7 +319,11 @@ pub async fn boxes_for_frame(pool: &SqlitePool, version: i64, frame_timestamp_us
 }
 
 /// A whole version as a radlab-json document.
-pub async fn load_document(pool: &SqlitePool, version: i64, sequence_name: Option<&str>) -> Result<LabelDocument> {
+pub async fn load_document(
+    pool: &SqlitePool,
+    version: i64,
+    sequence_name: Option<&str>,
+) -> Result<LabelDocument> {
     let info = get_label_version(pool, version).await?;
     let rows: Vec<BoxDbRow> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
         "{BOX_COLS} WHERE label_version_id = ? ORDER BY frame_timestamp_us, ordinal"
@@ -345,7 +375,11 @@ pub async fn load_document(pool: &SqlitePool, version: i64, sequence_name: Optio
 }
 
 /// The scan / frame timestamp of `version` nearest to `t_us`, if any.
-pub async fn nearest_label_frame(pool: &SqlitePool, version: i64, t_us: i64) -> Result<Option<i64>> {
+pub async fn nearest_label_frame(
+    pool: &SqlitePool,
+    version: i64,
+    t_us: i64,
+) -> Result<Option<i64>> {
     let before: Option<i64> = sqlx::query_scalar(
         "SELECT MAX(frame_timestamp_us) FROM label_scans WHERE label_version_id = ? AND frame_timestamp_us <= ?",
     )

@@ -48,13 +48,18 @@ impl Store {
     /// `sqlite://radlab-data/radlab.db`) with the blob store under
     /// `data_dir/blobs`, and bring the schema up to date.
     pub async fn open(db_url: &str, data_dir: &Path) -> Result<Store> {
-        std::fs::create_dir_all(data_dir).map_err(|e| Error::io(data_dir.display().to_string(), e))?;
-        if let Some(path) = db_url.strip_prefix("sqlite://").or_else(|| db_url.strip_prefix("sqlite:")) {
+        std::fs::create_dir_all(data_dir)
+            .map_err(|e| Error::io(data_dir.display().to_string(), e))?;
+        if let Some(path) = db_url
+            .strip_prefix("sqlite://")
+            .or_else(|| db_url.strip_prefix("sqlite:"))
+        {
             let path = path.split('?').next().unwrap_or(path);
             if let Some(parent) = Path::new(path).parent()
                 && !parent.as_os_str().is_empty()
             {
-                std::fs::create_dir_all(parent).map_err(|e| Error::io(parent.display().to_string(), e))?;
+                std::fs::create_dir_all(parent)
+                    .map_err(|e| Error::io(parent.display().to_string(), e))?;
             }
         }
         let options = SqliteConnectOptions::from_str(db_url)?
@@ -63,11 +68,17 @@ impl Store {
             .synchronous(SqliteSynchronous::Normal)
             .foreign_keys(true)
             .busy_timeout(Duration::from_secs(30));
-        let pool = SqlitePoolOptions::new().max_connections(8).connect_with(options).await?;
+        let pool = SqlitePoolOptions::new()
+            .max_connections(8)
+            .connect_with(options)
+            .await?;
         MIGRATOR.run(&pool).await?;
         let blob_dir = data_dir.join("blobs");
-        std::fs::create_dir_all(&blob_dir).map_err(|e| Error::io(blob_dir.display().to_string(), e))?;
-        let blobs: Arc<dyn ObjectStore> = Arc::new(object_store::local::LocalFileSystem::new_with_prefix(&blob_dir)?);
+        std::fs::create_dir_all(&blob_dir)
+            .map_err(|e| Error::io(blob_dir.display().to_string(), e))?;
+        let blobs: Arc<dyn ObjectStore> = Arc::new(
+            object_store::local::LocalFileSystem::new_with_prefix(&blob_dir)?,
+        );
         Ok(Store {
             pool,
             blobs,

@@ -87,15 +87,20 @@ pub async fn insert_sequence(
     .fetch_one(&mut *conn)
     .await
     .map_err(|e| match &e {
-        sqlx::Error::Database(d) if d.is_unique_violation() => {
-            Error::Conflict(format!("a sequence named {name:?} already exists (from another directory)"))
-        }
+        sqlx::Error::Database(d) if d.is_unique_violation() => Error::Conflict(format!(
+            "a sequence named {name:?} already exists (from another directory)"
+        )),
         _ => Error::Db(e),
     })?;
     Ok(id)
 }
 
-pub async fn set_sequence_span(conn: &mut SqliteConnection, id: i64, start_us: i64, end_us: i64) -> Result<()> {
+pub async fn set_sequence_span(
+    conn: &mut SqliteConnection,
+    id: i64,
+    start_us: i64,
+    end_us: i64,
+) -> Result<()> {
     sqlx::query("UPDATE sequences SET start_us = ?, end_us = ? WHERE id = ?")
         .bind(start_us)
         .bind(end_us)
@@ -107,11 +112,16 @@ pub async fn set_sequence_span(conn: &mut SqliteConnection, id: i64, start_us: i
 
 const SEQ_COLS: &str = "SELECT id, name, root_path, copied, start_us, end_us, calibration_json, created_us FROM sequences";
 
-pub async fn find_sequence_by_root(pool: &SqlitePool, root_path: &str) -> Result<Option<SequenceRow>> {
-    Ok(sqlx::query_as(sqlx::AssertSqlSafe(format!("{SEQ_COLS} WHERE root_path = ?")))
-        .bind(root_path)
-        .fetch_optional(pool)
-        .await?)
+pub async fn find_sequence_by_root(
+    pool: &SqlitePool,
+    root_path: &str,
+) -> Result<Option<SequenceRow>> {
+    Ok(sqlx::query_as(sqlx::AssertSqlSafe(format!(
+        "{SEQ_COLS} WHERE root_path = ?"
+    )))
+    .bind(root_path)
+    .fetch_optional(pool)
+    .await?)
 }
 
 pub async fn get_sequence(pool: &SqlitePool, id: i64) -> Result<SequenceRow> {
@@ -142,26 +152,35 @@ pub async fn resolve_sequence(pool: &SqlitePool, id_or_name: &str) -> Result<Seq
         })
 }
 
-pub async fn list_sequences(pool: &SqlitePool, offset: i64, limit: i64) -> Result<(Vec<SequenceRow>, i64)> {
-    let rows = sqlx::query_as(sqlx::AssertSqlSafe(format!("{SEQ_COLS} ORDER BY id LIMIT ? OFFSET ?")))
-        .bind(limit)
-        .bind(offset)
-        .fetch_all(pool)
+pub async fn list_sequences(
+    pool: &SqlitePool,
+    offset: i64,
+    limit: i64,
+) -> Result<(Vec<SequenceRow>, i64)> {
+    let rows = sqlx::query_as(sqlx::AssertSqlSafe(format!(
+        "{SEQ_COLS} ORDER BY id LIMIT ? OFFSET ?"
+    )))
+    .bind(limit)
+    .bind(offset)
+    .fetch_all(pool)
+    .await?;
+    let total: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM sequences")
+        .fetch_one(pool)
         .await?;
-    let total: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM sequences").fetch_one(pool).await?;
     Ok((rows, total))
 }
 
 pub async fn sequence_counts(pool: &SqlitePool, id: i64) -> Result<SequenceCounts> {
-    let (radar_scans, lidar_frames, detection_sets, label_versions): (i64, i64, i64, i64) = sqlx::query_as(
-        "SELECT (SELECT COUNT(*) FROM radar_scans WHERE sequence_id = ?1), \
+    let (radar_scans, lidar_frames, detection_sets, label_versions): (i64, i64, i64, i64) =
+        sqlx::query_as(
+            "SELECT (SELECT COUNT(*) FROM radar_scans WHERE sequence_id = ?1), \
                 (SELECT COUNT(*) FROM lidar_frames WHERE sequence_id = ?1), \
                 (SELECT COUNT(*) FROM detection_sets WHERE sequence_id = ?1), \
                 (SELECT COUNT(*) FROM label_versions WHERE sequence_id = ?1)",
-    )
-    .bind(id)
-    .fetch_one(pool)
-    .await?;
+        )
+        .bind(id)
+        .fetch_one(pool)
+        .await?;
     Ok(SequenceCounts {
         radar_scans,
         lidar_frames,
@@ -217,7 +236,12 @@ pub async fn get_file(pool: &SqlitePool, id: i64) -> Result<FileRow> {
 }
 
 /// Store the pose samples of one sensor.
-pub async fn insert_poses(conn: &mut SqliteConnection, sequence_id: i64, sensor: &str, poses: &[PoseSample]) -> Result<()> {
+pub async fn insert_poses(
+    conn: &mut SqliteConnection,
+    sequence_id: i64,
+    sensor: &str,
+    poses: &[PoseSample],
+) -> Result<()> {
     for p in poses {
         let t = &p.T_enu_sensor.translation.vector;
         let q = p.T_enu_sensor.rotation.quaternion();
@@ -267,7 +291,11 @@ struct PoseDbRow {
 }
 
 /// All pose samples of one sensor, in time order.
-pub async fn load_poses(pool: &SqlitePool, sequence_id: i64, sensor: &str) -> Result<Vec<PoseSample>> {
+pub async fn load_poses(
+    pool: &SqlitePool,
+    sequence_id: i64,
+    sensor: &str,
+) -> Result<Vec<PoseSample>> {
     let rows: Vec<PoseDbRow> = sqlx::query_as(
         "SELECT t_us, x_m, y_m, z_m, qw, qx, qy, qz, vx_enu_mps, vy_enu_mps, vz_enu_mps, wx_radps, wy_radps, wz_radps \
          FROM poses WHERE sequence_id = ? AND sensor = ? ORDER BY t_us",
@@ -317,7 +345,11 @@ pub struct NewRadarScan {
     pub last_row_us: i64,
 }
 
-pub async fn insert_radar_scan(conn: &mut SqliteConnection, sequence_id: i64, s: &NewRadarScan) -> Result<i64> {
+pub async fn insert_radar_scan(
+    conn: &mut SqliteConnection,
+    sequence_id: i64,
+    s: &NewRadarScan,
+) -> Result<i64> {
     Ok(sqlx::query_scalar(
         "INSERT INTO radar_scans (sequence_id, idx, timestamp_us, file_id, num_azimuths, num_bins, resolution_m, \
          first_row_us, last_row_us) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?) RETURNING id",
@@ -338,7 +370,12 @@ pub async fn insert_radar_scan(conn: &mut SqliteConnection, sequence_id: i64, s:
 const SCAN_COLS: &str = "SELECT id, sequence_id, idx, timestamp_us, file_id, num_azimuths, num_bins, resolution_m, \
                          first_row_us, last_row_us FROM radar_scans";
 
-pub async fn list_radar_scans(pool: &SqlitePool, sequence_id: i64, offset: i64, limit: i64) -> Result<(Vec<RadarScanRow>, i64)> {
+pub async fn list_radar_scans(
+    pool: &SqlitePool,
+    sequence_id: i64,
+    offset: i64,
+    limit: i64,
+) -> Result<(Vec<RadarScanRow>, i64)> {
     let rows = sqlx::query_as(sqlx::AssertSqlSafe(format!(
         "{SCAN_COLS} WHERE sequence_id = ? AND idx >= ? ORDER BY idx LIMIT ?"
     )))
@@ -396,9 +433,15 @@ pub async fn insert_lidar_frame(
     .await?)
 }
 
-const FRAME_COLS: &str = "SELECT id, sequence_id, idx, timestamp_us, file_id, num_points FROM lidar_frames";
+const FRAME_COLS: &str =
+    "SELECT id, sequence_id, idx, timestamp_us, file_id, num_points FROM lidar_frames";
 
-pub async fn list_lidar_frames(pool: &SqlitePool, sequence_id: i64, offset: i64, limit: i64) -> Result<(Vec<LidarFrameRow>, i64)> {
+pub async fn list_lidar_frames(
+    pool: &SqlitePool,
+    sequence_id: i64,
+    offset: i64,
+    limit: i64,
+) -> Result<(Vec<LidarFrameRow>, i64)> {
     let rows = sqlx::query_as(sqlx::AssertSqlSafe(format!(
         "{FRAME_COLS} WHERE sequence_id = ? AND idx >= ? ORDER BY idx LIMIT ?"
     )))
@@ -426,11 +469,16 @@ pub async fn get_lidar_frame(pool: &SqlitePool, id: i64) -> Result<LidarFrameRow
 }
 
 /// Timestamps of all lidar frames of a sequence (for validating detections).
-pub async fn lidar_frame_timestamps(conn: &mut SqliteConnection, sequence_id: i64) -> Result<Vec<i64>> {
-    Ok(sqlx::query_scalar("SELECT timestamp_us FROM lidar_frames WHERE sequence_id = ? ORDER BY timestamp_us")
-        .bind(sequence_id)
-        .fetch_all(&mut *conn)
-        .await?)
+pub async fn lidar_frame_timestamps(
+    conn: &mut SqliteConnection,
+    sequence_id: i64,
+) -> Result<Vec<i64>> {
+    Ok(sqlx::query_scalar(
+        "SELECT timestamp_us FROM lidar_frames WHERE sequence_id = ? ORDER BY timestamp_us",
+    )
+    .bind(sequence_id)
+    .fetch_all(&mut *conn)
+    .await?)
 }
 
 /// A detection set as listed.
@@ -492,7 +540,10 @@ pub async fn insert_detection_set(
     Ok(id)
 }
 
-pub async fn list_detection_sets(pool: &SqlitePool, sequence_id: i64) -> Result<Vec<DetectionSetRow>> {
+pub async fn list_detection_sets(
+    pool: &SqlitePool,
+    sequence_id: i64,
+) -> Result<Vec<DetectionSetRow>> {
     Ok(sqlx::query_as(
         "SELECT id, sequence_id, view, num_boxes, created_us FROM detection_sets WHERE sequence_id = ? ORDER BY view",
     )

@@ -11,7 +11,9 @@ pub enum Error {
     #[error("{path}: {message}")]
     Input { path: String, message: String },
     /// The requested path is not below any allowed ingest root.
-    #[error("path {path} is outside the allowed ingest roots ({roots}); set RADLAB_INGEST_ROOTS to allow it")]
+    #[error(
+        "path {path} is outside the allowed ingest roots ({roots}); set RADLAB_INGEST_ROOTS to allow it"
+    )]
     PathNotAllowed { path: String, roots: String },
     /// Bad job parameters: names the field.
     #[error("invalid params.{field}: {message}")]

@@ -13,8 +13,8 @@ use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 
 use radlab_core::boreas::{
-    self, BoreasLabel, PoseTrack, RadarDecodeOptions, decode_lidar_bin, decode_radar_png, parse_label_file,
-    parse_misc_calibrations, parse_pose_csv, parse_transform_txt,
+    self, BoreasLabel, PoseTrack, RadarDecodeOptions, decode_lidar_bin, decode_radar_png,
+    parse_label_file, parse_misc_calibrations, parse_pose_csv, parse_transform_txt,
 };
 use radlab_core::labels::{LabelBox, LabelFrame, LabelScan};
 use radlab_store::sequences::{self, CalibrationRecord, NewRadarScan, isometry_to_rows};
@@ -60,9 +60,12 @@ impl<F: Fn(f64, &str) -> bool + Send + Sync> Progress for F {
 /// Check that `path` lies below one of `roots` after resolving `..` and
 /// symlinks; returns the canonical path.
 pub fn check_allowed_root(path: &Path, roots: &[PathBuf]) -> Result<PathBuf> {
-    let canonical = path
-        .canonicalize()
-        .map_err(|e| Error::input(path.display().to_string(), format!("cannot open sequence directory: {e}")))?;
+    let canonical = path.canonicalize().map_err(|e| {
+        Error::input(
+            path.display().to_string(),
+            format!("cannot open sequence directory: {e}"),
+        )
+    })?;
     for root in roots {
         if let Ok(root_c) = root.canonicalize()
             && canonical.starts_with(&root_c)
@@ -72,28 +75,41 @@ pub fn check_allowed_root(path: &Path, roots: &[PathBuf]) -> Result<PathBuf> {
     }
     Err(Error::PathNotAllowed {
         path: format!("{} (resolves to {})", path.display(), canonical.display()),
-        roots: roots.iter().map(|r| r.display().to_string()).collect::<Vec<_>>().join(":"),
+        roots: roots
+            .iter()
+            .map(|r| r.display().to_string())
+            .collect::<Vec<_>>()
+            .join(":"),
     })
 }
 
 fn read_text(path: &Path) -> Result<String> {
-    std::fs::read_to_string(path).map_err(|e| Error::input(path.display().to_string(), format!("cannot read: {e}")))
+    std::fs::read_to_string(path)
+        .map_err(|e| Error::input(path.display().to_string(), format!("cannot read: {e}")))
 }
 
 /// Sorted `(timestamp_us, path)` of the files in `dir` with extension `ext`;
 /// every stem must be an integer microsecond timestamp.
 fn list_timestamped(dir: &Path, ext: &str) -> Result<Vec<(i64, PathBuf)>> {
     let mut out = Vec::new();
-    let entries = std::fs::read_dir(dir).map_err(|e| Error::input(dir.display().to_string(), format!("cannot list: {e}")))?;
+    let entries = std::fs::read_dir(dir)
+        .map_err(|e| Error::input(dir.display().to_string(), format!("cannot list: {e}")))?;
     for entry in entries {
-        let entry = entry.map_err(|e| Error::input(dir.display().to_string(), format!("cannot list: {e}")))?;
+        let entry = entry
+            .map_err(|e| Error::input(dir.display().to_string(), format!("cannot list: {e}")))?;
         let path = entry.path();
         if path.extension().and_then(|e| e.to_str()) != Some(ext) || !path.is_file() {
             continue;
         }
-        let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or_default();
+        let stem = path
+            .file_stem()
+            .and_then(|s| s.to_str())
+            .unwrap_or_default();
         let t_us: i64 = stem.parse().map_err(|_| {
-            Error::input(path.display().to_string(), "file name is not a microsecond timestamp (expected <us>.".to_string() + ext + ")")
+            Error::input(
+                path.display().to_string(),
+                "file name is not a microsecond timestamp (expected <us>.".to_string() + ext + ")",
+            )
         })?;
         out.push((t_us, path));
     }
@@ -102,7 +118,10 @@ fn list_timestamped(dir: &Path, ext: &str) -> Result<Vec<(i64, PathBuf)>> {
 }
 
 fn rel(root: &Path, path: &Path) -> String {
-    path.strip_prefix(root).unwrap_or(path).display().to_string()
+    path.strip_prefix(root)
+        .unwrap_or(path)
+        .display()
+        .to_string()
 }
 
 /// A file read, hashed and checked by the reader thread.
@@ -135,13 +154,17 @@ fn read_sensor_file(
     keep_bytes: bool,
 ) -> Result<ReadFile> {
     let name = path.display().to_string();
-    let bytes = std::fs::read(path).map_err(|e| Error::input(&name, format!("cannot read: {e}")))?;
+    let bytes =
+        std::fs::read(path).map_err(|e| Error::input(&name, format!("cannot read: {e}")))?;
     let blake3 = files::hash_hex(&bytes);
     if !track.contains(t_us) {
         let (a, b) = track.span_us();
         return Err(Error::input(
             &name,
-            format!("sensor timestamp {t_us} us is outside the pose span [{a}, {b}] of {}", track.source_name()),
+            format!(
+                "sensor timestamp {t_us} us is outside the pose span [{a}, {b}] of {}",
+                track.source_name()
+            ),
         ));
     }
     let kind = if radar {
@@ -174,18 +197,31 @@ fn read_sensor_file(
 }
 
 /// Parse every label file of a folder into scans of a lidar-frame document.
-fn read_label_folder(root: &Path, dir: &Path, frames: Option<&BTreeSet<i64>>, want_score: bool) -> Result<Vec<(i64, Vec<BoreasLabel>)>> {
+fn read_label_folder(
+    root: &Path,
+    dir: &Path,
+    frames: Option<&BTreeSet<i64>>,
+    want_score: bool,
+) -> Result<Vec<(i64, Vec<BoreasLabel>)>> {
     let mut out = Vec::new();
     for (t_us, path) in list_timestamped(dir, "txt")? {
         let name = rel(root, &path);
         if let Some(frames) = frames
             && !frames.contains(&t_us)
         {
-            return Err(Error::input(&name, format!("no lidar frame has timestamp {t_us} us (lidar/{t_us}.bin missing)")));
+            return Err(Error::input(
+                &name,
+                format!("no lidar frame has timestamp {t_us} us (lidar/{t_us}.bin missing)"),
+            ));
         }
         let labels = parse_label_file(&read_text(&path)?, &name)?;
-        if want_score && let Some((i, _)) = labels.iter().enumerate().find(|(_, l)| l.score.is_none()) {
-            return Err(Error::input(&name, format!("line {}: detection has no score column", i + 1)));
+        if want_score
+            && let Some((i, _)) = labels.iter().enumerate().find(|(_, l)| l.score.is_none())
+        {
+            return Err(Error::input(
+                &name,
+                format!("line {}: detection has no score column", i + 1),
+            ));
         }
         out.push((t_us, labels));
     }
@@ -223,18 +259,27 @@ fn label_scans(frames: Vec<(i64, Vec<BoreasLabel>)>) -> Vec<LabelScan> {
 }
 
 /// Ingest the sequence directory `path` into `store`.
-pub async fn ingest_sequence(store: &Store, path: &Path, opts: &IngestOptions, progress: &dyn Progress) -> Result<IngestOutcome> {
-    let root = path
-        .canonicalize()
-        .map_err(|e| Error::input(path.display().to_string(), format!("cannot open sequence directory: {e}")))?;
+pub async fn ingest_sequence(
+    store: &Store,
+    path: &Path,
+    opts: &IngestOptions,
+    progress: &dyn Progress,
+) -> Result<IngestOutcome> {
+    let root = path.canonicalize().map_err(|e| {
+        Error::input(
+            path.display().to_string(),
+            format!("cannot open sequence directory: {e}"),
+        )
+    })?;
     if !root.is_dir() {
         return Err(Error::input(root.display().to_string(), "not a directory"));
     }
     let root_str = root.display().to_string();
-    let name = opts
-        .name
-        .clone()
-        .unwrap_or_else(|| root.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| root_str.clone()));
+    let name = opts.name.clone().unwrap_or_else(|| {
+        root.file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_else(|| root_str.clone())
+    });
 
     if let Some(existing) = sequences::find_sequence_by_root(&store.pool, &root_str).await? {
         let counts = sequences::sequence_counts(&store.pool, existing.id).await?;
@@ -245,7 +290,11 @@ pub async fn ingest_sequence(store: &Store, path: &Path, opts: &IngestOptions, p
             created: false,
             radar_scans: counts.radar_scans as usize,
             lidar_frames: counts.lidar_frames as usize,
-            label_versions: versions.iter().filter(|v| v.kind == "lidar-reference").map(|v| v.id).collect(),
+            label_versions: versions
+                .iter()
+                .filter(|v| v.kind == "lidar-reference")
+                .map(|v| v.id)
+                .collect(),
             detection_sets: counts.detection_sets as usize,
         });
     }
@@ -253,13 +302,19 @@ pub async fn ingest_sequence(store: &Store, path: &Path, opts: &IngestOptions, p
     // Layout and small files first: fail fast, before any writing.
     let calib_dir = root.join("calib");
     if !calib_dir.is_dir() {
-        return Err(Error::input(root_str, "missing calib/ directory (a sequence needs calib/T_applanix_lidar.txt and calib/T_radar_lidar.txt)"));
+        return Err(Error::input(
+            root_str,
+            "missing calib/ directory (a sequence needs calib/T_applanix_lidar.txt and calib/T_radar_lidar.txt)",
+        ));
     }
     let radar_dir = root.join("radar");
     let lidar_dir = root.join("lidar");
     let (has_radar, has_lidar) = (radar_dir.is_dir(), lidar_dir.is_dir());
     if !has_radar && !has_lidar {
-        return Err(Error::input(root_str, "neither radar/ nor lidar/ exists: nothing to ingest"));
+        return Err(Error::input(
+            root_str,
+            "neither radar/ nor lidar/ exists: nothing to ingest",
+        ));
     }
     let t_al_path = calib_dir.join("T_applanix_lidar.txt");
     let t_rl_path = calib_dir.join("T_radar_lidar.txt");
@@ -281,21 +336,52 @@ pub async fn ingest_sequence(store: &Store, path: &Path, opts: &IngestOptions, p
     let load_track = |sensor: &str| -> Result<PoseTrack> {
         let p = root.join("applanix").join(format!("{sensor}_poses.csv"));
         if !p.is_file() {
-            return Err(Error::input(rel(&root, &p), format!("missing: {sensor}/ exists, so its poses are required")));
+            return Err(Error::input(
+                rel(&root, &p),
+                format!("missing: {sensor}/ exists, so its poses are required"),
+            ));
         }
         let name = rel(&root, &p);
-        Ok(PoseTrack::new(parse_pose_csv(&read_text(&p)?, &name)?, &name)?)
+        Ok(PoseTrack::new(
+            parse_pose_csv(&read_text(&p)?, &name)?,
+            &name,
+        )?)
     };
-    let radar_track = if has_radar { Some(load_track("radar")?) } else { None };
-    let lidar_track = if has_lidar { Some(load_track("lidar")?) } else { None };
-    let radar_files = if has_radar { list_timestamped(&radar_dir, "png")? } else { Vec::new() };
-    let lidar_files = if has_lidar { list_timestamped(&lidar_dir, "bin")? } else { Vec::new() };
+    let radar_track = if has_radar {
+        Some(load_track("radar")?)
+    } else {
+        None
+    };
+    let lidar_track = if has_lidar {
+        Some(load_track("lidar")?)
+    } else {
+        None
+    };
+    let radar_files = if has_radar {
+        list_timestamped(&radar_dir, "png")?
+    } else {
+        Vec::new()
+    };
+    let lidar_files = if has_lidar {
+        list_timestamped(&lidar_dir, "bin")?
+    } else {
+        Vec::new()
+    };
     let lidar_stamps: BTreeSet<i64> = lidar_files.iter().map(|(t, _)| *t).collect();
     let label_frames = {
         let d = root.join("labels_detection");
-        let d = if d.is_dir() { d } else { root.join("labels_tracking") };
+        let d = if d.is_dir() {
+            d
+        } else {
+            root.join("labels_tracking")
+        };
         if d.is_dir() {
-            Some(read_label_folder(&root, &d, has_lidar.then_some(&lidar_stamps), false)?)
+            Some(read_label_folder(
+                &root,
+                &d,
+                has_lidar.then_some(&lidar_stamps),
+                false,
+            )?)
         } else {
             None
         }
@@ -310,16 +396,34 @@ pub async fn ingest_sequence(store: &Store, path: &Path, opts: &IngestOptions, p
             .collect();
         views.sort();
         for v in views {
-            let view = v.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-            detection_views.push((view, read_label_folder(&root, &v, has_lidar.then_some(&lidar_stamps), true)?));
+            let view = v
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default();
+            detection_views.push((
+                view,
+                read_label_folder(&root, &v, has_lidar.then_some(&lidar_stamps), true)?,
+            ));
         }
     }
 
     // Everything else happens in one transaction.
     let total_files = (radar_files.len() + lidar_files.len()).max(1) as f64;
-    let mut tx = store.pool.begin().await.map_err(radlab_store::Error::from)?;
+    let mut tx = store
+        .pool
+        .begin()
+        .await
+        .map_err(radlab_store::Error::from)?;
     let created_us = now_us();
-    let sequence_id = sequences::insert_sequence(&mut tx, &name, &root_str, opts.copy, &calibration, created_us).await?;
+    let sequence_id = sequences::insert_sequence(
+        &mut tx,
+        &name,
+        &root_str,
+        opts.copy,
+        &calibration,
+        created_us,
+    )
+    .await?;
     if let Some(t) = &radar_track {
         sequences::insert_poses(&mut tx, sequence_id, "radar", t.samples()).await?;
     }
@@ -347,9 +451,14 @@ pub async fn ingest_sequence(store: &Store, path: &Path, opts: &IngestOptions, p
                 .map(|(i, f)| (i, f, true))
                 .chain(lidar_files.iter().enumerate().map(|(i, f)| (i, f, false)));
             for (idx, (t_us, path), radar) in jobs {
-                let track = if radar { radar_track.as_ref() } else { lidar_track.as_ref() };
+                let track = if radar {
+                    radar_track.as_ref()
+                } else {
+                    lidar_track.as_ref()
+                };
                 let Some(track) = track else { continue };
-                let r = read_sensor_file(&root, path, *t_us, idx as i64, radar, track, &decode, keep);
+                let r =
+                    read_sensor_file(&root, path, *t_us, idx as i64, radar, track, &decode, keep);
                 let failed = r.is_err();
                 if sender.blocking_send(r).is_err() || failed {
                     return;
@@ -372,7 +481,16 @@ pub async fn ingest_sequence(store: &Store, path: &Path, opts: &IngestOptions, p
             Some(bytes) => ("blob", store.put_blob(&f.blake3, bytes).await?),
             None => ("in-place", f.abs_path.clone()),
         };
-        let file_id = sequences::insert_file(&mut tx, sequence_id, &f.rel_path, storage, &location, f.size_bytes, &f.blake3).await?;
+        let file_id = sequences::insert_file(
+            &mut tx,
+            sequence_id,
+            &f.rel_path,
+            storage,
+            &location,
+            f.size_bytes,
+            &f.blake3,
+        )
+        .await?;
         match f.kind {
             ReadKind::Radar(mut s) => {
                 s.file_id = file_id;
@@ -383,17 +501,32 @@ pub async fn ingest_sequence(store: &Store, path: &Path, opts: &IngestOptions, p
             ReadKind::Lidar { num_points } => {
                 spans.push(f.t_us);
                 let idx = done.saturating_sub(radar_files.len()) as i64;
-                sequences::insert_lidar_frame(&mut tx, sequence_id, idx, f.t_us, file_id, num_points).await?;
+                sequences::insert_lidar_frame(
+                    &mut tx,
+                    sequence_id,
+                    idx,
+                    f.t_us,
+                    file_id,
+                    num_points,
+                )
+                .await?;
             }
         }
         done += 1;
-        if done % 16 == 0 && !progress.report(0.95 * done as f64 / total_files, &format!("{done} of {} files", total_files as usize)) {
+        if done % 16 == 0
+            && !progress.report(
+                0.95 * done as f64 / total_files,
+                &format!("{done} of {} files", total_files as usize),
+            )
+        {
             outcome = Err(Error::Cancelled);
             break;
         }
     }
     drop(receiver);
-    reader.join().map_err(|_| Error::Internal("ingest reader thread panicked".into()))?;
+    reader
+        .join()
+        .map_err(|_| Error::Internal("ingest reader thread panicked".into()))?;
     outcome?;
 
     let mut label_versions = Vec::new();

@@ -59,13 +59,18 @@ pub struct IngestParams {
 /// field at fault.
 pub fn validate_job(kind: &str, params: &serde_json::Value) -> Result<()> {
     match kind {
-        "ingest" => serde_json::from_value::<IngestParams>(params.clone()).map(|_| ()).map_err(|e| Error::Params {
-            field: "params".into(),
-            message: e.to_string(),
-        }),
+        "ingest" => serde_json::from_value::<IngestParams>(params.clone())
+            .map(|_| ())
+            .map_err(|e| Error::Params {
+                field: "params".into(),
+                message: e.to_string(),
+            }),
         other => Err(Error::Params {
             field: "kind".into(),
-            message: format!("unknown job kind {other:?} (known: {})", JOB_KINDS.join(", ")),
+            message: format!(
+                "unknown job kind {other:?} (known: {})",
+                JOB_KINDS.join(", ")
+            ),
         }),
     }
 }
@@ -90,7 +95,11 @@ impl JobContext {
 
 /// Run jobs until `shutdown` turns true; then finish the jobs in hand (their
 /// leases keep being renewed) and return.
-pub async fn run_worker(store: Store, cfg: WorkerConfig, mut shutdown: watch::Receiver<bool>) -> Result<()> {
+pub async fn run_worker(
+    store: Store,
+    cfg: WorkerConfig,
+    mut shutdown: watch::Receiver<bool>,
+) -> Result<()> {
     let permits = Arc::new(Semaphore::new(cfg.concurrency));
     let lease_us = cfg.lease.as_micros() as i64;
     loop {
@@ -135,7 +144,12 @@ async fn run_one(store: &Store, cfg: &WorkerConfig, job: jobs::Job) {
         progress: Arc::new(Mutex::new((0.0, String::new()))),
     };
     let beat = {
-        let (pool, ctx, worker, id) = (store.pool.clone(), ctx.clone(), cfg.worker_id.clone(), job.id);
+        let (pool, ctx, worker, id) = (
+            store.pool.clone(),
+            ctx.clone(),
+            cfg.worker_id.clone(),
+            job.id,
+        );
         let every = cfg.lease / 3;
         tokio::spawn(async move {
             loop {
@@ -152,7 +166,9 @@ async fn run_one(store: &Store, cfg: &WorkerConfig, job: jobs::Job) {
             }
         })
     };
-    let outcome = std::panic::AssertUnwindSafe(execute(store, &job, &ctx)).catch_unwind().await;
+    let outcome = std::panic::AssertUnwindSafe(execute(store, &job, &ctx))
+        .catch_unwind()
+        .await;
     beat.abort();
     let worker = cfg.worker_id.as_str();
     let record = async {
@@ -162,12 +178,18 @@ async fn run_one(store: &Store, cfg: &WorkerConfig, job: jobs::Job) {
                 if jobs::succeed(&mut tx, job.id, worker, &result).await? {
                     tx.commit().await?;
                 } else {
-                    tracing::warn!("job {} finished but its lease was lost; result discarded", job.id);
+                    tracing::warn!(
+                        "job {} finished but its lease was lost; result discarded",
+                        job.id
+                    );
                 }
             }
             Ok(Err(Error::Cancelled)) => jobs::mark_cancelled(&store.pool, job.id).await?,
             Ok(Err(e)) => {
-                let retryable = matches!(&e, Error::Store(radlab_store::Error::Db(_)) | Error::Internal(_));
+                let retryable = matches!(
+                    &e,
+                    Error::Store(radlab_store::Error::Db(_)) | Error::Internal(_)
+                );
                 jobs::fail(&store.pool, job.id, worker, &e.to_string(), retryable).await?;
             }
             Err(panic) => {
@@ -176,7 +198,14 @@ async fn run_one(store: &Store, cfg: &WorkerConfig, job: jobs::Job) {
                     .cloned()
                     .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
                     .unwrap_or_else(|| "unknown panic".into());
-                jobs::fail(&store.pool, job.id, worker, &format!("stage panicked: {msg}"), false).await?;
+                jobs::fail(
+                    &store.pool,
+                    job.id,
+                    worker,
+                    &format!("stage panicked: {msg}"),
+                    false,
+                )
+                .await?;
             }
         }
         Ok::<(), radlab_store::Error>(())
@@ -187,17 +216,25 @@ async fn run_one(store: &Store, cfg: &WorkerConfig, job: jobs::Job) {
 }
 
 /// Run one job's stage and return its result object.
-pub async fn execute(store: &Store, job: &jobs::Job, ctx: &JobContext) -> Result<serde_json::Value> {
+pub async fn execute(
+    store: &Store,
+    job: &jobs::Job,
+    ctx: &JobContext,
+) -> Result<serde_json::Value> {
     if ctx.stop.load(Ordering::SeqCst) {
         return Err(Error::Cancelled);
     }
     match job.kind.as_str() {
         "ingest" => {
-            let p: IngestParams = serde_json::from_value(job.params_value()).map_err(|e| Error::Params {
-                field: "params".into(),
-                message: e.to_string(),
-            })?;
-            let opts = IngestOptions { name: p.name, copy: p.copy };
+            let p: IngestParams =
+                serde_json::from_value(job.params_value()).map_err(|e| Error::Params {
+                    field: "params".into(),
+                    message: e.to_string(),
+                })?;
+            let opts = IngestOptions {
+                name: p.name,
+                copy: p.copy,
+            };
             let progress = |f: f64, m: &str| ctx.progress(f, m);
             let out = ingest_sequence(store, &p.path, &opts, &progress).await?;
             Ok(serde_json::to_value(&out).map_err(|e| Error::Internal(e.to_string()))?)

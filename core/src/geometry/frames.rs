@@ -34,7 +34,11 @@ pub fn boreas_length_axis(yaw: f64) -> Vector3<f64> {
 /// the angle of the length axis projected on dst's x-y plane, from +x toward
 /// +y (for the radar frame: the contract's radar yaw).
 #[allow(non_snake_case)]
-pub fn boreas_lidar_box_to(T_dst_lidar: &Isometry3<f64>, centre_lidar: Point3<f64>, rotation_z: f64) -> FramedBox {
+pub fn boreas_lidar_box_to(
+    T_dst_lidar: &Isometry3<f64>,
+    centre_lidar: Point3<f64>,
+    rotation_z: f64,
+) -> FramedBox {
     let centre = T_dst_lidar * centre_lidar;
     let axis = T_dst_lidar.rotation * boreas_length_axis(rotation_z);
     FramedBox {
@@ -63,10 +67,23 @@ mod tests {
 
     #[test]
     fn wrap_angle_range() {
-        for a in [-10.0, -std::f64::consts::PI, 0.0, 3.0, std::f64::consts::PI, 7.0] {
+        for a in [
+            -10.0,
+            -std::f64::consts::PI,
+            0.0,
+            3.0,
+            std::f64::consts::PI,
+            7.0,
+        ] {
             let w = wrap_angle(a);
-            assert!(w > -std::f64::consts::PI && w <= std::f64::consts::PI, "{a} -> {w}");
-            assert!(((a - w) / std::f64::consts::TAU).fract().abs() < 1e-9 || ((a - w) / std::f64::consts::TAU).fract().abs() > 1.0 - 1e-9);
+            assert!(
+                w > -std::f64::consts::PI && w <= std::f64::consts::PI,
+                "{a} -> {w}"
+            );
+            assert!(
+                ((a - w) / std::f64::consts::TAU).fract().abs() < 1e-9
+                    || ((a - w) / std::f64::consts::TAU).fract().abs() > 1.0 - 1e-9
+            );
         }
     }
 
@@ -75,10 +92,23 @@ mod tests {
         // objects-v1 T_radar_lidar is close to diag(1, -1, -1): a box heading
         // along lidar +y (rotation_z = -pi/2 in the Boreas convention) points
         // along radar -y, i.e. radar yaw -pi/2.
-        let r = nalgebra::Rotation3::from_matrix_unchecked(nalgebra::Matrix3::new(1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0));
-        let t = Isometry3::from_parts(Translation3::new(0.0, 0.0, 0.21), UnitQuaternion::from_rotation_matrix(&r));
-        let b = boreas_lidar_box_to(&t, Point3::new(10.0, 5.0, 0.0), -std::f64::consts::FRAC_PI_2);
+        let r = nalgebra::Rotation3::from_matrix_unchecked(nalgebra::Matrix3::new(
+            1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0,
+        ));
+        let t = Isometry3::from_parts(
+            Translation3::new(0.0, 0.0, 0.21),
+            UnitQuaternion::from_rotation_matrix(&r),
+        );
+        let b = boreas_lidar_box_to(
+            &t,
+            Point3::new(10.0, 5.0, 0.0),
+            -std::f64::consts::FRAC_PI_2,
+        );
         assert!((b.centre.x - 10.0).abs() < 1e-12 && (b.centre.y + 5.0).abs() < 1e-12);
-        assert!((b.yaw + std::f64::consts::FRAC_PI_2).abs() < 1e-12, "{}", b.yaw);
+        assert!(
+            (b.yaw + std::f64::consts::FRAC_PI_2).abs() < 1e-12,
+            "{}",
+            b.yaw
+        );
     }
 }

@@ -29,7 +29,9 @@ pub async fn list(State(state): State<AppState>, Path(id): Path<i64>) -> ApiResu
     responses((status = 200, description = "{id, kind, sequence_id, parents, job_id, created_us, stats, ...}")))]
 pub async fn get_one(State(state): State<AppState>, Path(id): Path<i64>) -> ApiResult<Json<Value>> {
     let v = labels::get_label_version(&state.store.pool, id).await?;
-    Ok(Json(serde_json::to_value(v).map_err(|e| ApiError::bad_request(e.to_string()))?))
+    Ok(Json(
+        serde_json::to_value(v).map_err(|e| ApiError::bad_request(e.to_string()))?,
+    ))
 }
 
 /// Query of `export`.
@@ -40,17 +42,28 @@ pub struct ExportQuery {
 
 #[utoipa::path(get, path = "/api/v1/label-versions/{id}/export", params(("id" = i64, Path), ("format" = Option<String>, Query, description = "radlab-json (default)")),
     responses((status = 200, description = "the version as a radlab-json v1 document")))]
-pub async fn export(State(state): State<AppState>, Path(id): Path<i64>, Query(q): Query<ExportQuery>) -> ApiResult<Response> {
+pub async fn export(
+    State(state): State<AppState>,
+    Path(id): Path<i64>,
+    Query(q): Query<ExportQuery>,
+) -> ApiResult<Response> {
     match q.format.as_deref().unwrap_or("radlab-json") {
         "radlab-json" => {}
-        other => return Err(ApiError::bad_request(format!("query parameter format: unsupported export format {other:?} (supported: radlab-json)"))),
+        other => {
+            return Err(ApiError::bad_request(format!(
+                "query parameter format: unsupported export format {other:?} (supported: radlab-json)"
+            )));
+        }
     }
     let v = labels::get_label_version(&state.store.pool, id).await?;
     let seq = seqs::get_sequence(&state.store.pool, v.sequence_id).await?;
     let doc = labels::load_document(&state.store.pool, id, Some(&seq.name)).await?;
     let body = serde_json::to_vec(&doc).map_err(|e| ApiError::bad_request(e.to_string()))?;
     let mut r = body.into_response();
-    r.headers_mut().insert(header::CONTENT_TYPE, HeaderValue::from_static("application/json"));
+    r.headers_mut().insert(
+        header::CONTENT_TYPE,
+        HeaderValue::from_static("application/json"),
+    );
     Ok(r)
 }
 
@@ -63,14 +76,30 @@ pub struct ImportQuery {
 #[utoipa::path(post, path = "/api/v1/sequences/{id}/label-versions", params(("id" = i64, Path), ("kind" = Option<String>, Query, description = "default: the document's kind, else predictions")),
     request_body(content = String, description = "a radlab-json v1 document", content_type = "application/json"),
     responses((status = 201, description = "the new label version"), (status = 422, description = "not radlab-json, or a bad box (scan and box index named)")))]
-pub async fn import(State(state): State<AppState>, Path(id): Path<i64>, Query(q): Query<ImportQuery>, body: Bytes) -> ApiResult<(StatusCode, Json<Value>)> {
+pub async fn import(
+    State(state): State<AppState>,
+    Path(id): Path<i64>,
+    Query(q): Query<ImportQuery>,
+    body: Bytes,
+) -> ApiResult<(StatusCode, Json<Value>)> {
     seqs::get_sequence(&state.store.pool, id).await?;
     let doc = LabelDocument::from_json_slice(&body, "request body")?;
-    let kind = q.kind.or(doc.kind.clone()).unwrap_or_else(|| "predictions".into());
+    let kind = q
+        .kind
+        .or(doc.kind.clone())
+        .unwrap_or_else(|| "predictions".into());
     if !labels::KINDS.contains(&kind.as_str()) {
-        return Err(ApiError::bad_request(format!("kind {kind:?} is not a label version kind (known: {})", labels::KINDS.join(", "))));
+        return Err(ApiError::bad_request(format!(
+            "kind {kind:?} is not a label version kind (known: {})",
+            labels::KINDS.join(", ")
+        )));
     }
-    let mut tx = state.store.pool.begin().await.map_err(radlab_store::Error::from)?;
+    let mut tx = state
+        .store
+        .pool
+        .begin()
+        .await
+        .map_err(radlab_store::Error::from)?;
     let new = labels::NewLabelVersion {
         sequence_id: id,
         kind: &kind,
@@ -84,7 +113,10 @@ pub async fn import(State(state): State<AppState>, Path(id): Path<i64>, Query(q)
     let vid = labels::insert_label_version(&mut tx, &new, &doc.scans).await?;
     tx.commit().await.map_err(radlab_store::Error::from)?;
     let v = labels::get_label_version(&state.store.pool, vid).await?;
-    Ok((StatusCode::CREATED, Json(serde_json::to_value(v).map_err(|e| ApiError::bad_request(e.to_string()))?)))
+    Ok((
+        StatusCode::CREATED,
+        Json(serde_json::to_value(v).map_err(|e| ApiError::bad_request(e.to_string()))?),
+    ))
 }
 
 /// Query of `GET /radar-scans/{id}/boxes`.
@@ -97,27 +129,41 @@ pub struct ScanBoxesQuery {
 
 #[utoipa::path(get, path = "/api/v1/radar-scans/{id}/boxes", params(("id" = i64, Path), ("version" = i64, Query), ("max_gap_ms" = Option<f64>, Query)),
     responses((status = 200, description = "the version's boxes in this scan's radar frame: radar versions as stored; lidar versions from the nearest labelled lidar frame through the two sensors' poses (nearest-frame transfer)")))]
-pub async fn scan_boxes(State(state): State<AppState>, Path(id): Path<i64>, Query(q): Query<ScanBoxesQuery>) -> ApiResult<Json<Value>> {
+pub async fn scan_boxes(
+    State(state): State<AppState>,
+    Path(id): Path<i64>,
+    Query(q): Query<ScanBoxesQuery>,
+) -> ApiResult<Json<Value>> {
     let scan = seqs::get_radar_scan(&state.store.pool, id).await?;
     let v = labels::get_label_version(&state.store.pool, q.version).await?;
     if v.sequence_id != scan.sequence_id {
-        return Err(ApiError::bad_request(format!("label version {} belongs to sequence {}, scan {id} to sequence {}", v.id, v.sequence_id, scan.sequence_id)));
+        return Err(ApiError::bad_request(format!(
+            "label version {} belongs to sequence {}, scan {id} to sequence {}",
+            v.id, v.sequence_id, scan.sequence_id
+        )));
     }
     match v.frame {
         LabelFrame::Radar => {
             let boxes = labels::boxes_for_frame(&state.store.pool, v.id, scan.timestamp_us).await?;
-            Ok(Json(json!({"scan_id": id, "timestamp_us": scan.timestamp_us, "version": v.id, "frame": "radar", "source_timestamp_us": scan.timestamp_us, "boxes": boxes})))
+            Ok(Json(
+                json!({"scan_id": id, "timestamp_us": scan.timestamp_us, "version": v.id, "frame": "radar", "source_timestamp_us": scan.timestamp_us, "boxes": boxes}),
+            ))
         }
         LabelFrame::Lidar => {
             let max_gap_us = (q.max_gap_ms.unwrap_or(100.0) * 1000.0) as i64;
-            let nearest = labels::nearest_label_frame(&state.store.pool, v.id, scan.timestamp_us).await?;
-            let Some(t_lidar) = nearest.filter(|t| (t - scan.timestamp_us).abs() <= max_gap_us) else {
-                return Ok(Json(json!({"scan_id": id, "timestamp_us": scan.timestamp_us, "version": v.id, "frame": "radar", "source_timestamp_us": null, "boxes": []})));
+            let nearest =
+                labels::nearest_label_frame(&state.store.pool, v.id, scan.timestamp_us).await?;
+            let Some(t_lidar) = nearest.filter(|t| (t - scan.timestamp_us).abs() <= max_gap_us)
+            else {
+                return Ok(Json(
+                    json!({"scan_id": id, "timestamp_us": scan.timestamp_us, "version": v.id, "frame": "radar", "source_timestamp_us": null, "boxes": []}),
+                ));
             };
             let radar = state.pose_track(scan.sequence_id, "radar").await?;
             let lidar = state.pose_track(scan.sequence_id, "lidar").await?;
             #[allow(non_snake_case)]
-            let T_radar_lidar = radar.interpolate(scan.timestamp_us)?.T_enu_sensor.inverse() * lidar.interpolate(t_lidar)?.T_enu_sensor;
+            let T_radar_lidar = radar.interpolate(scan.timestamp_us)?.T_enu_sensor.inverse()
+                * lidar.interpolate(t_lidar)?.T_enu_sensor;
             let boxes = labels::boxes_for_frame(&state.store.pool, v.id, t_lidar).await?;
             let out: Vec<Value> = boxes
                 .iter()
@@ -127,7 +173,9 @@ pub async fn scan_boxes(State(state): State<AppState>, Path(id): Path<i64>, Quer
                            "yaw": fb.yaw, "l": b.l, "w": b.w, "h": b.h, "score": b.score})
                 })
                 .collect();
-            Ok(Json(json!({"scan_id": id, "timestamp_us": scan.timestamp_us, "version": v.id, "frame": "radar", "source_timestamp_us": t_lidar, "boxes": out})))
+            Ok(Json(
+                json!({"scan_id": id, "timestamp_us": scan.timestamp_us, "version": v.id, "frame": "radar", "source_timestamp_us": t_lidar, "boxes": out}),
+            ))
         }
     }
 }

@@ -57,20 +57,39 @@ impl AppState {
         if grids.len() > 16 {
             grids.clear();
         }
-        grids.entry(key).or_insert_with(|| Arc::new(CartesianGrid::new(&params))).clone()
+        grids
+            .entry(key)
+            .or_insert_with(|| Arc::new(CartesianGrid::new(&params)))
+            .clone()
     }
 
     async fn pose_track(&self, sequence_id: i64, sensor: &str) -> ApiResult<Arc<PoseTrack>> {
         let key = (sequence_id, sensor.to_string());
-        if let Some(t) = self.caches.poses.lock().unwrap_or_else(|p| p.into_inner()).get(&key) {
+        if let Some(t) = self
+            .caches
+            .poses
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .get(&key)
+        {
             return Ok(t.clone());
         }
-        let samples = radlab_store::sequences::load_poses(&self.store.pool, sequence_id, sensor).await?;
+        let samples =
+            radlab_store::sequences::load_poses(&self.store.pool, sequence_id, sensor).await?;
         if samples.is_empty() {
-            return Err(ApiError::unprocessable(format!("sequence {sequence_id} has no {sensor} poses")));
+            return Err(ApiError::unprocessable(format!(
+                "sequence {sequence_id} has no {sensor} poses"
+            )));
         }
-        let track = Arc::new(PoseTrack::new(samples, &format!("sequence {sequence_id} {sensor} poses"))?);
-        self.caches.poses.lock().unwrap_or_else(|p| p.into_inner()).insert(key, track.clone());
+        let track = Arc::new(PoseTrack::new(
+            samples,
+            &format!("sequence {sequence_id} {sensor} poses"),
+        )?);
+        self.caches
+            .poses
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .insert(key, track.clone());
         Ok(track)
     }
 }
@@ -87,10 +106,14 @@ impl Page {
         let offset = self.offset.unwrap_or(0);
         let limit = self.limit.unwrap_or(100);
         if offset < 0 {
-            return Err(ApiError::bad_request(format!("query parameter offset must be >= 0, got {offset}")));
+            return Err(ApiError::bad_request(format!(
+                "query parameter offset must be >= 0, got {offset}"
+            )));
         }
         if !(1..=10_000).contains(&limit) {
-            return Err(ApiError::bad_request(format!("query parameter limit must be in 1..=10000, got {limit}")));
+            return Err(ApiError::bad_request(format!(
+                "query parameter limit must be in 1..=10000, got {limit}"
+            )));
         }
         Ok((offset, limit))
     }
@@ -103,13 +126,28 @@ pub fn router(state: AppState) -> Router {
         .route("/openapi.json", get(openapi::openapi_json))
         .route("/sequences", post(sequences::create).get(sequences::list))
         .route("/sequences/{id}", get(sequences::get_one))
-        .route("/sequences/{id}/radar-scans", get(sensors::list_radar_scans))
-        .route("/sequences/{id}/lidar-frames", get(sensors::list_lidar_frames))
-        .route("/sequences/{id}/detection-sets", get(sequences::detection_sets))
-        .route("/sequences/{id}/label-versions", get(labels::list).post(labels::import))
+        .route(
+            "/sequences/{id}/radar-scans",
+            get(sensors::list_radar_scans),
+        )
+        .route(
+            "/sequences/{id}/lidar-frames",
+            get(sensors::list_lidar_frames),
+        )
+        .route(
+            "/sequences/{id}/detection-sets",
+            get(sequences::detection_sets),
+        )
+        .route(
+            "/sequences/{id}/label-versions",
+            get(labels::list).post(labels::import),
+        )
         .route("/radar-scans/{id}", get(sensors::get_radar_scan))
         .route("/radar-scans/{id}/polar.png", get(sensors::polar_png))
-        .route("/radar-scans/{id}/cartesian.png", get(sensors::cartesian_png))
+        .route(
+            "/radar-scans/{id}/cartesian.png",
+            get(sensors::cartesian_png),
+        )
         .route("/radar-scans/{id}/boxes", get(labels::scan_boxes))
         .route("/lidar-frames/{id}", get(sensors::get_lidar_frame))
         .route("/lidar-frames/{id}/points", get(sensors::lidar_points))
@@ -128,14 +166,21 @@ pub fn router(state: AppState) -> Router {
         .with_state(state)
         .layer(RequestBodyLimitLayer::new(512 * 1024 * 1024))
         .layer(CompressionLayer::new())
-        .layer(TimeoutLayer::with_status_code(StatusCode::REQUEST_TIMEOUT, Duration::from_secs(120)))
+        .layer(TimeoutLayer::with_status_code(
+            StatusCode::REQUEST_TIMEOUT,
+            Duration::from_secs(120),
+        ))
         .layer(TraceLayer::new_for_http())
 }
 
 #[utoipa::path(get, path = "/api/v1/health", responses((status = 200, description = "the server and its database answer")))]
-async fn health(axum::extract::State(state): axum::extract::State<AppState>) -> ApiResult<axum::Json<serde_json::Value>> {
+async fn health(
+    axum::extract::State(state): axum::extract::State<AppState>,
+) -> ApiResult<axum::Json<serde_json::Value>> {
     state.store.ping().await?;
-    Ok(axum::Json(serde_json::json!({"status": "ok", "version": radlab_store::CODE_VERSION})))
+    Ok(axum::Json(
+        serde_json::json!({"status": "ok", "version": radlab_store::CODE_VERSION}),
+    ))
 }
 
 async fn api_not_found(uri: axum::http::Uri) -> ApiError {
@@ -144,16 +189,26 @@ async fn api_not_found(uri: axum::http::Uri) -> ApiError {
 
 fn static_file(body: &'static str, content_type: &'static str) -> Response {
     let mut r = body.into_response();
-    r.headers_mut().insert(header::CONTENT_TYPE, HeaderValue::from_static(content_type));
+    r.headers_mut()
+        .insert(header::CONTENT_TYPE, HeaderValue::from_static(content_type));
     r
 }
 
 async fn ui_index() -> Response {
-    static_file(include_str!("../../../web-static/index.html"), "text/html; charset=utf-8")
+    static_file(
+        include_str!("../../../web-static/index.html"),
+        "text/html; charset=utf-8",
+    )
 }
 async fn ui_js() -> Response {
-    static_file(include_str!("../../../web-static/app.js"), "text/javascript; charset=utf-8")
+    static_file(
+        include_str!("../../../web-static/app.js"),
+        "text/javascript; charset=utf-8",
+    )
 }
 async fn ui_css() -> Response {
-    static_file(include_str!("../../../web-static/style.css"), "text/css; charset=utf-8")
+    static_file(
+        include_str!("../../../web-static/style.css"),
+        "text/css; charset=utf-8",
+    )
 }

@@ -7,14 +7,33 @@ use super::{jobs, labels, sensors, sequences};
 
 #[derive(OpenApi)]
 #[openapi(
-    info(title = "radlab", description = "Spinning-radar dataset preparation and label management. Conventions: times in us since the epoch, metres, radians, m/s; errors are {\"error\": {\"code\", \"message\"}}."),
+    info(
+        title = "radlab",
+        description = "Spinning-radar dataset preparation and label management. Conventions: times in us since the epoch, metres, radians, m/s; errors are {\"error\": {\"code\", \"message\"}}."
+    ),
     paths(
         super::health,
-        sequences::create, sequences::list, sequences::get_one, sequences::detection_sets,
-        sensors::list_radar_scans, sensors::get_radar_scan, sensors::polar_png, sensors::cartesian_png,
-        sensors::list_lidar_frames, sensors::get_lidar_frame, sensors::lidar_points,
-        labels::list, labels::get_one, labels::export, labels::import, labels::scan_boxes,
-        jobs::create, jobs::list, jobs::get_one, jobs::cancel, jobs::events,
+        sequences::create,
+        sequences::list,
+        sequences::get_one,
+        sequences::detection_sets,
+        sensors::list_radar_scans,
+        sensors::get_radar_scan,
+        sensors::polar_png,
+        sensors::cartesian_png,
+        sensors::list_lidar_frames,
+        sensors::get_lidar_frame,
+        sensors::lidar_points,
+        labels::list,
+        labels::get_one,
+        labels::export,
+        labels::import,
+        labels::scan_boxes,
+        jobs::create,
+        jobs::list,
+        jobs::get_one,
+        jobs::cancel,
+        jobs::events,
     ),
     components(schemas(sequences::CreateSequence, jobs::CreateJob))
 )]

@@ -5,7 +5,9 @@ use axum::Json;
 use axum::extract::{Path, Query, State};
 use axum::http::{HeaderValue, header};
 use axum::response::{IntoResponse, Response};
-use radlab_core::boreas::{CartesianParams, RadarDecodeOptions, decode_lidar_bin, decode_radar_png, encode_grey_png};
+use radlab_core::boreas::{
+    CartesianParams, RadarDecodeOptions, decode_lidar_bin, decode_radar_png, encode_grey_png,
+};
 use radlab_store::sequences as seqs;
 use serde::Deserialize;
 use serde_json::{Value, json};
@@ -15,14 +17,22 @@ use crate::error::{ApiError, ApiResult};
 
 fn png(bytes: Vec<u8>) -> Response {
     let mut r = bytes.into_response();
-    r.headers_mut().insert(header::CONTENT_TYPE, HeaderValue::from_static("image/png"));
-    r.headers_mut().insert(header::CACHE_CONTROL, HeaderValue::from_static("private, max-age=3600"));
+    r.headers_mut()
+        .insert(header::CONTENT_TYPE, HeaderValue::from_static("image/png"));
+    r.headers_mut().insert(
+        header::CACHE_CONTROL,
+        HeaderValue::from_static("private, max-age=3600"),
+    );
     r
 }
 
 #[utoipa::path(get, path = "/api/v1/sequences/{id}/radar-scans", params(("id" = i64, Path), ("offset" = Option<i64>, Query), ("limit" = Option<i64>, Query)),
     responses((status = 200, description = "{items: [radar scan], total}; offset is the scan index")))]
-pub async fn list_radar_scans(State(state): State<AppState>, Path(id): Path<i64>, Query(page): Query<Page>) -> ApiResult<Json<Value>> {
+pub async fn list_radar_scans(
+    State(state): State<AppState>,
+    Path(id): Path<i64>,
+    Query(page): Query<Page>,
+) -> ApiResult<Json<Value>> {
     let (offset, limit) = page.resolve()?;
     seqs::get_sequence(&state.store.pool, id).await?;
     let (items, total) = seqs::list_radar_scans(&state.store.pool, id, offset, limit).await?;
@@ -31,9 +41,18 @@ pub async fn list_radar_scans(State(state): State<AppState>, Path(id): Path<i64>
 
 #[utoipa::path(get, path = "/api/v1/radar-scans/{id}", params(("id" = i64, Path)),
     responses((status = 200, description = "the scan with prev_id / next_id"), (status = 404, description = "no such scan")))]
-pub async fn get_radar_scan(State(state): State<AppState>, Path(id): Path<i64>) -> ApiResult<Json<Value>> {
+pub async fn get_radar_scan(
+    State(state): State<AppState>,
+    Path(id): Path<i64>,
+) -> ApiResult<Json<Value>> {
     let scan = seqs::get_radar_scan(&state.store.pool, id).await?;
-    let (around, total) = seqs::list_radar_scans(&state.store.pool, scan.sequence_id, (scan.idx - 1).max(0), 3).await?;
+    let (around, total) = seqs::list_radar_scans(
+        &state.store.pool,
+        scan.sequence_id,
+        (scan.idx - 1).max(0),
+        3,
+    )
+    .await?;
     let prev_id = around.iter().find(|s| s.idx == scan.idx - 1).map(|s| s.id);
     let next_id = around.iter().find(|s| s.idx == scan.idx + 1).map(|s| s.id);
     let mut v = serde_json::to_value(&scan).map_err(|e| ApiError::bad_request(e.to_string()))?;
@@ -43,7 +62,10 @@ pub async fn get_radar_scan(State(state): State<AppState>, Path(id): Path<i64>) 
     Ok(Json(v))
 }
 
-async fn read_scan_file(state: &AppState, id: i64) -> ApiResult<(seqs::RadarScanRow, Vec<u8>, String)> {
+async fn read_scan_file(
+    state: &AppState,
+    id: i64,
+) -> ApiResult<(seqs::RadarScanRow, Vec<u8>, String)> {
     let scan = seqs::get_radar_scan(&state.store.pool, id).await?;
     let file = seqs::get_file(&state.store.pool, scan.file_id).await?;
     let bytes = state.store.read_file(&file).await?;
@@ -69,17 +91,27 @@ pub struct CartesianQuery {
     params(("id" = i64, Path), ("undistort" = Option<String>, Query, description = "none (default); estimated|groundtruth need the Doppler stage"),
            ("resolution_m" = Option<f64>, Query, description = "metres per pixel, default 0.2384"), ("width_px" = Option<usize>, Query, description = "default 640")),
     responses((status = 200, description = "bilinear polar-to-Cartesian grey image, x forward = up, y right", content_type = "image/png")))]
-pub async fn cartesian_png(State(state): State<AppState>, Path(id): Path<i64>, Query(q): Query<CartesianQuery>) -> ApiResult<Response> {
+pub async fn cartesian_png(
+    State(state): State<AppState>,
+    Path(id): Path<i64>,
+    Query(q): Query<CartesianQuery>,
+) -> ApiResult<Response> {
     let defaults = CartesianParams::default();
     let params = CartesianParams {
         resolution_m: q.resolution_m.unwrap_or(defaults.resolution_m),
         width_px: q.width_px.unwrap_or(defaults.width_px),
     };
     if !(params.resolution_m.is_finite() && (0.01..=5.0).contains(&params.resolution_m)) {
-        return Err(ApiError::bad_request(format!("query parameter resolution_m must be in [0.01, 5] m/px, got {}", params.resolution_m)));
+        return Err(ApiError::bad_request(format!(
+            "query parameter resolution_m must be in [0.01, 5] m/px, got {}",
+            params.resolution_m
+        )));
     }
     if !(16..=4096).contains(&params.width_px) {
-        return Err(ApiError::bad_request(format!("query parameter width_px must be in 16..=4096, got {}", params.width_px)));
+        return Err(ApiError::bad_request(format!(
+            "query parameter width_px must be in 16..=4096, got {}",
+            params.width_px
+        )));
     }
     match q.undistort.as_deref().unwrap_or("none") {
         "none" => {}
@@ -88,7 +120,11 @@ pub async fn cartesian_png(State(state): State<AppState>, Path(id): Path<i64>, Q
                 "undistort=estimated|groundtruth needs the radar ego-velocity (Doppler) stage, which this build does not have yet; use undistort=none",
             ));
         }
-        other => return Err(ApiError::bad_request(format!("query parameter undistort must be none, estimated or groundtruth, got {other:?}"))),
+        other => {
+            return Err(ApiError::bad_request(format!(
+                "query parameter undistort must be none, estimated or groundtruth, got {other:?}"
+            )));
+        }
     }
     let (scan_row, bytes, rel_path) = read_scan_file(&state, id).await?;
     let seq = seqs::get_sequence(&state.store.pool, scan_row.sequence_id).await?;
@@ -110,7 +146,11 @@ pub async fn cartesian_png(State(state): State<AppState>, Path(id): Path<i64>, Q
 
 #[utoipa::path(get, path = "/api/v1/sequences/{id}/lidar-frames", params(("id" = i64, Path), ("offset" = Option<i64>, Query), ("limit" = Option<i64>, Query)),
     responses((status = 200, description = "{items: [lidar frame], total}; offset is the frame index")))]
-pub async fn list_lidar_frames(State(state): State<AppState>, Path(id): Path<i64>, Query(page): Query<Page>) -> ApiResult<Json<Value>> {
+pub async fn list_lidar_frames(
+    State(state): State<AppState>,
+    Path(id): Path<i64>,
+    Query(page): Query<Page>,
+) -> ApiResult<Json<Value>> {
     let (offset, limit) = page.resolve()?;
     seqs::get_sequence(&state.store.pool, id).await?;
     let (items, total) = seqs::list_lidar_frames(&state.store.pool, id, offset, limit).await?;
@@ -118,9 +158,14 @@ pub async fn list_lidar_frames(State(state): State<AppState>, Path(id): Path<i64
 }
 
 #[utoipa::path(get, path = "/api/v1/lidar-frames/{id}", params(("id" = i64, Path)), responses((status = 200, description = "the lidar frame")))]
-pub async fn get_lidar_frame(State(state): State<AppState>, Path(id): Path<i64>) -> ApiResult<Json<Value>> {
+pub async fn get_lidar_frame(
+    State(state): State<AppState>,
+    Path(id): Path<i64>,
+) -> ApiResult<Json<Value>> {
     let f = seqs::get_lidar_frame(&state.store.pool, id).await?;
-    Ok(Json(serde_json::to_value(f).map_err(|e| ApiError::bad_request(e.to_string()))?))
+    Ok(Json(
+        serde_json::to_value(f).map_err(|e| ApiError::bad_request(e.to_string()))?,
+    ))
 }
 
 /// Query of `points`.
@@ -132,23 +177,37 @@ pub struct PointsQuery {
 
 #[utoipa::path(get, path = "/api/v1/lidar-frames/{id}/points", params(("id" = i64, Path), ("format" = Option<String>, Query, description = "binary (default) or json")),
     responses((status = 200, description = "binary: little-endian float32 x, y, z, intensity, laser_id, t (s from the frame timestamp), 24 bytes a point, lidar frame (the Boreas .bin layout); json: {fields, points: [[...]]}")))]
-pub async fn lidar_points(State(state): State<AppState>, Path(id): Path<i64>, Query(q): Query<PointsQuery>) -> ApiResult<Response> {
+pub async fn lidar_points(
+    State(state): State<AppState>,
+    Path(id): Path<i64>,
+    Query(q): Query<PointsQuery>,
+) -> ApiResult<Response> {
     let frame = seqs::get_lidar_frame(&state.store.pool, id).await?;
     let file = seqs::get_file(&state.store.pool, frame.file_id).await?;
     let bytes = state.store.read_file(&file).await?;
     match q.format.as_deref().unwrap_or("binary") {
         "binary" => {
             let mut r = bytes.into_response();
-            r.headers_mut().insert(header::CONTENT_TYPE, HeaderValue::from_static("application/octet-stream"));
-            r.headers_mut()
-                .insert("x-radlab-point-layout", HeaderValue::from_static("f32le:x,y,z,intensity,laser_id,t_s"));
+            r.headers_mut().insert(
+                header::CONTENT_TYPE,
+                HeaderValue::from_static("application/octet-stream"),
+            );
+            r.headers_mut().insert(
+                "x-radlab-point-layout",
+                HeaderValue::from_static("f32le:x,y,z,intensity,laser_id,t_s"),
+            );
             Ok(r)
         }
         "json" => {
             let points = decode_lidar_bin(&bytes, &file.rel_path)?;
-            let rows: Vec<[f32; 6]> = points.iter().map(|p| [p.x, p.y, p.z, p.intensity, p.laser_id, p.t_s]).collect();
+            let rows: Vec<[f32; 6]> = points
+                .iter()
+                .map(|p| [p.x, p.y, p.z, p.intensity, p.laser_id, p.t_s])
+                .collect();
             Ok(Json(json!({"frame_id": id, "timestamp_us": frame.timestamp_us, "fields": ["x", "y", "z", "intensity", "laser_id", "t_s"], "points": rows})).into_response())
         }
-        other => Err(ApiError::bad_request(format!("query parameter format must be binary or json, got {other:?}"))),
+        other => Err(ApiError::bad_request(format!(
+            "query parameter format must be binary or json, got {other:?}"
+        ))),
     }
 }

@@ -28,9 +28,15 @@ pub struct CreateSequence {
 #[utoipa::path(post, path = "/api/v1/sequences", request_body = CreateSequence,
     responses((status = 202, description = "ingest job queued: {job_id, sequence_id: null, job}"),
               (status = 403, description = "path outside the allowed ingest roots")))]
-pub async fn create(State(state): State<AppState>, body: Result<Json<CreateSequence>, axum::extract::rejection::JsonRejection>) -> ApiResult<(StatusCode, Json<Value>)> {
+pub async fn create(
+    State(state): State<AppState>,
+    body: Result<Json<CreateSequence>, axum::extract::rejection::JsonRejection>,
+) -> ApiResult<(StatusCode, Json<Value>)> {
     let Json(body) = body.map_err(|e| ApiError::bad_request(format!("request body: {e}")))?;
-    let canonical = radlab_workers::ingest::check_allowed_root(&PathBuf::from(&body.path), &state.ingest_roots)?;
+    let canonical = radlab_workers::ingest::check_allowed_root(
+        &PathBuf::from(&body.path),
+        &state.ingest_roots,
+    )?;
     let job = NewJob {
         kind: "ingest".into(),
         sequence_id: None,
@@ -40,8 +46,14 @@ pub async fn create(State(state): State<AppState>, body: Result<Json<CreateSeque
         idempotency_key: body.idempotency_key,
     };
     let (job, _) = jobs::enqueue(&state.store.pool, &job).await?;
-    let sequence_id = job.result_value().and_then(|r| r.get("sequence_id").cloned()).unwrap_or(Value::Null);
-    Ok((StatusCode::ACCEPTED, Json(json!({"job_id": job.id, "sequence_id": sequence_id, "job": job}))))
+    let sequence_id = job
+        .result_value()
+        .and_then(|r| r.get("sequence_id").cloned())
+        .unwrap_or(Value::Null);
+    Ok((
+        StatusCode::ACCEPTED,
+        Json(json!({"job_id": job.id, "sequence_id": sequence_id, "job": job})),
+    ))
 }
 
 async fn sequence_json(state: &AppState, row: seqs::SequenceRow) -> ApiResult<Value> {
@@ -63,7 +75,10 @@ async fn sequence_json(state: &AppState, row: seqs::SequenceRow) -> ApiResult<Va
 
 #[utoipa::path(get, path = "/api/v1/sequences", params(("offset" = Option<i64>, Query), ("limit" = Option<i64>, Query)),
     responses((status = 200, description = "{items: [sequence], total}")))]
-pub async fn list(State(state): State<AppState>, Query(page): Query<Page>) -> ApiResult<Json<Value>> {
+pub async fn list(
+    State(state): State<AppState>,
+    Query(page): Query<Page>,
+) -> ApiResult<Json<Value>> {
     let (offset, limit) = page.resolve()?;
     let (rows, total) = seqs::list_sequences(&state.store.pool, offset, limit).await?;
     let mut items = Vec::with_capacity(rows.len());
@@ -82,7 +97,10 @@ pub async fn get_one(State(state): State<AppState>, Path(id): Path<i64>) -> ApiR
 
 #[utoipa::path(get, path = "/api/v1/sequences/{id}/detection-sets", params(("id" = i64, Path)),
     responses((status = 200, description = "{items: [detection set], total}")))]
-pub async fn detection_sets(State(state): State<AppState>, Path(id): Path<i64>) -> ApiResult<Json<Value>> {
+pub async fn detection_sets(
+    State(state): State<AppState>,
+    Path(id): Path<i64>,
+) -> ApiResult<Json<Value>> {
     seqs::get_sequence(&state.store.pool, id).await?;
     let items = seqs::list_detection_sets(&state.store.pool, id).await?;
     let total = items.len();

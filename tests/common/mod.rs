@@ -1,0 +1,202 @@
+//! Shared helpers of the end-to-end tests: the real `radlab` binary, a
+//! simulated drive, the real Boreas files in `../shared`, and row counts of
+//! a database file.
+#![allow(dead_code)]
+
+use std::collections::BTreeMap;
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::sync::OnceLock;
+
+use radlab_core::sim::{Scenario, SimConfig, SimSink, simulate};
+
+/// The real Boreas files: `RADLAB_SHARED_DIR`, else `shared/` beside the repo.
+pub fn shared_dir() -> PathBuf {
+    if let Ok(d) = std::env::var("RADLAB_SHARED_DIR") {
+        return PathBuf::from(d);
+    }
+    let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    for candidate in [repo.join("../shared"), repo.join("../../shared")] {
+        if candidate.join("data").is_dir() {
+            return candidate;
+        }
+    }
+    panic!("cannot find shared/ beside the repository; set RADLAB_SHARED_DIR");
+}
+
+pub fn radlab_bin() -> &'static str {
+    env!("CARGO_BIN_EXE_radlab")
+}
+
+/// A fresh working directory with its own database and data dir.
+pub struct Env {
+    pub dir: tempfile::TempDir,
+}
+
+impl Env {
+    pub fn new() -> Env {
+        Env {
+            dir: tempfile::tempdir().expect("temp dir"),
+        }
+    }
+    pub fn path(&self) -> &Path {
+        self.dir.path()
+    }
+    pub fn db_path(&self) -> PathBuf {
+        self.path().join("radlab-data/radlab.db")
+    }
+    pub fn command(&self) -> Command {
+        let mut c = Command::new(radlab_bin());
+        c.current_dir(self.path())
+            .env(
+                "RADLAB_DB",
+                format!("sqlite://{}", self.db_path().display()),
+            )
+            .env("RADLAB_DATA_DIR", self.path().join("radlab-data"))
+            .env_remove("RADLAB_INGEST_ROOTS")
+            .stdin(Stdio::null());
+        c
+    }
+    /// Run `radlab ARGS...` to completion.
+    pub fn run(&self, args: &[&str]) -> Output {
+        self.command().args(args).output().expect("run radlab")
+    }
+    /// Start `radlab serve` on a free port; returns the server and its base URL.
+    pub fn serve(&self, extra_env: &[(&str, &str)]) -> Server {
+        let mut c = self.command();
+        c.args(["serve", "--addr", "127.0.0.1:0", "--workers", "1"])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit());
+        for (k, v) in extra_env {
+            c.env(k, v);
+        }
+        let mut child = c.spawn().expect("spawn radlab serve");
+        let stdout = child.stdout.take().expect("stdout");
+        let mut line = String::new();
+        BufReader::new(stdout)
+            .read_line(&mut line)
+            .expect("read serve banner");
+        let v: serde_json::Value =
+            serde_json::from_str(&line).unwrap_or_else(|e| panic!("serve printed {line:?}: {e}"));
+        let url = v["url"]
+            .as_str()
+            .expect("url")
+            .trim_end_matches('/')
+            .to_string();
+        Server { child, url }
+    }
+}
+
+/// A running `radlab serve`, killed on drop.
+pub struct Server {
+    pub child: Child,
+    pub url: String,
+}
+
+impl Server {
+    pub fn api(&self, path: &str) -> String {
+        format!("{}/api/v1{path}", self.url)
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        self.child.kill().ok();
+        self.child.wait().ok();
+    }
+}
+
+struct DirSink(PathBuf);
+
+impl SimSink for DirSink {
+    fn write_file(&mut self, rel: &str, bytes: &[u8]) -> radlab_core::Result<()> {
+        let p = self.0.join(rel);
+        std::fs::create_dir_all(p.parent().expect("parent")).expect("mkdir");
+        std::fs::write(p, bytes).expect("write");
+        Ok(())
+    }
+}
+
+/// A short simulated mixed drive (simulated once per test process).
+fn cached_sim() -> &'static Path {
+    static DIR: OnceLock<(tempfile::TempDir, PathBuf)> = OnceLock::new();
+    &DIR.get_or_init(|| {
+        let tmp = tempfile::tempdir().expect("temp dir");
+        let root = tmp.path().join("boreas-sim-test");
+        let cfg = SimConfig {
+            scenario: Scenario::Mixed,
+            seconds: 2.0,
+            seed: 11,
+            tiny_lidar: true,
+            ..SimConfig::default()
+        };
+        simulate(&cfg, &mut DirSink(root.clone())).expect("simulate");
+        (tmp, root)
+    })
+    .1
+}
+
+/// A private copy of the simulated drive at `dst/name`, free to corrupt.
+pub fn sim_copy(dst: &Path, name: &str) -> PathBuf {
+    let to = dst.join(name);
+    copy_dir(cached_sim(), &to);
+    to
+}
+
+pub fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).expect("mkdir");
+    for e in std::fs::read_dir(from).expect("read_dir") {
+        let e = e.expect("entry");
+        let target = to.join(e.file_name());
+        if e.path().is_dir() {
+            copy_dir(&e.path(), &target);
+        } else {
+            std::fs::copy(e.path(), &target).expect("copy");
+        }
+    }
+}
+
+/// Row counts of every table of the database at `db` (empty map when the
+/// file does not exist yet).
+pub fn db_counts(db: &Path) -> BTreeMap<String, i64> {
+    if !db.exists() {
+        return BTreeMap::new();
+    }
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .expect("runtime");
+    rt.block_on(async {
+        let url = format!("sqlite://{}", db.display());
+        let pool = sqlx::SqlitePool::connect(&url).await.expect("open db");
+        let tables: Vec<String> = sqlx::query_scalar("SELECT name FROM sqlite_master WHERE type = 'table' AND name NOT LIKE '_sqlx%' AND name NOT LIKE 'sqlite_%' ORDER BY name")
+            .fetch_all(&pool)
+            .await
+            .expect("tables");
+        let mut out = BTreeMap::new();
+        for t in tables {
+            let n: i64 = sqlx::query_scalar(sqlx::AssertSqlSafe(format!("SELECT COUNT(*) FROM \"{t}\"")))
+                .fetch_one(&pool)
+                .await
+                .expect("count");
+            out.insert(t, n);
+        }
+        pool.close().await;
+        out
+    })
+}
+
+pub fn stderr_of(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+pub fn stdout_json(o: &Output) -> serde_json::Value {
+    let s = String::from_utf8_lossy(&o.stdout);
+    serde_json::from_str(s.trim()).unwrap_or_else(|e| {
+        panic!(
+            "stdout {s:?} is not one JSON object: {e}; stderr: {}",
+            stderr_of(o)
+        )
+    })
+}
