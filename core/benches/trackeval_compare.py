@@ -10,6 +10,13 @@ with radlab's.
 The similarity matrices are the rotated BEV IoUs radlab computed (sparse in
 the file, made dense here), so TrackEval is timed on its metric code only;
 radlab's time includes computing the IoUs.
+
+    /tmp/te/bin/python core/benches/trackeval_compare.py cases SEED COUNT ROOT/data/golden/metrics
+    RADLAB_SHARED_DIR=ROOT cargo test -p radlab-core --test golden_metrics
+
+writes small tie-heavy random sequences with TrackEval's expected values in
+the golden layout, to check radlab against TrackEval beyond the shipped
+goldens.
 """
 
 import json
@@ -48,7 +55,88 @@ def load(path):
     return doc, data
 
 
+def axis_aligned_iou(a, b):
+    """Exact IoU of two yaw-0 boxes (the random cases use yaw 0 only)."""
+    ax0, ax1 = a["x"] - a["l"] / 2, a["x"] + a["l"] / 2
+    ay0, ay1 = a["y"] - a["w"] / 2, a["y"] + a["w"] / 2
+    bx0, bx1 = b["x"] - b["l"] / 2, b["x"] + b["l"] / 2
+    by0, by1 = b["y"] - b["w"] / 2, b["y"] + b["w"] / 2
+    iw = max(0.0, min(ax1, bx1) - max(ax0, bx0))
+    ih = max(0.0, min(ay1, by1) - max(ay0, by0))
+    inter = iw * ih
+    if inter <= 0:
+        return 0.0
+    return inter / (a["l"] * a["w"] + b["l"] * b["w"] - inter)
+
+
+def gen_cases(seed, count, out):
+    """Write `count` small tie-heavy random sequences (boxes on a 0.5 m grid)
+    with TrackEval's expected HOTA / CLEAR / Identity, in the golden fixture
+    layout, to `out`. Check radlab against them with
+    `RADLAB_SHARED_DIR=<root> cargo test -p radlab-core --test golden_metrics`
+    where `out` = `<root>/data/golden/metrics`."""
+    import os
+
+    os.makedirs(out, exist_ok=True)
+    rng = np.random.default_rng(seed)
+    for case in range(count):
+        T = int(rng.integers(3, 12))
+        frames = []
+
+        def boxes(n, ids, pred):
+            bs = []
+            for i in rng.choice(ids, size=min(n, len(ids)), replace=False):
+                b = {"id": int(i), "x": float(rng.integers(0, 12)) * 0.5, "y": float(rng.integers(0, 4)) * 0.5,
+                     "l": float(rng.choice([2.0, 4.0])), "w": 2.0, "yaw": 0.0}
+                if pred:
+                    b["score"] = 0.5
+                bs.append(b)
+            return bs
+
+        for _ in range(T):
+            frames.append({"gt": boxes(int(rng.integers(0, 5)), np.arange(1, 6), False),
+                           "pred": boxes(int(rng.integers(0, 6)), np.arange(10, 17), True)})
+        gmap, tmap = {}, {}
+        for f in frames:
+            for b in f["gt"]:
+                gmap.setdefault(b["id"], len(gmap))
+            for b in f["pred"]:
+                tmap.setdefault(b["id"], len(tmap))
+        data = {
+            "num_timesteps": T, "num_gt_ids": len(gmap), "num_tracker_ids": len(tmap),
+            "num_gt_dets": sum(len(f["gt"]) for f in frames),
+            "num_tracker_dets": sum(len(f["pred"]) for f in frames),
+            "gt_ids": [np.array([gmap[b["id"]] for b in f["gt"]], dtype=int) for f in frames],
+            "tracker_ids": [np.array([tmap[b["id"]] for b in f["pred"]], dtype=int) for f in frames],
+            "similarity_scores": [
+                np.array([[axis_aligned_iou(g, p) for p in f["pred"]] for g in f["gt"]]).reshape(
+                    len(f["gt"]), len(f["pred"]))
+                for f in frames],
+        }
+        h = HOTA({"PRINT_CONFIG": False}).eval_sequence(data)
+        c = CLEAR({"THRESHOLD": 0.5, "PRINT_CONFIG": False}).eval_sequence(data)
+        i = Identity({"THRESHOLD": 0.5, "PRINT_CONFIG": False}).eval_sequence(data)
+        arr = ["HOTA", "DetA", "AssA", "DetRe", "DetPr", "AssRe", "AssPr", "LocA", "OWTA",
+               "HOTA_TP", "HOTA_FN", "HOTA_FP"]
+        hota = {k: float(np.mean(h[k])) for k in arr[:9]}
+        hota["per_alpha"] = {"alpha": [0.05 * (j + 1) for j in range(19)],
+                             **{k: [float(v) for v in h[k]] for k in arr}}
+        exp = {"trackeval": {"HOTA": hota,
+                             "CLEAR": {k: float(v) for k, v in c.items()},
+                             "Identity": {k: float(v) for k, v in i.items()}}}
+        name = f"random_s{seed}_{case:04d}"
+        with open(f"{out}/{name}.json", "w") as fh:
+            json.dump({"frames": frames}, fh)
+        with open(f"{out}/{name}.metrics.json", "w") as fh:
+            json.dump(exp, fh)
+    print(f"wrote {count} cases to {out}")
+
+
 def main():
+    if len(sys.argv) > 1 and sys.argv[1] == "cases":
+        # trackeval_compare.py cases SEED COUNT OUTDIR
+        gen_cases(int(sys.argv[2]), int(sys.argv[3]), sys.argv[4])
+        return
     path = sys.argv[1] if len(sys.argv) > 1 else "/tmp/radlab_metrics_bench.json"
     doc, data = load(path)
     print(f"{data['num_timesteps']} frames, {data['num_gt_dets']} gt, {data['num_tracker_dets']} pred, "

@@ -6,7 +6,9 @@
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
-use radlab_core::metrics::{EvalKind, Evaluation, evaluate_detailed, parse_fixture};
+use radlab_core::metrics::{
+    EvalKind, Evaluation, TrackingResult, evaluate_detailed, parse_fixture,
+};
 use serde_json::Value;
 
 /// `RADLAB_SHARED_DIR`, else `<manifest>/../../shared` (the layout of the
@@ -194,8 +196,11 @@ fn check_tracking(c: &mut Checker, ev: &Evaluation, want: &Value, raw: &Value) {
         &want["counts"],
     );
 
-    // Velocity block.
+    // Velocity block (when the golden has one).
     let v = &want["velocity"];
+    if v.is_null() {
+        return check_matches(c, t, want, raw);
+    }
     c.num(
         "velocity.num_pairs_total",
         t.velocity.num_pairs_total as f64,
@@ -212,7 +217,11 @@ fn check_tracking(c: &mut Checker, ev: &Evaluation, want: &Value, raw: &Value) {
         &v["mean_planar_velocity_error"],
     );
 
-    // CLEAR matches, frame by frame, by original ids.
+    check_matches(c, t, want, raw);
+}
+
+/// CLEAR matches, frame by frame, by original ids.
+fn check_matches(c: &mut Checker, t: &TrackingResult, want: &Value, raw: &Value) {
     if let Some(want_matches) = want["clear_matches"].as_array() {
         let gt_ids = raw_ids(raw, "gt");
         let pred_ids = raw_ids(raw, "pred");
@@ -376,9 +385,16 @@ fn golden_metrics_reproduce_trackeval_and_ap() {
         failures.extend(c.failures);
     }
     eprintln!("{n_tracking} tracking goldens, {n_ap} AP goldens, {checked} values");
+    if std::env::var_os("RADLAB_SHARED_DIR").is_none() {
+        assert!(
+            n_tracking >= 7 && n_ap >= 1,
+            "expected goldens missing under {}",
+            dir.display()
+        );
+    }
     assert!(
-        n_tracking >= 7 && n_ap >= 1,
-        "expected goldens missing under {}",
+        n_tracking + n_ap > 0,
+        "no expected-output files under {}",
         dir.display()
     );
     assert!(
