@@ -119,6 +119,23 @@ pub enum EvalKind {
     Both,
 }
 
+impl std::str::FromStr for EvalKind {
+    type Err = crate::Error;
+
+    /// `detection`, `tracking` or `both` (as on the command line).
+    fn from_str(s: &str) -> crate::Result<Self> {
+        match s {
+            "detection" => Ok(EvalKind::Detection),
+            "tracking" => Ok(EvalKind::Tracking),
+            "both" => Ok(EvalKind::Both),
+            other => Err(crate::Error::invalid(
+                "kind",
+                format!("expected detection, tracking or both, found {other:?}"),
+            )),
+        }
+    }
+}
+
 impl EvalKind {
     fn detection(self) -> bool {
         matches!(self, EvalKind::Detection | EvalKind::Both)

@@ -4,7 +4,7 @@
 use std::collections::HashMap;
 
 use super::EvalFrame;
-use crate::geometry::bev_iou;
+use crate::geometry::{BevBox, bev_iou};
 
 /// One non-zero IoU between reference box `row` and prediction `col` of a
 /// frame (indices within the frame).
@@ -93,11 +93,33 @@ impl Prepared {
         let mut pair_index: HashMap<(u32, u32), u32> = HashMap::new();
         let mut pairs = Vec::new();
         let (mut gt_start, mut tr_start) = (0usize, 0usize);
+        // Circumradius of each prediction of a frame (negative = invalid
+        // box) for a cheap rejection before the exact IoU.
+        let radius = |b: &BevBox| {
+            let r = 0.5 * b.l.hypot(b.w);
+            if r.is_finite() && b.x.is_finite() && b.y.is_finite() {
+                r
+            } else {
+                -1.0
+            }
+        };
+        let mut pred_r: Vec<f64> = Vec::new();
         for f in frames {
             let e_start = entries.len();
+            pred_r.clear();
+            pred_r.extend(f.predictions.iter().map(|p| radius(&p.bbox)));
             for (r, g) in f.reference.iter().enumerate() {
                 let gid = gt_ids[gt_start + r];
+                let gr = radius(&g.bbox);
+                if gr < 0.0 {
+                    continue;
+                }
                 for (c, p) in f.predictions.iter().enumerate() {
+                    let reach = gr + pred_r[c];
+                    let (dx, dy) = (p.bbox.x - g.bbox.x, p.bbox.y - g.bbox.y);
+                    if pred_r[c] < 0.0 || dx * dx + dy * dy > reach * reach {
+                        continue;
+                    }
                     let iou = bev_iou(&g.bbox, &p.bbox);
                     if iou > 0.0 {
                         let tid = tr_ids[tr_start + c];
