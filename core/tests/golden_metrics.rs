@@ -1,13 +1,15 @@
 //! Reproduce every golden metric file in `shared/data/golden/metrics`:
 //! TrackEval's HOTA / CLEAR / Identity blocks of `*.metrics.json` (1e-9,
-//! counts exact, CLEAR matches) and the greedy AP of `*.map_greedy.json`.
+//! counts exact, CLEAR matches), the greedy AP of `*.map_greedy.json` and
+//! the VOC-rule AP of `*.map_voc.json` (a comparison variant).
 //! The directory is iterated, so new cases are picked up.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 use radlab_core::metrics::{
-    EvalKind, Evaluation, TrackingResult, evaluate_detailed, parse_fixture,
+    ApMatching, ApResult, EvalKind, Evaluation, TrackingResult, average_precision,
+    evaluate_detailed, parse_fixture,
 };
 use serde_json::Value;
 
@@ -267,8 +269,7 @@ fn check_matches(c: &mut Checker, t: &TrackingResult, want: &Value, raw: &Value)
     }
 }
 
-fn check_ap(c: &mut Checker, ev: &Evaluation, want: &Value) {
-    let aps = ev.detection.as_ref().expect("detection evaluated");
+fn check_ap(c: &mut Checker, aps: &[ApResult], want: &Value) {
     let results = want["results"].as_object().unwrap();
     for ap in aps {
         let key = format!("{:.2}", ap.iou_threshold);
@@ -373,7 +374,18 @@ fn golden_metrics_reproduce_trackeval_and_ap() {
         }
         let map = sibling(input, ".map_greedy.json");
         if map.exists() {
-            check_ap(&mut c, &ev, &read_json(&map));
+            let aps = ev.detection.as_ref().expect("detection evaluated");
+            check_ap(&mut c, aps, &read_json(&map));
+            n_ap += 1;
+        }
+        // The VOC rule (a comparison variant).
+        let voc = sibling(input, ".map_voc.json");
+        if voc.exists() {
+            check_ap(
+                &mut c,
+                &average_precision(&frames, ApMatching::Voc),
+                &read_json(&voc),
+            );
             n_ap += 1;
         }
         eprintln!(

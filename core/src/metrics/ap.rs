@@ -23,7 +23,8 @@ pub struct ApEvent {
     pub score: f64,
     /// Index of the matched reference box in the frame (true positives).
     pub gt: Option<usize>,
-    /// IoU with the best still-unmatched reference (0 if none).
+    /// IoU with the best candidate reference (greedy: still unmatched; VOC:
+    /// any), 0 if none.
     pub iou: f64,
     pub tp: bool,
 }
@@ -48,6 +49,20 @@ pub struct ApResult {
     pub recall_curve: Vec<f64>,
     pub precision_curve: Vec<f64>,
     pub events: Vec<ApEvent>,
+}
+
+/// How a prediction is matched to a reference box.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ApMatching {
+    /// The project convention: the best still-unmatched reference of the
+    /// frame, true positive if its IoU >= threshold.
+    Greedy,
+    /// PASCAL VOC / DOTA devkit (for comparison): the best reference of the
+    /// frame, matched or not; true positive if its IoU > threshold
+    /// (strict) and it was not detected yet, so a duplicate never falls back
+    /// to a second-best reference.
+    Voc,
 }
 
 /// Prediction order shared by all thresholds.
@@ -75,7 +90,13 @@ fn interp_at(rec: &[f64], prec_env: &[f64], t: f64) -> f64 {
     if i < prec_env.len() { prec_env[i] } else { 0.0 }
 }
 
-pub(crate) fn compute(p: &Prepared, order: &[(usize, usize, f64)], threshold: f64) -> ApResult {
+pub(crate) fn compute(
+    p: &Prepared,
+    order: &[(usize, usize, f64)],
+    threshold: f64,
+    matching: ApMatching,
+) -> ApResult {
+    let greedy = matching == ApMatching::Greedy;
     let num_gt = p.num_gt_dets() as u64;
     let mut matched = vec![false; p.num_gt_dets()];
     let mut events = Vec::with_capacity(order.len());
@@ -88,12 +109,19 @@ pub(crate) fn compute(p: &Prepared, order: &[(usize, usize, f64)], threshold: f6
         let mut best = 0.0f64;
         let mut best_row = None;
         for e in &p.entries[f.e_start..f.e_end] {
-            if e.col as usize == pi && !matched[f.gt_start + e.row as usize] && e.iou > best {
+            if e.col as usize == pi
+                && (!greedy || !matched[f.gt_start + e.row as usize])
+                && e.iou > best
+            {
                 best = e.iou;
                 best_row = Some(e.row as usize);
             }
         }
-        let tp = best_row.is_some() && best >= threshold;
+        let tp = match (best_row, greedy) {
+            (None, _) => false,
+            (Some(_), true) => best >= threshold,
+            (Some(r), false) => best > threshold && !matched[f.gt_start + r],
+        };
         if tp {
             matched[f.gt_start + best_row.unwrap_or(0)] = true;
             tp_cum += 1;
@@ -166,4 +194,16 @@ pub(crate) fn compute(p: &Prepared, order: &[(usize, usize, f64)], threshold: f6
         precision_curve: prec,
         events,
     }
+}
+
+/// AP at IoU 0.3 / 0.5 / 0.7 with the given matching rule (score floor
+/// 0.05, stable sort by descending score, all-point interpolation). The
+/// metrics object uses [`ApMatching::Greedy`].
+pub fn average_precision(frames: &[EvalFrame], matching: ApMatching) -> Vec<ApResult> {
+    let p = Prepared::new(frames);
+    let order = ranked(frames);
+    AP_IOU_THRESHOLDS
+        .iter()
+        .map(|&t| compute(&p, &order, t, matching))
+        .collect()
 }

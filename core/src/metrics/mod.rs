@@ -36,7 +36,7 @@ pub mod report;
 use serde::{Deserialize, Serialize};
 
 use crate::geometry::BevBox;
-pub use ap::{AP_IOU_THRESHOLDS, AP_SCORE_FLOOR, ApEvent, ApResult};
+pub use ap::{AP_IOU_THRESHOLDS, AP_SCORE_FLOOR, ApEvent, ApMatching, ApResult, average_precision};
 pub use assignment::{AssignmentSolver, linear_sum_assignment};
 pub use clear::{ClearMatch, ClearResult};
 pub use documents::frames_from_documents;
@@ -253,7 +253,7 @@ pub fn evaluate_detailed(frames: &[EvalFrame], kind: EvalKind) -> Evaluation {
         let order = ap::ranked(frames);
         AP_IOU_THRESHOLDS
             .iter()
-            .map(|&t| ap::compute(&p, &order, t))
+            .map(|&t| ap::compute(&p, &order, t, ApMatching::Greedy))
             .collect()
     });
     let tracking = kind.tracking().then(|| {
