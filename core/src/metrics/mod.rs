@@ -14,8 +14,14 @@
 //!   timestep bonus, Frag and MT rules, global identity matching).
 //! - AP at IoU 0.3 / 0.5 / 0.7: score floor 0.05, stable sort, greedy
 //!   matching, all-point interpolation.
-//! - `MAE_V`: mean planar velocity error over CLEAR matches; per speed bin
-//!   MOTA, IDF1, IDSW per 1000 reference boxes and MAE_V.
+//! - `MAE_V`: mean planar velocity error over CLEAR matches with a velocity
+//!   on both sides (explicit `vx`/`vy`, else backward finite difference to
+//!   the same id's previous box when both have a time).
+//! - Speed bins: a frame's speed is the mean speed of its reference boxes
+//!   that have a velocity (frames without one are in no bin); per bin,
+//!   MOTA, IDF1, IDSW per 1000 reference boxes and MAE_V are computed from
+//!   the per-frame counts of the sequence-level CLEAR and Identity
+//!   matchings (so the bins add up to the totals; no re-matching per bin).
 //!
 //! Tracking metrics use every prediction (no score floor). Ids: boxes
 //! without an id are tracks of their own; an id repeated within one frame
