@@ -1,12 +1,16 @@
 //! Reproduce every golden metric file in `shared/data/golden/metrics`:
 //! TrackEval's HOTA / CLEAR / Identity blocks of `*.metrics.json` (1e-9,
-//! counts exact, CLEAR matches) and the greedy AP of `*.map_greedy.json`.
+//! counts exact, CLEAR matches), the greedy AP of `*.map_greedy.json` and
+//! the VOC-rule AP of `*.map_voc.json` (a comparison variant).
 //! The directory is iterated, so new cases are picked up.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
-use radlab_core::metrics::{EvalKind, Evaluation, evaluate_detailed, parse_fixture};
+use radlab_core::metrics::{
+    ApMatching, ApResult, EvalKind, Evaluation, TrackingResult, average_precision,
+    evaluate_detailed, parse_fixture,
+};
 use serde_json::Value;
 
 /// `RADLAB_SHARED_DIR`, else `<manifest>/../../shared` (the layout of the
@@ -194,8 +198,11 @@ fn check_tracking(c: &mut Checker, ev: &Evaluation, want: &Value, raw: &Value) {
         &want["counts"],
     );
 
-    // Velocity block.
+    // Velocity block (when the golden has one).
     let v = &want["velocity"];
+    if v.is_null() {
+        return check_matches(c, t, want, raw);
+    }
     c.num(
         "velocity.num_pairs_total",
         t.velocity.num_pairs_total as f64,
@@ -212,7 +219,11 @@ fn check_tracking(c: &mut Checker, ev: &Evaluation, want: &Value, raw: &Value) {
         &v["mean_planar_velocity_error"],
     );
 
-    // CLEAR matches, frame by frame, by original ids.
+    check_matches(c, t, want, raw);
+}
+
+/// CLEAR matches, frame by frame, by original ids.
+fn check_matches(c: &mut Checker, t: &TrackingResult, want: &Value, raw: &Value) {
     if let Some(want_matches) = want["clear_matches"].as_array() {
         let gt_ids = raw_ids(raw, "gt");
         let pred_ids = raw_ids(raw, "pred");
@@ -258,8 +269,7 @@ fn check_tracking(c: &mut Checker, ev: &Evaluation, want: &Value, raw: &Value) {
     }
 }
 
-fn check_ap(c: &mut Checker, ev: &Evaluation, want: &Value) {
-    let aps = ev.detection.as_ref().expect("detection evaluated");
+fn check_ap(c: &mut Checker, aps: &[ApResult], want: &Value) {
     let results = want["results"].as_object().unwrap();
     for ap in aps {
         let key = format!("{:.2}", ap.iou_threshold);
@@ -364,7 +374,18 @@ fn golden_metrics_reproduce_trackeval_and_ap() {
         }
         let map = sibling(input, ".map_greedy.json");
         if map.exists() {
-            check_ap(&mut c, &ev, &read_json(&map));
+            let aps = ev.detection.as_ref().expect("detection evaluated");
+            check_ap(&mut c, aps, &read_json(&map));
+            n_ap += 1;
+        }
+        // The VOC rule (a comparison variant).
+        let voc = sibling(input, ".map_voc.json");
+        if voc.exists() {
+            check_ap(
+                &mut c,
+                &average_precision(&frames, ApMatching::Voc),
+                &read_json(&voc),
+            );
             n_ap += 1;
         }
         eprintln!(
@@ -376,9 +397,16 @@ fn golden_metrics_reproduce_trackeval_and_ap() {
         failures.extend(c.failures);
     }
     eprintln!("{n_tracking} tracking goldens, {n_ap} AP goldens, {checked} values");
+    if std::env::var_os("RADLAB_SHARED_DIR").is_none() {
+        assert!(
+            n_tracking >= 7 && n_ap >= 1,
+            "expected goldens missing under {}",
+            dir.display()
+        );
+    }
     assert!(
-        n_tracking >= 7 && n_ap >= 1,
-        "expected goldens missing under {}",
+        n_tracking + n_ap > 0,
+        "no expected-output files under {}",
         dir.display()
     );
     assert!(

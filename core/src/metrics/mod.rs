@@ -14,8 +14,14 @@
 //!   timestep bonus, Frag and MT rules, global identity matching).
 //! - AP at IoU 0.3 / 0.5 / 0.7: score floor 0.05, stable sort, greedy
 //!   matching, all-point interpolation.
-//! - `MAE_V`: mean planar velocity error over CLEAR matches; per speed bin
-//!   MOTA, IDF1, IDSW per 1000 reference boxes and MAE_V.
+//! - `MAE_V`: mean planar velocity error over CLEAR matches with a velocity
+//!   on both sides (explicit `vx`/`vy`, else backward finite difference to
+//!   the same id's previous box when both have a time).
+//! - Speed bins: a frame's speed is the mean speed of its reference boxes
+//!   that have a velocity (frames without one are in no bin); per bin,
+//!   MOTA, IDF1, IDSW per 1000 reference boxes and MAE_V are computed from
+//!   the per-frame counts of the sequence-level CLEAR and Identity
+//!   matchings (so the bins add up to the totals; no re-matching per bin).
 //!
 //! Tracking metrics use every prediction (no score floor). Ids: boxes
 //! without an id are tracks of their own; an id repeated within one frame
@@ -36,7 +42,7 @@ pub mod report;
 use serde::{Deserialize, Serialize};
 
 use crate::geometry::BevBox;
-pub use ap::{AP_IOU_THRESHOLDS, AP_SCORE_FLOOR, ApEvent, ApResult};
+pub use ap::{AP_IOU_THRESHOLDS, AP_SCORE_FLOOR, ApEvent, ApMatching, ApResult, average_precision};
 pub use assignment::{AssignmentSolver, linear_sum_assignment};
 pub use clear::{ClearMatch, ClearResult};
 pub use documents::frames_from_documents;
@@ -117,6 +123,23 @@ pub enum EvalKind {
     Tracking,
     /// Everything.
     Both,
+}
+
+impl std::str::FromStr for EvalKind {
+    type Err = crate::Error;
+
+    /// `detection`, `tracking` or `both` (as on the command line).
+    fn from_str(s: &str) -> crate::Result<Self> {
+        match s {
+            "detection" => Ok(EvalKind::Detection),
+            "tracking" => Ok(EvalKind::Tracking),
+            "both" => Ok(EvalKind::Both),
+            other => Err(crate::Error::invalid(
+                "kind",
+                format!("expected detection, tracking or both, found {other:?}"),
+            )),
+        }
+    }
 }
 
 impl EvalKind {
@@ -236,7 +259,7 @@ pub fn evaluate_detailed(frames: &[EvalFrame], kind: EvalKind) -> Evaluation {
         let order = ap::ranked(frames);
         AP_IOU_THRESHOLDS
             .iter()
-            .map(|&t| ap::compute(&p, &order, t))
+            .map(|&t| ap::compute(&p, &order, t, ApMatching::Greedy))
             .collect()
     });
     let tracking = kind.tracking().then(|| {
