@@ -1,1 +1,137 @@
+//! The review UI in a real headless Chromium, driven over WebDriver: open a
+//! simulated drive, check the boxes drawn against the API, step to the next
+//! scan with the arrow key.
+
 mod common;
+
+use std::net::TcpListener;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use common::{Env, sim_copy, stderr_of, stdout_json};
+use thirtyfour::prelude::*;
+
+struct Driver(Child);
+
+impl Drop for Driver {
+    fn drop(&mut self) {
+        self.0.kill().ok();
+        self.0.wait().ok();
+    }
+}
+
+fn free_port() -> u16 {
+    TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+fn start_chromedriver() -> (Driver, String) {
+    let bin = std::env::var("CHROMEDRIVER").unwrap_or_else(|_| "/usr/bin/chromedriver".into());
+    assert!(
+        std::path::Path::new(&bin).exists(),
+        "{bin} not found: the README's test command (scripts/test.sh) installs Debian's chromium and chromium-driver"
+    );
+    let port = free_port();
+    let child = Command::new(&bin).arg(format!("--port={port}")).stdout(Stdio::null()).stderr(Stdio::null()).spawn().expect("start chromedriver");
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(Instant::now() < deadline, "chromedriver did not listen on {port}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    (Driver(child), format!("http://127.0.0.1:{port}"))
+}
+
+async fn wait_ready(driver: &WebDriver, hash: &str) {
+    let deadline = Instant::now() + Duration::from_secs(30);
+    loop {
+        let ready = driver.execute("return document.body.getAttribute('data-ready');", vec![]).await.unwrap();
+        if ready.json().as_str() == Some(hash) {
+            return;
+        }
+        assert!(Instant::now() < deadline, "page {hash} never became ready (data-ready = {:?})", ready.json());
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+}
+
+async fn api_box_count(client: &reqwest::Client, url: &str) -> usize {
+    let v: serde_json::Value = client.get(url).send().await.unwrap().json().await.unwrap();
+    v["boxes"].as_array().unwrap().len()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn viewer_draws_boxes_and_steps_with_arrow_keys() {
+    let env = Env::new();
+    let seq = sim_copy(env.path(), "drive");
+    let out = env.run(&["ingest", seq.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", stderr_of(&out));
+    let sid = stdout_json(&out)["sequence_id"].as_i64().unwrap();
+    let server = env.serve(&[]);
+    let client = reqwest::Client::new();
+    let scans: serde_json::Value = client.get(server.api(&format!("/sequences/{sid}/radar-scans?limit=2"))).send().await.unwrap().json().await.unwrap();
+    let (s0, s1) = (scans["items"][0]["id"].as_i64().unwrap(), scans["items"][1]["id"].as_i64().unwrap());
+    let total = scans["total"].as_i64().unwrap();
+    let versions: serde_json::Value = client.get(server.api(&format!("/sequences/{sid}/label-versions"))).send().await.unwrap().json().await.unwrap();
+    let version = versions["items"][0]["id"].as_i64().unwrap();
+    let want0 = api_box_count(&client, &server.api(&format!("/radar-scans/{s0}/boxes?version={version}"))).await;
+    let want1 = api_box_count(&client, &server.api(&format!("/radar-scans/{s1}/boxes?version={version}"))).await;
+    assert!(want0 > 0 && want1 > 0, "the simulated drive should put boxes on the first scans");
+
+    let (_driver_process, driver_url) = start_chromedriver();
+    let mut caps = DesiredCapabilities::chrome();
+    caps.set_binary(&std::env::var("CHROMIUM").unwrap_or_else(|_| "/usr/bin/chromium".into())).unwrap();
+    let profile = tempfile::tempdir().unwrap();
+    for arg in [
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        "--window-size=1100,800",
+    ] {
+        caps.add_arg(arg).unwrap();
+    }
+    caps.add_arg(&format!("--user-data-dir={}", profile.path().display())).unwrap();
+    let driver = WebDriver::new(&driver_url, caps).await.expect("WebDriver session");
+
+    let result = async {
+        let hash0 = format!("#/sequences/{sid}/scans/0");
+        driver.goto(format!("{}/{hash0}", server.url)).await?;
+        wait_ready(&driver, &hash0).await;
+        let polys = driver.find_all(By::Css("svg#boxes polygon.box")).await?;
+        assert_eq!(polys.len(), want0, "boxes drawn on scan 0");
+        let idx = driver.find(By::Id("scan-index")).await?.text().await?;
+        assert_eq!(idx, format!("1 of {total}"));
+        let t0 = driver.find(By::Id("scan-time")).await?.attr("data-timestamp-us").await?.unwrap();
+        assert_eq!(t0, scans["items"][0]["timestamp_us"].to_string());
+        // The radar image really loaded.
+        let deadline = Instant::now() + Duration::from_secs(20);
+        loop {
+            let w = driver.execute("const i = document.getElementById('radar-image'); return i.complete ? i.naturalWidth : 0;", vec![]).await?;
+            if w.json().as_i64() == Some(640) {
+                break;
+            }
+            assert!(Instant::now() < deadline, "radar image did not load");
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+
+        driver.find(By::Tag("body")).await?.send_keys(Key::Right).await?;
+        let hash1 = format!("#/sequences/{sid}/scans/1");
+        wait_ready(&driver, &hash1).await;
+        let idx = driver.find(By::Id("scan-index")).await?.text().await?;
+        assert_eq!(idx, format!("2 of {total}"));
+        let polys = driver.find_all(By::Css("svg#boxes polygon.box")).await?;
+        assert_eq!(polys.len(), want1, "boxes drawn on scan 1");
+        let t1 = driver.find(By::Id("scan-time")).await?.attr("data-timestamp-us").await?.unwrap();
+        assert_eq!(t1, scans["items"][1]["timestamp_us"].to_string());
+
+        driver.find(By::Tag("body")).await?.send_keys(Key::Left).await?;
+        wait_ready(&driver, &hash0).await;
+        assert_eq!(driver.find(By::Id("scan-index")).await?.text().await?, format!("1 of {total}"));
+        WebDriverResult::Ok(())
+    }
+    .await;
+    driver.quit().await.ok();
+    result.expect("browser checks");
+}

@@ -1,0 +1,23 @@
+#!/usr/bin/env bash
+# Runs every test of radlab. Installs the system test dependency it needs
+# (Debian's chromium and chromium-driver, for the browser test) when missing.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+if ! command -v chromedriver >/dev/null 2>&1 || ! command -v chromium >/dev/null 2>&1; then
+  echo "installing chromium and chromium-driver (Debian packages) for the browser test" >&2
+  SUDO=""
+  [ "$(id -u)" -ne 0 ] && SUDO="sudo"
+  $SUDO apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq chromium chromium-driver >/dev/null
+fi
+
+# The real Boreas files live in shared/ beside the repository.
+if [ -z "${RADLAB_SHARED_DIR:-}" ] && [ ! -d ../shared/data ]; then
+  echo "note: ../shared/data not found; set RADLAB_SHARED_DIR to the shared folder" >&2
+fi
+
+# Benchmarks are plain release harnesses: compile-check them here, run them
+# with `cargo bench` (see README.md).
+cargo check --workspace --benches --quiet
+cargo test --workspace --no-fail-fast "$@"
