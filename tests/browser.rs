@@ -21,7 +21,11 @@ impl Drop for Driver {
 }
 
 fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+    TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
 }
 
 fn start_chromedriver() -> (Driver, String) {
@@ -31,10 +35,18 @@ fn start_chromedriver() -> (Driver, String) {
         "{bin} not found: the README's test command (scripts/test.sh) installs Debian's chromium and chromium-driver"
     );
     let port = free_port();
-    let child = Command::new(&bin).arg(format!("--port={port}")).stdout(Stdio::null()).stderr(Stdio::null()).spawn().expect("start chromedriver");
+    let child = Command::new(&bin)
+        .arg(format!("--port={port}"))
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("start chromedriver");
     let deadline = Instant::now() + Duration::from_secs(20);
     while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
-        assert!(Instant::now() < deadline, "chromedriver did not listen on {port}");
+        assert!(
+            Instant::now() < deadline,
+            "chromedriver did not listen on {port}"
+        );
         std::thread::sleep(Duration::from_millis(100));
     }
     (Driver(child), format!("http://127.0.0.1:{port}"))
@@ -43,13 +55,49 @@ fn start_chromedriver() -> (Driver, String) {
 async fn wait_ready(driver: &WebDriver, hash: &str) {
     let deadline = Instant::now() + Duration::from_secs(30);
     loop {
-        let ready = driver.execute("return document.body.getAttribute('data-ready');", vec![]).await.unwrap();
+        let ready = driver
+            .execute("return document.body.getAttribute('data-ready');", vec![])
+            .await
+            .unwrap();
         if ready.json().as_str() == Some(hash) {
             return;
         }
-        assert!(Instant::now() < deadline, "page {hash} never became ready (data-ready = {:?})", ready.json());
+        assert!(
+            Instant::now() < deadline,
+            "page {hash} never became ready (data-ready = {:?})",
+            ready.json()
+        );
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
+}
+
+/// A chromedriver process and a headless Chromium session (with the probe's
+/// flags: no background networking on this closed network).
+async fn browser() -> (Driver, WebDriver, tempfile::TempDir) {
+    let (process, driver_url) = start_chromedriver();
+    let mut caps = DesiredCapabilities::chrome();
+    caps.set_binary(&std::env::var("CHROMIUM").unwrap_or_else(|_| "/usr/bin/chromium".into()))
+        .unwrap();
+    let profile = tempfile::tempdir().unwrap();
+    for arg in [
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        "--window-size=1100,800",
+    ] {
+        caps.add_arg(arg).unwrap();
+    }
+    caps.add_arg(&format!("--user-data-dir={}", profile.path().display()))
+        .unwrap();
+    let driver = WebDriver::new(&driver_url, caps)
+        .await
+        .expect("WebDriver session");
+    (process, driver, profile)
 }
 
 async fn api_box_count(client: &reqwest::Client, url: &str) -> usize {
@@ -66,34 +114,44 @@ async fn viewer_draws_boxes_and_steps_with_arrow_keys() {
     let sid = stdout_json(&out)["sequence_id"].as_i64().unwrap();
     let server = env.serve(&[]);
     let client = reqwest::Client::new();
-    let scans: serde_json::Value = client.get(server.api(&format!("/sequences/{sid}/radar-scans?limit=2"))).send().await.unwrap().json().await.unwrap();
-    let (s0, s1) = (scans["items"][0]["id"].as_i64().unwrap(), scans["items"][1]["id"].as_i64().unwrap());
+    let scans: serde_json::Value = client
+        .get(server.api(&format!("/sequences/{sid}/radar-scans?limit=2")))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    let (s0, s1) = (
+        scans["items"][0]["id"].as_i64().unwrap(),
+        scans["items"][1]["id"].as_i64().unwrap(),
+    );
     let total = scans["total"].as_i64().unwrap();
-    let versions: serde_json::Value = client.get(server.api(&format!("/sequences/{sid}/label-versions"))).send().await.unwrap().json().await.unwrap();
+    let versions: serde_json::Value = client
+        .get(server.api(&format!("/sequences/{sid}/label-versions")))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
     let version = versions["items"][0]["id"].as_i64().unwrap();
-    let want0 = api_box_count(&client, &server.api(&format!("/radar-scans/{s0}/boxes?version={version}"))).await;
-    let want1 = api_box_count(&client, &server.api(&format!("/radar-scans/{s1}/boxes?version={version}"))).await;
-    assert!(want0 > 0 && want1 > 0, "the simulated drive should put boxes on the first scans");
+    let want0 = api_box_count(
+        &client,
+        &server.api(&format!("/radar-scans/{s0}/boxes?version={version}")),
+    )
+    .await;
+    let want1 = api_box_count(
+        &client,
+        &server.api(&format!("/radar-scans/{s1}/boxes?version={version}")),
+    )
+    .await;
+    assert!(
+        want0 > 0 && want1 > 0,
+        "the simulated drive should put boxes on the first scans"
+    );
 
-    let (_driver_process, driver_url) = start_chromedriver();
-    let mut caps = DesiredCapabilities::chrome();
-    caps.set_binary(&std::env::var("CHROMIUM").unwrap_or_else(|_| "/usr/bin/chromium".into())).unwrap();
-    let profile = tempfile::tempdir().unwrap();
-    for arg in [
-        "--headless",
-        "--no-sandbox",
-        "--disable-gpu",
-        "--disable-quic",
-        "--no-first-run",
-        "--disable-background-networking",
-        "--disable-component-update",
-        "--disable-sync",
-        "--window-size=1100,800",
-    ] {
-        caps.add_arg(arg).unwrap();
-    }
-    caps.add_arg(&format!("--user-data-dir={}", profile.path().display())).unwrap();
-    let driver = WebDriver::new(&driver_url, caps).await.expect("WebDriver session");
+    let (_driver_process, driver, _profile) = browser().await;
 
     let result = async {
         let hash0 = format!("#/sequences/{sid}/scans/0");
@@ -129,6 +187,91 @@ async fn viewer_draws_boxes_and_steps_with_arrow_keys() {
         driver.find(By::Tag("body")).await?.send_keys(Key::Left).await?;
         wait_ready(&driver, &hash0).await;
         assert_eq!(driver.find(By::Id("scan-index")).await?.text().await?, format!("1 of {total}"));
+        WebDriverResult::Ok(())
+    }
+    .await;
+    driver.quit().await.ok();
+    result.expect("browser checks");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn evaluation_page_shows_metrics_and_speed_bin_chart() {
+    let env = Env::new();
+    let seq = sim_copy(env.path(), "drive");
+    let out = env.run(&["ingest", seq.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", stderr_of(&out));
+    let sid = stdout_json(&out)["sequence_id"]
+        .as_i64()
+        .unwrap()
+        .to_string();
+    let truth = seq.join("groundtruth/radar_boxes.json");
+    let o = env.run(&[
+        "import-labels",
+        &sid,
+        "--file",
+        truth.to_str().unwrap(),
+        "--kind",
+        "radar",
+    ]);
+    assert!(o.status.success(), "{}", stderr_of(&o));
+    let v = stdout_json(&o)["label_version_id"].as_i64().unwrap();
+    let server = env.serve(&[]);
+    let client = reqwest::Client::new();
+    let r: serde_json::Value = client
+        .post(server.api("/evaluations"))
+        .json(&serde_json::json!({"reference_version": v, "predictions_version": v}))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    let id = r["id"].as_i64().unwrap();
+    let start = Instant::now();
+    let metrics = loop {
+        let e: serde_json::Value = client
+            .get(server.api(&format!("/evaluations/{id}")))
+            .send()
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap();
+        if e["status"] == "succeeded" {
+            break e["metrics"].clone();
+        }
+        assert!(start.elapsed() < Duration::from_secs(60), "{e}");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    };
+    let bins_with_frames = metrics["speed_bins"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|b| b["frames"].as_i64().unwrap_or(0) > 0)
+        .count();
+    assert!(bins_with_frames > 0);
+
+    let (_p, driver, _profile) = browser().await;
+    let result = async {
+        let hash = format!("#/evaluations/{id}");
+        driver.goto(format!("{}/{hash}", server.url)).await?;
+        wait_ready(&driver, &hash).await;
+        let mota = driver
+            .find(By::Css("td[data-metric='MOTA']"))
+            .await?
+            .text()
+            .await?;
+        assert_eq!(mota, "100.00%");
+        let bars = driver
+            .find_all(By::Css("svg[data-chart='mota-idf1'] rect.bar"))
+            .await?;
+        assert_eq!(
+            bars.len(),
+            2 * bins_with_frames,
+            "one MOTA and one IDF1 bar per speed bin with frames"
+        );
+        let first = bars[0].attr("data-value").await?.unwrap();
+        assert!((first.parse::<f64>().unwrap() - 1.0).abs() < 1e-9);
         WebDriverResult::Ok(())
     }
     .await;

@@ -99,6 +99,11 @@ async function showScan(seqId, idx, versionParam) {
   app.replaceChildren(el("div", { class: "scan-view" }, el("div", { class: "stage" }, img, svg), side));
 
   if (version != null) {
+    getJson(`/label-versions/${version}/evaluations`).then((evs) => {
+      if (!evs.items.length) return;
+      side.append(el("h4", { text: "Evaluations" }), el("ul", { id: "evaluations" }, ...evs.items.map((e) =>
+        el("li", {}, el("a", { href: `#/evaluations/${e.id}`, text: `#${e.id}: v${e.predictions_version} vs v${e.reference_version}` })))));
+    }).catch(() => {});
     try {
       const b = await getJson(`/radar-scans/${scan.id}/boxes?version=${version}`);
       for (const box of b.boxes) drawBox(svg, box, res, width);
@@ -143,8 +148,10 @@ async function route() {
   const [path, query] = h.slice(1).split("?");
   const params = new URLSearchParams(query || "");
   const m = path.match(/^\/sequences\/(\d+)\/scans\/(\d+)$/);
+  const ev = path.match(/^\/evaluations\/(\d+)$/);
   try {
     if (m) await showScan(Number(m[1]), Number(m[2]), params.get("version"));
+    else if (ev) { crumbs.replaceChildren(el("a", { href: "#/", text: "sequences" }), " / evaluation"); await window.showEvaluation(app, getJson, Number(ev[1])); }
     else await showSequences();
     document.body.setAttribute("data-ready", h);
   } catch (e) {

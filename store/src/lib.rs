@@ -13,6 +13,7 @@
 //! several of them in one transaction (ingest is all-or-nothing).
 
 pub mod error;
+pub mod evaluations;
 pub mod files;
 pub mod jobs;
 pub mod labels;

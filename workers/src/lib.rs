@@ -6,6 +6,7 @@
 //!   heartbeat their leases and record the outcome.
 
 pub mod error;
+pub mod evaluate;
 pub mod ingest;
 pub mod runner;
 

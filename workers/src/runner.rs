@@ -17,11 +17,12 @@ use radlab_store::{Store, jobs};
 use serde::Deserialize;
 use tokio::sync::{Semaphore, watch};
 
+use crate::evaluate::EvaluateParams;
 use crate::ingest::{IngestOptions, ingest_sequence};
 use crate::{Error, Result};
 
 /// The job kinds this worker runs.
-pub const JOB_KINDS: [&str; 1] = ["ingest"];
+pub const JOB_KINDS: [&str; 2] = ["ingest", "evaluate"];
 
 /// How a worker runs.
 #[derive(Debug, Clone)]
@@ -238,6 +239,14 @@ pub async fn execute(
             let progress = |f: f64, m: &str| ctx.progress(f, m);
             let out = ingest_sequence(store, &p.path, &opts, &progress).await?;
             Ok(serde_json::to_value(&out).map_err(|e| Error::Internal(e.to_string()))?)
+        }
+        "evaluate" => {
+            let p: EvaluateParams =
+                serde_json::from_value(job.params_value()).map_err(|e| Error::Params {
+                    field: "params".into(),
+                    message: e.to_string(),
+                })?;
+            crate::evaluate::run(store, job.id, &p).await
         }
         other => Err(Error::Params {
             field: "kind".into(),

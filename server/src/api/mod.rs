@@ -1,5 +1,6 @@
 //! The HTTP API (`/api/v1`) and the static review UI.
 
+mod evaluations;
 mod jobs;
 mod labels;
 mod openapi;
@@ -153,6 +154,12 @@ pub fn router(state: AppState) -> Router {
         .route("/lidar-frames/{id}/points", get(sensors::lidar_points))
         .route("/label-versions/{id}", get(labels::get_one))
         .route("/label-versions/{id}/export", get(labels::export))
+        .route(
+            "/label-versions/{id}/evaluations",
+            get(evaluations::of_version),
+        )
+        .route("/evaluations", post(evaluations::create))
+        .route("/evaluations/{id}", get(evaluations::get_one))
         .route("/jobs", post(jobs::create).get(jobs::list))
         .route("/jobs/{id}", get(jobs::get_one))
         .route("/jobs/{id}/cancel", post(jobs::cancel))
@@ -161,6 +168,7 @@ pub fn router(state: AppState) -> Router {
     Router::new()
         .nest("/api/v1", api)
         .route("/", get(ui_index))
+        .route("/evaluation.js", get(ui_eval_js))
         .route("/app.js", get(ui_js))
         .route("/style.css", get(ui_css))
         .with_state(state)
@@ -203,6 +211,12 @@ async fn ui_index() -> Response {
 async fn ui_js() -> Response {
     static_file(
         include_str!("../../../web-static/app.js"),
+        "text/javascript; charset=utf-8",
+    )
+}
+async fn ui_eval_js() -> Response {
+    static_file(
+        include_str!("../../../web-static/evaluation.js"),
         "text/javascript; charset=utf-8",
     )
 }

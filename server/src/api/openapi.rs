@@ -3,7 +3,7 @@
 use axum::Json;
 use utoipa::OpenApi;
 
-use super::{jobs, labels, sensors, sequences};
+use super::{evaluations, jobs, labels, sensors, sequences};
 
 #[derive(OpenApi)]
 #[openapi(
@@ -35,7 +35,11 @@ use super::{jobs, labels, sensors, sequences};
         jobs::cancel,
         jobs::events,
     ),
-    components(schemas(sequences::CreateSequence, jobs::CreateJob))
+    components(schemas(
+        sequences::CreateSequence,
+        jobs::CreateJob,
+        evaluations::CreateEvaluation
+    ))
 )]
 pub struct ApiDoc;
 
