@@ -317,29 +317,41 @@ pub async fn run(cli: Cli) -> Result<()> {
         Command::ImportLabels { seq, file, kind } => {
             let store = Store::open(&cli.db, &cli.data_dir).await?;
             let s = sequences::resolve_sequence(&store.pool, &seq).await?;
-            let bytes =
-                std::fs::read(&file).with_context(|| format!("cannot read {}", file.display()))?;
-            let doc = LabelDocument::from_json_slice(&bytes, &file.display().to_string())?;
-            let kind = kind
-                .or(doc.kind.clone())
-                .unwrap_or_else(|| "predictions".into());
-            let mut tx = store.pool.begin().await?;
-            let new = labels::NewLabelVersion {
-                sequence_id: s.id,
-                kind: &kind,
-                frame: doc.frame,
-                parents: &[],
-                job_id: None,
-                params: serde_json::json!({"source": file.display().to_string()}),
-                creator: "cli",
-                created_us: now_us(),
-            };
-            let id = labels::insert_label_version(&mut tx, &new, &doc.scans).await?;
-            tx.commit().await?;
+            let id = import_file(&store, s.id, &file, kind, "cli").await?;
             stdout_json(&serde_json::json!({"label_version_id": id}));
             Ok(())
         }
     }
+}
+
+/// Create a label version of `sequence_id` from the radlab-json file `file`
+/// (kind: the given one, else the document's, else `predictions`).
+async fn import_file(
+    store: &Store,
+    sequence_id: i64,
+    file: &Path,
+    kind: Option<String>,
+    creator: &str,
+) -> Result<i64> {
+    let bytes = std::fs::read(file).with_context(|| format!("cannot read {}", file.display()))?;
+    let doc = LabelDocument::from_json_slice(&bytes, &file.display().to_string())?;
+    let kind = kind
+        .or(doc.kind.clone())
+        .unwrap_or_else(|| "predictions".into());
+    let mut tx = store.pool.begin().await?;
+    let new = labels::NewLabelVersion {
+        sequence_id,
+        kind: &kind,
+        frame: doc.frame,
+        parents: &[],
+        job_id: None,
+        params: serde_json::json!({"source": file.display().to_string()}),
+        creator,
+        created_us: now_us(),
+    };
+    let id = labels::insert_label_version(&mut tx, &new, &doc.scans).await?;
+    tx.commit().await?;
+    Ok(id)
 }
 
 /// Writes simulator output into a directory; each file lands atomically
@@ -443,12 +455,53 @@ async fn demo(
         false,
     )
     .await?;
+    // The simulator's truth at the azimuth-crossing time, and the
+    // nearest-lidar-frame transfer scored against it.
+    let mut evaluation = None;
+    if out.created {
+        let gt = root.join("groundtruth");
+        let truth = import_file(
+            &store,
+            out.sequence_id,
+            &gt.join("radar_boxes.json"),
+            Some("radar".into()),
+            "simulator",
+        )
+        .await?;
+        let baseline = import_file(
+            &store,
+            out.sequence_id,
+            &gt.join("radar_boxes_nearest_lidar.json"),
+            Some("predictions".into()),
+            "simulator",
+        )
+        .await?;
+        let (job, _) = radlab_store::jobs::enqueue(
+            &store.pool,
+            &radlab_store::jobs::NewJob {
+                kind: "evaluate".into(),
+                sequence_id: Some(out.sequence_id),
+                params: serde_json::json!({"reference_version": truth, "predictions_version": baseline, "kind": "both"}),
+                priority: 5,
+                max_attempts: 3,
+                idempotency_key: Some(format!("demo-evaluation-{}", out.sequence_id)),
+            },
+        )
+        .await?;
+        evaluation = Some(job.id);
+    }
     let url = format!("http://{addr}/#/sequences/{}/scans/0", out.sequence_id);
+    let eval_url = evaluation.map(|id| format!("http://{addr}/#/evaluations/{id}"));
     if no_serve {
-        stdout_json(&serde_json::json!({"sequence_id": out.sequence_id, "url": url}));
+        stdout_json(
+            &serde_json::json!({"sequence_id": out.sequence_id, "url": url, "evaluation_url": eval_url}),
+        );
         return Ok(());
     }
     eprintln!("review the demo drive at {url}");
+    if let Some(u) = &eval_url {
+        eprintln!("nearest-lidar-frame transfer scored against the truth at t*: {u}");
+    }
     serve(store, addr, 1, Some("demo")).await
 }
 
