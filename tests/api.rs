@@ -283,3 +283,28 @@ fn cli_ingest_of_a_missing_directory_names_it() {
         stderr_of(&out)
     );
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn copied_sequences_are_served_from_the_blob_store() {
+    let env = Env::new();
+    let seq = sim_copy(env.path(), "drive");
+    let out = env.run(&["ingest", seq.to_str().unwrap(), "--copy"]);
+    assert!(out.status.success(), "{}", stderr_of(&out));
+    let sid = common::stdout_json(&out)["sequence_id"].as_i64().unwrap();
+    let first = {
+        let mut v: Vec<_> = std::fs::read_dir(seq.join("radar")).unwrap().map(|e| e.unwrap().path()).collect();
+        v.sort();
+        v[0].clone()
+    };
+    let original = std::fs::read(&first).unwrap();
+    // The original may now go away: radlab serves its own copy.
+    std::fs::remove_dir_all(&seq).unwrap();
+    let server = env.serve(&[]);
+    let client = reqwest::Client::new();
+    let (_, scans) = get_json(&client, &server.api(&format!("/sequences/{sid}/radar-scans?limit=1"))).await;
+    let id = scans["items"][0]["id"].as_i64().unwrap();
+    let bytes = client.get(server.api(&format!("/radar-scans/{id}/polar.png"))).send().await.unwrap().bytes().await.unwrap();
+    assert_eq!(bytes.to_vec(), original);
+    let (_, s) = get_json(&client, &server.api(&format!("/sequences/{sid}"))).await;
+    assert_eq!(s["copied"], true);
+}
