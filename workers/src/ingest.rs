@@ -11,6 +11,8 @@
 
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 use radlab_core::boreas::{
     self, BoreasLabel, PoseTrack, RadarDecodeOptions, decode_lidar_bin, decode_radar_png,
@@ -138,7 +140,7 @@ struct ReadFile {
 
 enum ReadKind {
     Radar(NewRadarScan),
-    Lidar { num_points: i64 },
+    Lidar { idx: i64, num_points: i64 },
 }
 
 /// Read one sensor file: hash it, decode it fully (so a corrupt file fails
@@ -182,6 +184,7 @@ fn read_sensor_file(
     } else {
         let points = decode_lidar_bin(&bytes, &name)?;
         ReadKind::Lidar {
+            idx,
             num_points: points.len() as i64,
         }
     };
@@ -437,35 +440,41 @@ pub async fn ingest_sequence(
         resolution_m: None,
         range_offset_m: misc.radar_offset_m,
     };
-    let reader = {
-        let root = root.clone();
-        let radar_track = radar_track.clone();
-        let lidar_track = lidar_track.clone();
-        let radar_files = radar_files.clone();
-        let lidar_files = lidar_files.clone();
-        let keep = opts.copy;
-        std::thread::spawn(move || {
-            let jobs = radar_files
-                .iter()
-                .enumerate()
-                .map(|(i, f)| (i, f, true))
-                .chain(lidar_files.iter().enumerate().map(|(i, f)| (i, f, false)));
-            for (idx, (t_us, path), radar) in jobs {
-                let track = if radar {
-                    radar_track.as_ref()
-                } else {
-                    lidar_track.as_ref()
-                };
-                let Some(track) = track else { continue };
-                let r =
-                    read_sensor_file(&root, path, *t_us, idx as i64, radar, track, &decode, keep);
-                let failed = r.is_err();
-                if sender.blocking_send(r).is_err() || failed {
-                    return;
+    // Several reader threads share the work (decode dominates); each sends
+    // its results to the single writer below.
+    let readers = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1).clamp(1, 4);
+    let work: Arc<Vec<(usize, i64, PathBuf, bool)>> = Arc::new(
+        radar_files
+            .iter()
+            .enumerate()
+            .map(|(i, (t, p))| (i, *t, p.clone(), true))
+            .chain(lidar_files.iter().enumerate().map(|(i, (t, p))| (i, *t, p.clone(), false)))
+            .collect(),
+    );
+    let next = Arc::new(AtomicUsize::new(0));
+    let stop = Arc::new(AtomicBool::new(false));
+    let reader_threads: Vec<_> = (0..readers)
+        .map(|_| {
+            let (root, work, next, stop, sender) = (root.clone(), work.clone(), next.clone(), stop.clone(), sender.clone());
+            let (radar_track, lidar_track) = (radar_track.clone(), lidar_track.clone());
+            let keep = opts.copy;
+            std::thread::spawn(move || {
+                while !stop.load(Ordering::Relaxed) {
+                    let i = next.fetch_add(1, Ordering::Relaxed);
+                    let Some((idx, t_us, path, radar)) = work.get(i) else { return };
+                    let track = if *radar { radar_track.as_ref() } else { lidar_track.as_ref() };
+                    let Some(track) = track else { continue };
+                    let r = read_sensor_file(&root, path, *t_us, *idx as i64, *radar, track, &decode, keep);
+                    let failed = r.is_err();
+                    if sender.blocking_send(r).is_err() || failed {
+                        stop.store(true, Ordering::Relaxed);
+                        return;
+                    }
                 }
-            }
+            })
         })
-    };
+        .collect();
+    drop(sender);
     let mut done = 0usize;
     let mut spans: Vec<i64> = Vec::new();
     let mut outcome = Ok(());
@@ -498,9 +507,8 @@ pub async fn ingest_sequence(
                 spans.push(s.last_row_us.max(f.t_us));
                 sequences::insert_radar_scan(&mut tx, sequence_id, &s).await?;
             }
-            ReadKind::Lidar { num_points } => {
+            ReadKind::Lidar { idx, num_points } => {
                 spans.push(f.t_us);
-                let idx = done.saturating_sub(radar_files.len()) as i64;
                 sequences::insert_lidar_frame(
                     &mut tx,
                     sequence_id,
@@ -524,9 +532,10 @@ pub async fn ingest_sequence(
         }
     }
     drop(receiver);
-    reader
-        .join()
-        .map_err(|_| Error::Internal("ingest reader thread panicked".into()))?;
+    stop.store(true, Ordering::Relaxed);
+    for t in reader_threads {
+        t.join().map_err(|_| Error::Internal("ingest reader thread panicked".into()))?;
+    }
     outcome?;
 
     let mut label_versions = Vec::new();
