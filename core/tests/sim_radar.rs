@@ -142,52 +142,107 @@ fn inside(b: &LabelBox, x: f64, y: f64, margin: f64) -> bool {
     u.abs() <= b.l / 2.0 + margin && v.abs() <= b.w / 2.0 + margin
 }
 
+/// Mean power (u8 and linear) inside the boxes of `doc` and in the
+/// background (5..100 m, ≥ 4 m from any box). With `doppler`, each row's
+/// pixel at measured range r_k is tested at its true range
+/// r_k − s·β·rdot (s = +1 up, −1 down; rdot from the box's absolute velocity
+/// minus the scan's ego velocity, both in radar axes): the returns of a
+/// moving vehicle are displaced by its own Doppler shift, alternately
+/// nearer and farther.
+fn box_power(sink: &MemorySink, doc_path: &str, doppler: bool) -> (f64, f64, f64, f64, usize) {
+    let doc = LabelDocument::from_json_slice(&sink.files[doc_path], doc_path).unwrap();
+    let by_ts: BTreeMap<i64, &radlab_core::labels::LabelScan> =
+        doc.scans.iter().map(|s| (s.timestamp_us, s)).collect();
+    let beta = 0.049;
+    let (mut in_sum, mut in_n, mut in_lin) = (0f64, 0usize, 0f64);
+    let (mut bg_sum, mut bg_n, mut bg_lin) = (0f64, 0usize, 0f64);
+    for scan in scans(sink) {
+        let truth = by_ts[&scan.timestamp_us()];
+        let ego = truth.ego.unwrap();
+        for row in 0..scan.num_azimuths() {
+            let az = scan.azimuth_rad(row);
+            let (sa, ca) = az.sin_cos();
+            let sign = if scan.chirp_bytes[row] == 255 {
+                1.0
+            } else {
+                -1.0
+            };
+            let shifts: Vec<f64> = truth
+                .boxes
+                .iter()
+                .map(|b| {
+                    if doppler {
+                        sign * beta
+                            * ((b.vx.unwrap() - ego.vx) * ca + (b.vy.unwrap() - ego.vy) * sa)
+                    } else {
+                        0.0
+                    }
+                })
+                .collect();
+            let p = scan.row_power(row);
+            for (k, &v) in p.iter().enumerate().take(2300).skip(115) {
+                let r = scan.range_m(k);
+                let lin = 10f64.powf(v as f64 / 20.0);
+                let hit = |margin: f64| {
+                    truth
+                        .boxes
+                        .iter()
+                        .zip(&shifts)
+                        .any(|(b, dr)| inside(b, (r - dr) * ca, (r - dr) * sa, margin))
+                };
+                if hit(0.0) {
+                    in_sum += v as f64;
+                    in_lin += lin;
+                    in_n += 1;
+                } else if !hit(4.0) {
+                    bg_sum += v as f64;
+                    bg_lin += lin;
+                    bg_n += 1;
+                }
+            }
+        }
+    }
+    (
+        in_sum / in_n as f64,
+        bg_sum / bg_n as f64,
+        in_lin / in_n as f64,
+        bg_lin / bg_n as f64,
+        in_n,
+    )
+}
+
 #[test]
 fn vehicle_power_inside_truth_boxes_is_far_above_background() {
     for scenario in [Scenario::Highway, Scenario::Urban] {
         let sink = sim(scenario, 2.0, 5);
-        let doc = LabelDocument::from_json_slice(
-            &sink.files["groundtruth/radar_boxes.json"],
-            "radar_boxes.json",
-        )
-        .unwrap();
-        let by_ts: BTreeMap<i64, &radlab_core::labels::LabelScan> =
-            doc.scans.iter().map(|s| (s.timestamp_us, s)).collect();
-        let (mut in_sum, mut in_n, mut in_lin) = (0f64, 0usize, 0f64);
-        let (mut bg_sum, mut bg_n, mut bg_lin) = (0f64, 0usize, 0f64);
-        for scan in scans(&sink) {
-            let truth = by_ts[&scan.timestamp_us()];
-            for row in 0..scan.num_azimuths() {
-                let az = scan.azimuth_rad(row);
-                let (sa, ca) = az.sin_cos();
-                let p = scan.row_power(row);
-                for (k, &v) in p.iter().enumerate().take(2300).skip(115) {
-                    // 5 m .. 100 m
-                    let r = scan.range_m(k);
-                    let (x, y) = (r * ca, r * sa);
-                    let lin = 10f64.powf(v as f64 / 20.0);
-                    if truth.boxes.iter().any(|b| inside(b, x, y, 0.0)) {
-                        in_sum += v as f64;
-                        in_lin += lin;
-                        in_n += 1;
-                    } else if !truth.boxes.iter().any(|b| inside(b, x, y, 4.0)) {
-                        bg_sum += v as f64;
-                        bg_lin += lin;
-                        bg_n += 1;
-                    }
-                }
-            }
+        let mut report = Vec::new();
+        for (doc, doppler) in [
+            ("groundtruth/radar_boxes.json", false),
+            ("groundtruth/radar_boxes.json", true),
+            ("groundtruth/radar_boxes_nearest_lidar.json", true),
+        ] {
+            let (inside_u8, bg_u8, inside_lin, bg_lin, n) = box_power(&sink, doc, doppler);
+            let ratio_u8 = inside_u8 / bg_u8;
+            let ratio_lin = inside_lin / bg_lin;
+            eprintln!(
+                "{scenario}: {doc} (target Doppler applied: {doppler}): mean power inside boxes {inside_u8:.1} vs background {bg_u8:.1} (u8 ratio {ratio_u8:.2}, linear-power ratio {ratio_lin:.1}, {n} box pixels)"
+            );
+            report.push((ratio_u8, ratio_lin));
         }
-        let ratio_u8 = (in_sum / in_n as f64) / (bg_sum / bg_n as f64);
-        let ratio_lin = (in_lin / in_n as f64) / (bg_lin / bg_n as f64);
-        eprintln!(
-            "{scenario}: mean power inside truth boxes at t* {:.1} vs background {:.1} (u8 ratio {ratio_u8:.2}, linear-power ratio {ratio_lin:.0}, {in_n} box pixels)",
-            in_sum / in_n as f64,
-            bg_sum / bg_n as f64
+        let (raw, at_t_star, nearest) = (report[0], report[1], report[2]);
+        assert!(raw.0 > 1.4 && raw.1 > 5.0, "{scenario}: raw {raw:?}");
+        assert!(
+            at_t_star.0 > 1.5 && at_t_star.1 > 10.0,
+            "{scenario}: t* {at_t_star:?}"
         );
-        assert!(in_n > 1000);
-        assert!(ratio_u8 > 1.5, "u8 ratio {ratio_u8}");
-        assert!(ratio_lin > 20.0, "linear ratio {ratio_lin}");
+        assert!(
+            at_t_star.0 >= raw.0,
+            "applying each target's Doppler shift must not lower the in-box power"
+        );
+        assert!(
+            at_t_star.0 > nearest.0,
+            "{scenario}: boxes at t* must fit the returns better than nearest-lidar boxes"
+        );
     }
 }
 

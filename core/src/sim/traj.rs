@@ -117,100 +117,179 @@ impl SmoothProfile {
     }
 }
 
-/// One piece of a path: straight (`curvature_inv_m == 0`) or a circular arc.
-#[derive(Debug, Clone, Copy)]
-pub struct PathPiece {
-    pub start_xy_m: Vector2<f64>,
-    /// Heading at the start, rad, counter-clockwise from ENU east.
-    pub heading0_rad: f64,
-    pub length_m: f64,
-    /// Signed curvature, 1/m (positive turns left).
-    pub curvature_inv_m: f64,
+/// The curvature law of one path piece (curvature in 1/m, positive turns
+/// left). Curvature is continuous across pieces when the pieces are chained
+/// sensibly (a [`Curve::Blend`] between a straight and an arc, a
+/// [`Curve::Turn`] between straights), so lateral acceleration has no steps.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Curve {
+    /// Constant curvature (0 for a straight) over `length_m`.
+    Arc { length_m: f64, curvature_inv_m: f64 },
+    /// Curvature moving from `from` to `to` with the quintic smoothstep.
+    Blend {
+        length_m: f64,
+        from_inv_m: f64,
+        to_inv_m: f64,
+    },
+    /// A turn by `angle_rad` with curvature `κmax·sin²(π x/L)` (zero at both
+    /// ends), as a vehicle turning at an intersection.
+    Turn { length_m: f64, angle_rad: f64 },
 }
 
-impl PathPiece {
-    fn point(&self, s: f64) -> (Vector2<f64>, f64) {
-        let h = self.heading0_rad + self.curvature_inv_m * s;
-        let k = self.curvature_inv_m;
-        let p = if k.abs() < 1e-9 {
-            self.start_xy_m + s * Vector2::new(self.heading0_rad.cos(), self.heading0_rad.sin())
-        } else {
-            self.start_xy_m
-                + Vector2::new(
-                    (h.sin() - self.heading0_rad.sin()) / k,
-                    (self.heading0_rad.cos() - h.cos()) / k,
+impl Curve {
+    /// A straight piece.
+    pub fn straight(length_m: f64) -> Self {
+        Curve::Arc {
+            length_m,
+            curvature_inv_m: 0.0,
+        }
+    }
+
+    fn length(&self) -> f64 {
+        match *self {
+            Curve::Arc { length_m, .. }
+            | Curve::Blend { length_m, .. }
+            | Curve::Turn { length_m, .. } => length_m,
+        }
+    }
+
+    /// (curvature, heading change) at local arc length x (closed forms).
+    fn at(&self, x: f64) -> (f64, f64) {
+        match *self {
+            Curve::Arc {
+                curvature_inv_m, ..
+            } => (curvature_inv_m, curvature_inv_m * x),
+            Curve::Blend {
+                length_m,
+                from_inv_m,
+                to_inv_m,
+            } => {
+                let tau = x / length_m;
+                (
+                    from_inv_m + (to_inv_m - from_inv_m) * smoothstep5(tau),
+                    from_inv_m * x + (to_inv_m - from_inv_m) * length_m * smoothstep5_integral(tau),
                 )
-        };
-        (p, h)
+            }
+            Curve::Turn {
+                length_m,
+                angle_rad,
+            } => {
+                let k_max = 2.0 * angle_rad / length_m;
+                let w = std::f64::consts::PI * x / length_m;
+                (
+                    k_max * w.sin().powi(2),
+                    k_max * (0.5 * x - length_m / (4.0 * std::f64::consts::PI) * (2.0 * w).sin()),
+                )
+            }
+        }
     }
 }
 
-/// A chain of pieces, parameterised by arc length `s` from the start.
-/// Beyond either end the path continues straight.
+/// Spacing of the stored centre-line positions, m.
+const PATH_DS_M: f64 = 0.5;
+
+/// A chain of [`Curve`] pieces, parameterised by arc length `s` from the
+/// start. Heading and curvature are closed forms; positions are the exact
+/// integral of the heading (3-point Gauss–Legendre per 0.5 m cell, error
+/// ~1e-12 m). Beyond either end the path continues straight.
 #[derive(Debug, Clone)]
 pub struct Path {
-    pieces: Vec<PathPiece>,
-    /// Arc length at the start of each piece.
+    pieces: Vec<Curve>,
+    /// Arc length and heading at the start of each piece.
     s_start: Vec<f64>,
+    h_start: Vec<f64>,
+    /// Positions every [`PATH_DS_M`] from s = 0.
+    samples: Vec<Vector2<f64>>,
+    length: f64,
 }
 
+const GAUSS3: [(f64, f64); 3] = [
+    (-0.774_596_669_241_483_4, 5.0 / 9.0),
+    (0.0, 8.0 / 9.0),
+    (0.774_596_669_241_483_4, 5.0 / 9.0),
+];
+
 impl Path {
-    /// A path starting at `start_xy_m` with `heading0_rad`, followed by
-    /// pieces given as `(length_m, curvature_inv_m)`.
-    pub fn new(start_xy_m: Vector2<f64>, heading0_rad: f64, pieces: &[(f64, f64)]) -> Self {
-        let mut out = Vec::new();
-        let mut s_start = Vec::new();
-        let mut p = start_xy_m;
-        let mut h = heading0_rad;
-        let mut s = 0.0;
-        for &(len, k) in pieces {
-            let piece = PathPiece {
-                start_xy_m: p,
-                heading0_rad: h,
-                length_m: len,
-                curvature_inv_m: k,
-            };
-            let (p1, h1) = piece.point(len);
-            out.push(piece);
+    /// A path starting at `start_xy_m` with `heading0_rad` (counter-clockwise
+    /// from east) made of `pieces`.
+    pub fn new(start_xy_m: Vector2<f64>, heading0_rad: f64, pieces: &[Curve]) -> Self {
+        let mut s_start = Vec::with_capacity(pieces.len());
+        let mut h_start = Vec::with_capacity(pieces.len());
+        let (mut s, mut h) = (0.0, heading0_rad);
+        for p in pieces {
             s_start.push(s);
-            p = p1;
-            h = h1;
-            s += len;
+            h_start.push(h);
+            h += p.at(p.length()).1;
+            s += p.length();
         }
-        Path {
-            pieces: out,
+        let mut path = Path {
+            pieces: pieces.to_vec(),
             s_start,
+            h_start,
+            samples: vec![start_xy_m],
+            length: s,
+        };
+        let n = (s / PATH_DS_M).ceil() as usize + 1;
+        let mut p = start_xy_m;
+        for k in 0..n {
+            p += path.integrate(k as f64 * PATH_DS_M, PATH_DS_M);
+            path.samples.push(p);
         }
+        path
     }
 
     /// A straight line.
     pub fn straight(start_xy_m: Vector2<f64>, heading_rad: f64, length_m: f64) -> Self {
-        Path::new(start_xy_m, heading_rad, &[(length_m, 0.0)])
+        Path::new(start_xy_m, heading_rad, &[Curve::straight(length_m)])
+    }
+
+    /// ∫ (cos h, sin h) ds over [s0, s0 + len] (len ≤ one cell).
+    fn integrate(&self, s0: f64, len: f64) -> Vector2<f64> {
+        let mut acc = Vector2::zeros();
+        for (x, w) in GAUSS3 {
+            let (_, h) = self.curvature_heading(s0 + 0.5 * len * (1.0 + x));
+            acc += w * Vector2::new(h.cos(), h.sin());
+        }
+        acc * (0.5 * len)
     }
 
     /// Total length, m.
     pub fn length_m(&self) -> f64 {
-        self.s_start.last().copied().unwrap_or(0.0)
-            + self.pieces.last().map(|p| p.length_m).unwrap_or(0.0)
+        self.length
+    }
+
+    /// (curvature, heading) at arc length s (straight beyond the ends).
+    fn curvature_heading(&self, s: f64) -> (f64, f64) {
+        if s <= 0.0 {
+            return (0.0, self.h_start.first().copied().unwrap_or(0.0));
+        }
+        if s >= self.length {
+            let i = self.pieces.len() - 1;
+            let p = &self.pieces[i];
+            return (0.0, self.h_start[i] + p.at(p.length()).1);
+        }
+        let i = self.s_start.partition_point(|&a| a <= s).saturating_sub(1);
+        let (k, dh) = self.pieces[i].at(s - self.s_start[i]);
+        (k, self.h_start[i] + dh)
     }
 
     /// Centre-line point, heading and curvature at arc length `s`.
     pub fn frame_at(&self, s: f64) -> (Vector2<f64>, f64, f64) {
-        let i = self.s_start.partition_point(|&a| a <= s).saturating_sub(1);
-        let piece = &self.pieces[i];
-        let local = s - self.s_start[i];
-        if local < 0.0 {
-            // Before the start: straight extension backwards.
-            let (p, h) = piece.point(0.0);
-            return (p + local * Vector2::new(h.cos(), h.sin()), h, 0.0);
-        }
-        if local > piece.length_m && i + 1 == self.pieces.len() {
-            let (p, h) = piece.point(piece.length_m);
-            let extra = local - piece.length_m;
-            return (p + extra * Vector2::new(h.cos(), h.sin()), h, 0.0);
-        }
-        let (p, h) = piece.point(local);
-        (p, h, piece.curvature_inv_m)
+        let (k, h) = self.curvature_heading(s);
+        let p = if s <= 0.0 {
+            self.samples[0] + s * Vector2::new(h.cos(), h.sin())
+        } else if s >= self.length {
+            let (_, h_end) = self.curvature_heading(self.length);
+            let idx = (self.length / PATH_DS_M).floor() as usize;
+            let base = self.samples[idx]
+                + self.integrate(idx as f64 * PATH_DS_M, self.length - idx as f64 * PATH_DS_M);
+            base + (s - self.length) * Vector2::new(h_end.cos(), h_end.sin())
+        } else {
+            let idx = ((s / PATH_DS_M).floor() as usize).min(self.samples.len() - 1);
+            let s0 = idx as f64 * PATH_DS_M;
+            self.samples[idx] + self.integrate(s0, s - s0)
+        };
+        (p, h, k)
     }
 
     /// Point at arc length `s` and lateral offset `d` (left positive).
@@ -335,7 +414,14 @@ mod tests {
         let path = Path::new(
             Vector2::new(5.0, -3.0),
             0.3,
-            &[(100.0, 0.0), (200.0, 1.0 / 500.0), (100.0, 0.0)],
+            &[
+                Curve::straight(100.0),
+                Curve::Arc {
+                    length_m: 200.0,
+                    curvature_inv_m: 1.0 / 500.0,
+                },
+                Curve::straight(100.0),
+            ],
         );
         for i in 0..400 {
             let s = i as f64;
@@ -348,8 +434,61 @@ mod tests {
     }
 
     #[test]
+    fn arc_positions_match_the_closed_form_circle() {
+        let r = 40.0;
+        let path = Path::new(
+            Vector2::zeros(),
+            0.0,
+            &[Curve::Arc {
+                length_m: 100.0,
+                curvature_inv_m: 1.0 / r,
+            }],
+        );
+        for s in [0.3, 17.7, 63.1, 99.9] {
+            let p = path.point(s, 0.0);
+            let exact = Vector2::new(r * (s / r).sin(), r * (1.0 - (s / r).cos()));
+            assert!((p - exact).norm() < 1e-9, "{p} vs {exact}");
+        }
+    }
+
+    #[test]
+    fn turn_has_continuous_curvature_and_turns_by_its_angle() {
+        let path = Path::new(
+            Vector2::zeros(),
+            0.0,
+            &[
+                Curve::straight(10.0),
+                Curve::Turn {
+                    length_m: 18.0,
+                    angle_rad: -std::f64::consts::FRAC_PI_2,
+                },
+                Curve::straight(10.0),
+            ],
+        );
+        let (_, h, k) = path.frame_at(38.0);
+        assert!((h + std::f64::consts::FRAC_PI_2).abs() < 1e-12 && k == 0.0);
+        let mut prev = 0.0;
+        for i in 0..=400 {
+            let (_, _, k) = path.frame_at(i as f64 * 0.1);
+            assert!(
+                (k - prev).abs() < 0.01,
+                "curvature jump at {}",
+                i as f64 * 0.1
+            );
+            prev = k;
+        }
+    }
+
+    #[test]
     fn trajectory_velocity_matches_speed() {
-        let path = Arc::new(Path::new(Vector2::zeros(), 1.0, &[(1000.0, 1.0 / 300.0)]));
+        let path = Arc::new(Path::new(
+            Vector2::zeros(),
+            1.0,
+            &[Curve::Arc {
+                length_m: 1000.0,
+                curvature_inv_m: 1.0 / 300.0,
+            }],
+        ));
         let tr = Trajectory {
             path,
             s0_m: 10.0,

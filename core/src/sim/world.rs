@@ -10,7 +10,7 @@ use rand_chacha::ChaCha8Rng;
 
 use super::Scenario;
 use super::rng::{self, stream};
-use super::traj::{Path, PlanarState, SmoothProfile, Trajectory};
+use super::traj::{Curve, Path, PlanarState, SmoothProfile, Trajectory};
 
 /// What a static obstacle is (sets its radar and lidar reflectivity).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -51,11 +51,9 @@ impl Obstacle {
     }
 
     /// Whether the radar beam is blocked behind this obstacle.
+    /// Low barriers and rails (below the 2.1 m radar) only attenuate.
     pub fn radar_opaque(&self) -> bool {
-        matches!(
-            self.kind,
-            ObstacleKind::Wall | ObstacleKind::Building | ObstacleKind::Barrier
-        )
+        matches!(self.kind, ObstacleKind::Wall | ObstacleKind::Building)
     }
 
     /// Lidar intensity (0..255 scale).
@@ -327,7 +325,7 @@ impl World {
         let mut acc = 0.0;
         while acc < length + 400.0 {
             let straight = rng.random_range(150.0..500.0);
-            pieces.push((straight, 0.0));
+            pieces.push(Curve::straight(straight));
             acc += straight;
             if p.curved {
                 let r: f64 = rng.random_range(if scenario == Scenario::Highway {
@@ -337,8 +335,28 @@ impl World {
                 });
                 let arc = rng.random_range(150.0..450.0);
                 let sign = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
-                pieces.push((arc, sign / r));
-                acc += arc;
+                // Curvature eases in and out (no lateral-acceleration steps).
+                let blend = if scenario == Scenario::Highway {
+                    100.0
+                } else {
+                    60.0
+                };
+                let k = sign / r;
+                pieces.push(Curve::Blend {
+                    length_m: blend,
+                    from_inv_m: 0.0,
+                    to_inv_m: k,
+                });
+                pieces.push(Curve::Arc {
+                    length_m: arc,
+                    curvature_inv_m: k,
+                });
+                pieces.push(Curve::Blend {
+                    length_m: blend,
+                    from_inv_m: k,
+                    to_inv_m: 0.0,
+                });
+                acc += arc + 2.0 * blend;
             }
         }
         let path = Arc::new(Path::new(origin, heading0, &pieces));
@@ -671,44 +689,69 @@ impl World {
                 };
                 let turn = rng.random_range(0..3); // 0 straight, 1 right turn, 2 left turn
                 let lane0 = -lane_d(0);
-                let cross_path = match turn {
-                    1 => {
-                        let r = 6.0;
-                        let straight = 120.0 - lane0 - r;
-                        Path::new(
-                            start,
-                            heading,
-                            &[
-                                (straight, 0.0),
-                                (r * std::f64::consts::FRAC_PI_2, -1.0 / r),
-                                (400.0, 0.0),
-                            ],
-                        )
-                    }
-                    2 => {
-                        let r = 10.0;
-                        let straight = 120.0 + lane0 - r;
-                        Path::new(
-                            start,
-                            heading,
-                            &[
-                                (straight, 0.0),
-                                (r * std::f64::consts::FRAC_PI_2, 1.0 / r),
-                                (400.0, 0.0),
-                            ],
-                        )
-                    }
-                    _ => Path::straight(start, heading, 600.0),
-                };
                 // Arrive at the intersection at a random time.
                 let t_arrive = rng.random_range(0.0..t_end) + k as f64 * 3.0;
-                let s0 = 120.0 - v * t_arrive;
-                let tr = Trajectory {
-                    path: Arc::new(cross_path),
-                    s0_m: s0,
-                    speed: SmoothProfile::constant(v, 0.0),
-                    lateral: SmoothProfile::constant(0.0, 0.0),
-                    reverse: false,
+                let tr = if turn == 0 {
+                    Trajectory {
+                        path: Arc::new(Path::straight(start, heading, 600.0)),
+                        s0_m: 120.0 - v * t_arrive,
+                        speed: SmoothProfile::constant(v, 0.0),
+                        lateral: SmoothProfile::constant(0.0, 0.0),
+                        reverse: false,
+                    }
+                } else {
+                    // Right turns are tight (18 m, apex radius 5.7 m, 4 m/s),
+                    // left turns wider (28 m, apex radius 8.9 m, 5 m/s).
+                    let right = turn == 1;
+                    let (len, v_turn) = if right { (18.0, 4.0) } else { (28.0, 5.0) };
+                    let sign = if right { -1.0 } else { 1.0 };
+                    // A side's turn is symmetric, so its displacement is D along and D across.
+                    let shape = Path::new(
+                        Vector2::zeros(),
+                        0.0,
+                        &[Curve::Turn {
+                            length_m: len,
+                            angle_rad: sign * std::f64::consts::FRAC_PI_2,
+                        }],
+                    );
+                    let disp = shape.frame_at(len).0.x;
+                    let straight = if right {
+                        120.0 - lane0 - disp
+                    } else {
+                        120.0 + lane0 - disp
+                    };
+                    let path = Path::new(
+                        start,
+                        heading,
+                        &[
+                            Curve::straight(straight),
+                            Curve::Turn {
+                                length_m: len,
+                                angle_rad: sign * std::f64::consts::FRAC_PI_2,
+                            },
+                            Curve::straight(400.0),
+                        ],
+                    );
+                    let v = v.max(v_turn + 2.0);
+                    // Mean deceleration ≤ 1.5 m/s², acceleration ≤ 1.2 m/s² (peaks 1.875x).
+                    let t_dec = ((v - v_turn) / 1.5).max(3.0);
+                    let t_acc = ((v - v_turn) / 1.2).max(4.0);
+                    let t_turn = t_arrive.max(t_dec + 0.5);
+                    let speed = SmoothProfile::new(
+                        v,
+                        0.0,
+                        &[
+                            (t_turn - t_dec, t_dec, v_turn),
+                            (t_turn + len / v_turn, t_acc, v),
+                        ],
+                    );
+                    Trajectory {
+                        path: Arc::new(path),
+                        s0_m: straight - speed.integral(t_turn),
+                        speed,
+                        lateral: SmoothProfile::constant(0.0, 0.0),
+                        reverse: false,
+                    }
                 };
                 let truck = rng.random_bool(p.truck_fraction);
                 candidates.push(new_vehicle(&mut rng, truck, tr));
