@@ -131,7 +131,7 @@ pub fn detect(
         let speed = (vx * vx + vy * vy).sqrt();
         let dl = l.l * view.size_sigma * draws[3] + speed * 0.1 * (view.sweeps as f64 - 1.0) * 0.3;
         let mut yaw = l.rotation_z + view.yaw_sigma_rad * (1.0 + range / 60.0) * draws[4];
-        let flipped = u(draws[5]) < view.flip * (1.0 + range / 50.0);
+        let flipped = u(draws[5]) < view.flip * (1.0 + range / 75.0);
         if flipped {
             yaw += std::f64::consts::PI;
         }
