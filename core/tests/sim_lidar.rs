@@ -197,3 +197,60 @@ fn detector_views_are_noisy_incomplete_and_scored_by_quality() {
     assert_ne!(a.len(), 0);
     assert!(a.iter().zip(b).any(|(x, y)| x.x != y.x), "views differ");
 }
+
+#[test]
+fn box_headings_follow_the_label_conventions() {
+    let (_, sink) = run(Scenario::Highway, 1.2, true, 12);
+    // Lidar boxes: length axis (cos yaw, −sin yaw) (pyboreas), velocity in lidar axes.
+    let lidar_doc = radlab_core::labels::LabelDocument::from_json_slice(
+        &sink.files["groundtruth/lidar_boxes.json"],
+        "lidar_boxes.json",
+    )
+    .unwrap();
+    let radar_doc = radlab_core::labels::LabelDocument::from_json_slice(
+        &sink.files["groundtruth/radar_boxes.json"],
+        "radar_boxes.json",
+    )
+    .unwrap();
+    let mut checked = 0;
+    for (doc, lidar_convention) in [(&lidar_doc, true), (&radar_doc, false)] {
+        for scan in &doc.scans {
+            for b in &scan.boxes {
+                let (vx, vy) = (b.vx.unwrap(), b.vy.unwrap());
+                let speed = vx.hypot(vy);
+                if speed < 3.0 {
+                    continue;
+                }
+                let axis = if lidar_convention {
+                    (b.yaw.cos(), -b.yaw.sin())
+                } else {
+                    (b.yaw.cos(), b.yaw.sin())
+                };
+                let c = (axis.0 * vx + axis.1 * vy) / speed;
+                assert!(
+                    c > 0.95,
+                    "heading and velocity disagree ({c}) in {}",
+                    if lidar_convention { "lidar" } else { "radar" }
+                );
+                checked += 1;
+            }
+        }
+    }
+    // The same boxes in labels_detection/ use the same yaw as lidar_boxes.json.
+    let first = &lidar_doc.scans[0];
+    let file = labels::parse_label_file(
+        std::str::from_utf8(&sink.files[&format!("labels_detection/{}.txt", first.timestamp_us)])
+            .unwrap(),
+        "l",
+    )
+    .unwrap();
+    for l in &file {
+        let b = first
+            .boxes
+            .iter()
+            .find(|b| b.track_id.as_deref() == Some(l.uuid.as_str()))
+            .unwrap();
+        assert!((b.yaw - l.rotation_z).abs() < 1e-9 && (b.x - l.x).abs() < 1e-9);
+    }
+    assert!(checked > 50, "{checked}");
+}

@@ -114,3 +114,29 @@ fn every_scenario_writes_a_readable_sequence() {
         assert!(doc.scans.iter().all(|s| s.ego.is_some()));
     }
 }
+
+#[test]
+fn very_short_and_invalid_drives() {
+    let (summary, sink) = run(Scenario::Urban, 0.3, true);
+    assert_eq!(summary.radar_scans, 0);
+    assert_eq!(summary.lidar_frames, 2);
+    assert!(sink.files.contains_key("groundtruth/radar_boxes.json"));
+    for bad in [0.0, -1.0, f64::NAN] {
+        let cfg = SimConfig {
+            seconds: bad,
+            ..SimConfig::default()
+        };
+        let err = simulate(&cfg, &mut MemorySink::default())
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("seconds"), "{err}");
+    }
+    assert_eq!("Highway".parse::<Scenario>().unwrap(), Scenario::Highway);
+    assert!(
+        "motorway"
+            .parse::<Scenario>()
+            .unwrap_err()
+            .to_string()
+            .contains("motorway")
+    );
+}
