@@ -83,6 +83,11 @@ impl SmoothProfile {
         }
     }
 
+    /// Whether the value is 0 at all times.
+    pub fn is_always_zero(&self) -> bool {
+        self.initial == 0.0 && self.transitions.iter().all(|t| t.3 == 0.0)
+    }
+
     /// Index of the last transition starting at or before `t`.
     fn find(&self, t: f64) -> Option<usize> {
         let i = self.transitions.partition_point(|tr| tr.0 <= t);

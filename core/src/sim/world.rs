@@ -105,6 +105,11 @@ pub struct Vehicle {
 }
 
 impl Vehicle {
+    /// Whether the vehicle never moves (parked).
+    pub fn is_parked(&self) -> bool {
+        self.trajectory.speed.is_always_zero()
+    }
+
     /// Planar state of the box centre at `t_s` (seconds since the start).
     pub fn state(&self, t_s: f64) -> PlanarState {
         self.trajectory.state(t_s)
@@ -654,7 +659,7 @@ impl World {
             for side in [-1.0, 1.0] {
                 let mut s = -100.0;
                 while s < length + 100.0 {
-                    if !near_cross(s, street_gap + 4.0) && rng.random_bool(0.6) {
+                    if !near_cross(s, street_gap + 4.0) && rng.random_bool(0.75) {
                         let tr = Trajectory {
                             path: path.clone(),
                             s0_m: s,
@@ -781,11 +786,17 @@ impl World {
             if conflict_ego {
                 continue;
             }
+            // Parked cars are laid out without overlap (spacing > length).
+            let parked = v.is_parked();
             let conflict = kept.iter().any(|(k, ks)| {
-                states.iter().zip(ks).any(|(a, b)| {
-                    (a.xy_m - b.xy_m).norm() < 25.0
-                        && boxes_conflict((a, v.length_m, v.width_m), (b, k.length_m, k.width_m))
-                })
+                !(parked && k.is_parked())
+                    && states.iter().zip(ks).any(|(a, b)| {
+                        (a.xy_m - b.xy_m).norm() < 25.0
+                            && boxes_conflict(
+                                (a, v.length_m, v.width_m),
+                                (b, k.length_m, k.width_m),
+                            )
+                    })
             });
             if !conflict {
                 kept.push((v, states));
