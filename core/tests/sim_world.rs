@@ -27,7 +27,7 @@ fn scenarios_have_the_requested_speeds_and_sizes() {
     for (scenario, ego_range, traffic_max) in [
         (Scenario::Highway, (25.0, 30.0), 35.5),
         (Scenario::Urban, (0.0, 12.0), 15.5),
-        (Scenario::Mixed, (0.0, 20.0), 22.5),
+        (Scenario::Mixed, (0.0, 27.0), 25.5),
     ] {
         let w = World::build(scenario, 60.0, 3);
         let ego_speeds: Vec<f64> = (0..600)

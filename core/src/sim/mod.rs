@@ -50,8 +50,9 @@ pub enum Scenario {
     /// Ego 0–12 m/s with stops on a grid, parked cars, crossing and turning
     /// traffic up to 15 m/s.
     Urban,
-    /// An arterial road: 2+2 lanes with curves, cross streets, parked cars,
-    /// ego up to 20 m/s with stops.
+    /// Half urban, half expressway on one 2+2-lane road: first cross
+    /// streets, parked cars, buildings and stops (ego 0–12 m/s), then guard
+    /// rails and walls with the ego speeding up to 22–27 m/s.
     Mixed,
 }
 

@@ -142,6 +142,11 @@ struct RoadParams {
     truck_fraction: f64,
     lane_changes: bool,
     cross_speed_mps: (f64, f64),
+    /// Mixed drives: the first `urban_fraction` of the drive time is urban
+    /// (cross streets, parking, buildings, stops), then the road becomes an
+    /// expressway (guard rails, walls) and the ego speeds up to `fast_speed_mps`.
+    urban_fraction: f64,
+    fast_speed_mps: Option<(f64, f64)>,
 }
 
 fn params(s: Scenario) -> RoadParams {
@@ -160,6 +165,8 @@ fn params(s: Scenario) -> RoadParams {
             truck_fraction: 0.2,
             lane_changes: true,
             cross_speed_mps: (0.0, 0.0),
+            urban_fraction: 0.0,
+            fast_speed_mps: None,
         },
         Scenario::Urban => RoadParams {
             lanes_per_dir: 1,
@@ -175,21 +182,25 @@ fn params(s: Scenario) -> RoadParams {
             truck_fraction: 0.08,
             lane_changes: false,
             cross_speed_mps: (7.0, 15.0),
+            urban_fraction: 1.0,
+            fast_speed_mps: None,
         },
         Scenario::Mixed => RoadParams {
             lanes_per_dir: 2,
             lane_width_m: 3.5,
             median_half_m: 0.5,
             curved: true,
-            cross_every_m: Some(220.0),
+            cross_every_m: Some(140.0),
             parked: true,
-            ego_speed_mps: (14.0, 20.0),
+            ego_speed_mps: (8.0, 12.0),
             ego_stops: true,
-            traffic_speed_mps: (12.0, 22.0),
+            traffic_speed_mps: (12.0, 25.0),
             traffic_gap_m: (35.0, 110.0),
             truck_fraction: 0.12,
             lane_changes: true,
             cross_speed_mps: (8.0, 15.0),
+            urban_fraction: 0.5,
+            fast_speed_mps: Some((22.0, 27.0)),
         },
     }
 }
@@ -260,7 +271,7 @@ fn stopping_speed(
     stops_s: &[f64],
     range: (f64, f64),
     t_end: f64,
-) -> SmoothProfile {
+) -> (f64, Vec<(f64, f64, f64)>, f64) {
     let mut steps = Vec::new();
     let v_c0 = rng.random_range(range.0..range.1);
     let (mut t, mut s, mut v) = (0.0, s_start, v_c0);
@@ -284,7 +295,7 @@ fn stopping_speed(
             break;
         }
     }
-    SmoothProfile::new(v_c0, 0.0, &steps)
+    (v_c0, steps, t)
 }
 
 /// Oriented-rectangle overlap test (separating axes) with margins.
@@ -318,7 +329,9 @@ impl World {
         let mut uuid_rng = rng::chacha(seed, stream::UUID, 0);
         let p = params(scenario);
         let t_end = seconds + 1.0;
-        let ego_v_max = p.ego_speed_mps.1;
+        let ego_v_max = p
+            .fast_speed_mps
+            .map_or(p.ego_speed_mps.1, |f| f.1.max(p.ego_speed_mps.1));
         let s_ego0 = 400.0;
         let length = s_ego0 + ego_v_max * t_end + 700.0;
         let heading0 = rng.random_range(-0.6..0.6);
@@ -382,6 +395,13 @@ impl World {
             }
             None => Vec::new(),
         };
+        // Arc length where the urban part ends (mixed drives).
+        let urban_end_s = if p.urban_fraction >= 1.0 {
+            f64::INFINITY
+        } else {
+            s_ego0 + p.ego_speed_mps.1 * 0.75 * t_end * p.urban_fraction
+        };
+        let cross: Vec<f64> = cross.into_iter().filter(|&c| c < urban_end_s).collect();
         let near_cross = |s: f64, half: f64| cross.iter().any(|&c| (s - c).abs() < half);
         // Straight boxes laid along the road (segments follow the curvature).
         let lay = |kind: ObstacleKind,
@@ -390,9 +410,10 @@ impl World {
                    width: f64,
                    z: (f64, f64),
                    gap_half: f64,
+                   range: (f64, f64),
                    obstacles: &mut Vec<Obstacle>| {
-            let mut s = -200.0;
-            while s < length + 200.0 {
+            let mut s = range.0.max(-200.0);
+            while s < range.1.min(length + 200.0) {
                 if !near_cross(s + seg / 2.0, gap_half) {
                     let a = path.point(s, d);
                     let b = path.point(s + seg, d);
@@ -412,74 +433,88 @@ impl World {
             }
         };
         let street_gap = p.median_half_m + w * p.lanes_per_dir as f64 + 6.0;
-        match scenario {
-            Scenario::Highway => {
+        let full = (f64::NEG_INFINITY, f64::INFINITY);
+        let (urban_range, fast_range) = match scenario {
+            Scenario::Highway => (None, Some(full)),
+            Scenario::Urban => (Some(full), None),
+            Scenario::Mixed => (
+                Some((f64::NEG_INFINITY, urban_end_s)),
+                Some((urban_end_s, f64::INFINITY)),
+            ),
+        };
+        if let Some(range) = fast_range {
+            let rail = road_edge.min(p.median_half_m + w * p.lanes_per_dir as f64 + 1.0);
+            lay(
+                ObstacleKind::GuardRail,
+                rail,
+                8.0,
+                0.15,
+                (0.3, 0.8),
+                0.0,
+                range,
+                &mut obstacles,
+            );
+            lay(
+                ObstacleKind::GuardRail,
+                -rail,
+                8.0,
+                0.15,
+                (0.3, 0.8),
+                0.0,
+                range,
+                &mut obstacles,
+            );
+            lay(
+                ObstacleKind::Barrier,
+                0.0,
+                10.0,
+                0.5,
+                (0.0, 0.9),
+                0.0,
+                range,
+                &mut obstacles,
+            );
+            // Noise walls on stretches, further out.
+            for side in [-1.0, 1.0] {
+                let d = side * (road_edge + rng.random_range(8.0..20.0));
                 lay(
-                    ObstacleKind::GuardRail,
-                    road_edge,
-                    8.0,
-                    0.15,
-                    (0.3, 0.8),
+                    ObstacleKind::Wall,
+                    d,
+                    12.0,
+                    0.3,
+                    (0.0, 4.0),
                     0.0,
+                    range,
                     &mut obstacles,
                 );
+            }
+        }
+        if let Some(range) = urban_range {
+            // Kerbside building fronts with gaps at cross streets.
+            for side in [-1.0, 1.0] {
+                let d = side * (road_edge + rng.random_range(4.0..7.0));
                 lay(
-                    ObstacleKind::GuardRail,
-                    -road_edge,
+                    ObstacleKind::Building,
+                    d,
+                    15.0,
                     8.0,
-                    0.15,
-                    (0.3, 0.8),
-                    0.0,
+                    (0.0, 12.0),
+                    street_gap,
+                    range,
                     &mut obstacles,
                 );
+            }
+            if p.median_half_m > 0.0 {
                 lay(
                     ObstacleKind::Barrier,
                     0.0,
                     10.0,
-                    0.5,
-                    (0.0, 0.9),
-                    0.0,
+                    0.3,
+                    (0.0, 0.2),
+                    street_gap,
+                    range,
                     &mut obstacles,
                 );
-                // Noise walls on stretches, further out.
-                for side in [-1.0, 1.0] {
-                    let d = side * (road_edge + rng.random_range(8.0..20.0));
-                    lay(
-                        ObstacleKind::Wall,
-                        d,
-                        12.0,
-                        0.3,
-                        (0.0, 4.0),
-                        0.0,
-                        &mut obstacles,
-                    );
-                }
-            }
-            _ => {
-                // Curbside building fronts with gaps at cross streets.
-                for side in [-1.0, 1.0] {
-                    let d = side * (road_edge + rng.random_range(4.0..7.0));
-                    lay(
-                        ObstacleKind::Building,
-                        d,
-                        15.0,
-                        8.0,
-                        (0.0, 12.0),
-                        street_gap,
-                        &mut obstacles,
-                    );
-                }
-                if p.median_half_m > 0.0 {
-                    lay(
-                        ObstacleKind::Barrier,
-                        0.0,
-                        10.0,
-                        0.3,
-                        (0.0, 0.2),
-                        street_gap,
-                        &mut obstacles,
-                    );
-                }
             }
         }
         // Poles and signs.
@@ -563,7 +598,17 @@ impl World {
                 .filter(|(i, _)| i % 2 == 0)
                 .map(|(_, &c)| c - street_gap - 2.0)
                 .collect();
-            stopping_speed(&mut rng, s_ego0, &stops, p.ego_speed_mps, t_end)
+            let (v0, mut steps, t_last) =
+                stopping_speed(&mut rng, s_ego0, &stops, p.ego_speed_mps, t_end);
+            if let Some(fast) = p.fast_speed_mps {
+                // Leave the town: speed up onto the expressway, then wander.
+                let t_go = t_last.max(t_end * p.urban_fraction) + 1.0;
+                let v1 = rng.random_range(fast.0..fast.1);
+                steps.push((t_go, 10.0, v1));
+                let v2 = rng.random_range(fast.0..fast.1);
+                steps.push((t_go + 10.0 + rng.random_range(3.0..8.0), 8.0, v2));
+            }
+            SmoothProfile::new(v0, 0.0, &steps)
         } else {
             let v0 = rng.random_range(p.ego_speed_mps.0..p.ego_speed_mps.1);
             wandering_speed(&mut rng, v0, p.ego_speed_mps, t_end, 8.0)
@@ -659,7 +704,8 @@ impl World {
             for side in [-1.0, 1.0] {
                 let mut s = -100.0;
                 while s < length + 100.0 {
-                    if !near_cross(s, street_gap + 4.0) && rng.random_bool(0.75) {
+                    if s < urban_end_s && !near_cross(s, street_gap + 4.0) && rng.random_bool(0.75)
+                    {
                         let tr = Trajectory {
                             path: path.clone(),
                             s0_m: s,
