@@ -80,10 +80,14 @@ pub fn decode_lidar_bin(bytes: &[u8], source_name: &str) -> Result<Vec<LidarPoin
 
 /// Appends `points` to `out` in the Velodyne `.bin` layout.
 pub fn encode_lidar_bin(points: &[LidarPoint], out: &mut Vec<u8>) {
-    out.reserve(points.len() * LIDAR_POINT_BYTES);
-    for p in points {
-        for v in [p.x, p.y, p.z, p.intensity, p.laser_id, p.t_s] {
-            out.extend_from_slice(&v.to_le_bytes());
+    let start = out.len();
+    out.resize(start + points.len() * LIDAR_POINT_BYTES, 0);
+    for (c, p) in out[start..].chunks_exact_mut(LIDAR_POINT_BYTES).zip(points) {
+        for (k, v) in [p.x, p.y, p.z, p.intensity, p.laser_id, p.t_s]
+            .into_iter()
+            .enumerate()
+        {
+            c[4 * k..4 * k + 4].copy_from_slice(&v.to_le_bytes());
         }
     }
 }
@@ -122,5 +126,32 @@ mod tests {
         encode_lidar_bin(&pts, &mut bytes);
         let e = decode_lidar_bin(&bytes, "c.bin").unwrap_err().to_string();
         assert!(e.contains("c.bin") && e.contains("point 3"), "{e}");
+    }
+}
+
+#[cfg(test)]
+mod proptests {
+    use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        // No regression files: this crate keeps its property tests stateless.
+        #![proptest_config(ProptestConfig { failure_persistence: None, ..ProptestConfig::default() })]
+        /// Decoding then encoding reproduces the bytes exactly (finite x, y, z).
+        #[test]
+        fn bytes_round_trip(raw in prop::collection::vec(any::<[f32; 6]>(), 0..200)) {
+            let mut bytes = Vec::new();
+            for p in &raw {
+                for (k, v) in p.iter().enumerate() {
+                    let v = if k < 3 && !v.is_finite() { 1.0 } else { *v };
+                    bytes.extend_from_slice(&v.to_le_bytes());
+                }
+            }
+            let points = decode_lidar_bin(&bytes, "p.bin").unwrap();
+            prop_assert_eq!(points.len(), raw.len());
+            let mut out = Vec::new();
+            encode_lidar_bin(&points, &mut out);
+            prop_assert_eq!(out, bytes);
+        }
     }
 }
