@@ -173,6 +173,14 @@ impl SectorIndex {
         }
     }
 
+    /// Sorts every bucket by `key(id)` (ascending), e.g. by distance so a
+    /// ray can stop at the first object farther than its current hit.
+    pub fn sort_buckets_by(&mut self, key: impl Fn(u32) -> f64) {
+        for b in &mut self.buckets {
+            b.sort_by(|&x, &y| key(x).total_cmp(&key(y)).then(x.cmp(&y)));
+        }
+    }
+
     /// Candidates for a ray with world bearing `bearing` (rad, CCW from east).
     #[inline]
     pub fn query(&self, bearing: f64) -> &[u32] {

@@ -72,27 +72,32 @@ pub fn render_frame(
     let mid = rig.t_enu_sensor(&world.ego, t_mid, &rig.t_applanix_lidar);
     let origin = mid.translation.vector.xy();
     let ego_speed = world.ego.state(t_mid).v_xy_mps.norm();
+    // Culling: objects by bearing, each with a lower bound of its
+    // horizontal distance from the lidar during the sweep (statics sorted by
+    // it, so a ray stops at the first object beyond its current hit).
     let mut statics = SectorIndex::new(720);
+    let mut static_dist = vec![f64::INFINITY; world.obstacles.len()];
+    let pad_static = ego_speed * 0.055 + 0.3;
     for (i, o) in world.obstacles.iter().enumerate() {
         if (o.center_xy_m - origin).norm() - o.length_m > MAX_RANGE_M + 5.0 {
             continue;
         }
         let c = cast::corners(o.center_xy_m, o.yaw_rad, o.length_m, o.width_m);
-        statics.insert(i as u32, origin, &c, ego_speed * 0.055 + 0.3);
+        static_dist[i] = (footprint_distance(origin, &c) - pad_static).max(0.0);
+        statics.insert(i as u32, origin, &c, pad_static);
     }
+    statics.sort_buckets_by(|i| static_dist[i as usize]);
     let mut movers = SectorIndex::new(720);
+    let mut veh_dist = vec![f64::INFINITY; world.vehicles.len()];
     for (i, v) in world.vehicles.iter().enumerate() {
         let st = v.state(t_mid);
         if (st.xy_m - origin).norm() - v.length_m > MAX_RANGE_M + 5.0 {
             continue;
         }
         let c = cast::corners(st.xy_m, st.yaw_rad, v.length_m, v.width_m);
-        movers.insert(
-            i as u32,
-            origin,
-            &c,
-            (ego_speed + st.v_xy_mps.norm()) * 0.055 + 0.5,
-        );
+        let pad = (ego_speed + st.v_xy_mps.norm()) * 0.055 + 0.5;
+        veh_dist[i] = (footprint_distance(origin, &c) - pad).max(0.0);
+        movers.insert(i as u32, origin, &c, pad);
     }
     let elev: Vec<(f64, f64)> = (0..NUM_BEAMS)
         .map(|i| beam_elevation_rad(i).sin_cos())
@@ -116,8 +121,12 @@ pub fn render_frame(
             continue;
         }
         vstates.clear();
+        let mut veh_min_dist = f64::INFINITY;
+        let mut veh_max_height = 0.0f64;
         for &i in cand_veh {
             vstates.push((i, world.vehicles[i as usize].state(t)));
+            veh_min_dist = veh_min_dist.min(veh_dist[i as usize]);
+            veh_max_height = veh_max_height.max(world.vehicles[i as usize].height_m);
         }
         let mut rng = FastRng::new(seed, stream::LIDAR_COLUMN, frame_index * 4096 + col as u64);
         for (beam, &(se, ce)) in elev.iter().enumerate() {
@@ -136,7 +145,17 @@ pub fn render_frame(
                     what = Some((None, 12.0, -d.z));
                 }
             }
+            if !emit {
+                // Counting only: skip beams that cannot reach a vehicle.
+                let horiz = best * (d.x * d.x + d.y * d.y).sqrt();
+                if horiz < veh_min_dist || (d.z >= 0.0 && veh_max_height < o.z) {
+                    continue;
+                }
+            }
             for &i in cand_static {
+                if static_dist[i as usize] > best {
+                    break;
+                }
                 let ob = &world.obstacles[i as usize];
                 if d.z >= 0.0 && ob.z_max_m < o.z {
                     continue;
@@ -158,7 +177,7 @@ pub fn render_frame(
             }
             for &(i, st) in &vstates {
                 let v = &world.vehicles[i as usize];
-                if d.z >= 0.0 && v.height_m < o.z {
+                if veh_dist[i as usize] > best || (d.z >= 0.0 && v.height_m < o.z) {
                     continue;
                 }
                 if let Some(h) = cast::ray_box_3d(
@@ -210,4 +229,24 @@ pub fn render_frame(
     }
     counts.sort_unstable();
     out.vehicle_points = counts;
+}
+
+/// Smallest distance from `origin` to a convex footprint (0 inside).
+fn footprint_distance(
+    origin: nalgebra::Vector2<f64>,
+    corners: &[nalgebra::Vector2<f64>; 4],
+) -> f64 {
+    let (mut pos, mut neg) = (false, false);
+    let mut best = f64::INFINITY;
+    for k in 0..4 {
+        let a = corners[k];
+        let b = corners[(k + 1) % 4];
+        let ab = b - a;
+        let t = ((origin - a).dot(&ab) / ab.norm_squared()).clamp(0.0, 1.0);
+        best = best.min((a + ab * t - origin).norm());
+        let cross = ab.x * (origin.y - a.y) - ab.y * (origin.x - a.x);
+        pos |= cross > 0.0;
+        neg |= cross < 0.0;
+    }
+    if pos && neg { best } else { 0.0 }
 }
