@@ -264,3 +264,95 @@ pub fn lidar_boxes(
     }
     out
 }
+
+#[cfg(test)]
+mod tests {
+    use std::sync::Arc;
+
+    use nalgebra::Vector2;
+
+    use super::*;
+    use crate::sim::Scenario;
+    use crate::sim::traj::{Path, SmoothProfile, Trajectory};
+    use crate::sim::world::VehicleClass;
+
+    fn world_with(lateral_m: f64, ahead_m: f64, speed: f64) -> World {
+        let path = Arc::new(Path::straight(Vector2::zeros(), 0.3, 2000.0));
+        let tr = |s0: f64, d: f64, v: f64| Trajectory {
+            path: path.clone(),
+            s0_m: s0,
+            speed: SmoothProfile::constant(v, 0.0),
+            lateral: SmoothProfile::constant(d, 0.0),
+            reverse: false,
+        };
+        let v = Vehicle {
+            uuid: "v".into(),
+            class: VehicleClass::Car,
+            length_m: 4.5,
+            width_m: 1.9,
+            height_m: 1.5,
+            trajectory: tr(500.0 + ahead_m, lateral_m, speed),
+            radar_gain: 1.0,
+            lidar_intensity: 50.0,
+        };
+        World {
+            scenario: Scenario::Highway,
+            obstacles: Vec::new(),
+            vehicles: vec![v],
+            ego: tr(500.0, 0.0, 20.0),
+        }
+    }
+
+    fn rows(t0: f64) -> Vec<f64> {
+        (0..NUM_AZIMUTHS).map(|i| t0 + i as f64 * 625e-6).collect()
+    }
+
+    #[test]
+    fn crossing_time_is_the_beam_time_at_the_vehicle() {
+        let rig = Rig::default();
+        // Alongside on the right (radar azimuth ~90°, rows ~100), same speed.
+        let w = world_with(-10.0, 0.0, 20.0);
+        let t_star = crossing_time_s(&w, &rig, &w.vehicles[0], &rows(1.0));
+        let t_radar = rig.t_enu_sensor(&w.ego, t_star, &rig.t_applanix_radar);
+        let b = box_in_sensor(&w.vehicles[0], t_star, &t_radar);
+        let az = b.center.y.atan2(b.center.x);
+        let row = az / (std::f64::consts::TAU / 400.0) - 0.5;
+        assert!(b.center.y > 9.0, "vehicle on the right: y = {}", b.center.y);
+        assert!(
+            ((t_star - 1.0) / 625e-6 - row).abs() < 1.0,
+            "t* row {} vs azimuth row {row}",
+            (t_star - 1.0) / 625e-6
+        );
+        // On the left (azimuth ~270°, rows ~300).
+        let w = world_with(10.0, 0.0, 20.0);
+        let t_star = crossing_time_s(&w, &rig, &w.vehicles[0], &rows(1.0));
+        assert!(
+            ((t_star - 1.0) / 625e-6 - 299.5).abs() < 3.0,
+            "{}",
+            (t_star - 1.0) / 625e-6
+        );
+        // Directly ahead: the box straddles azimuth 0 and is seen at the
+        // start or the end of the scan, never at its middle.
+        let w = world_with(0.0, 30.0, 20.0);
+        let t_star = crossing_time_s(&w, &rig, &w.vehicles[0], &rows(1.0));
+        let r = (t_star - 1.0) / 625e-6;
+        assert!(!(20.0..380.0).contains(&r), "row {r}");
+    }
+
+    #[test]
+    fn radar_box_velocity_is_absolute_in_radar_axes() {
+        let rig = Rig::default();
+        let w = world_with(-10.0, 0.0, 30.0);
+        let ts: Vec<i64> = (0..NUM_AZIMUTHS as i64)
+            .map(|i| 1_000_000 + i * 625)
+            .collect();
+        let boxes = radar_boxes_at_crossing(&w, &rig, &ts, 0);
+        let b = &boxes[0];
+        let (vx, vy) = (b.vx.unwrap(), b.vy.unwrap());
+        // 30 m/s forward: radar x forward (misaligned by 0.0393 rad), y right.
+        assert!((vx.hypot(vy) - 30.0).abs() < 1e-3 && vx > 29.9, "{vx} {vy}");
+        assert!(b.yaw.abs() < 0.05);
+        let (ex, _) = radar_ego_velocity(&w, &rig, 1.0);
+        assert!((ex - 20.0).abs() < 0.05);
+    }
+}
