@@ -21,6 +21,30 @@
 //!
 //! Everything is a pure function of [`SimConfig`]: the same config gives the
 //! same bytes. Sensor data are never held for more than one scan or frame.
+//!
+//! ```
+//! use radlab_core::sim::{MemorySink, SimConfig, simulate};
+//!
+//! let cfg = SimConfig {
+//!     scenario: "urban".parse().unwrap(),
+//!     seconds: 0.5,
+//!     seed: 1,
+//!     tiny_lidar: true,
+//!     ..SimConfig::default()
+//! };
+//! // A CLI implements `SimSink` by creating parent directories and writing
+//! // each file below the sequence directory `<out>/<cfg.name>/`.
+//! let mut sink = MemorySink::default();
+//! let summary = simulate(&cfg, &mut sink).unwrap();
+//! assert_eq!((summary.radar_scans, summary.lidar_frames), (1, 4));
+//! assert!(sink.files.contains_key("calib/T_radar_lidar.txt"));
+//! assert!(sink.files.contains_key("groundtruth/radar_boxes.json"));
+//! ```
+//!
+//! Timing: radar scans start 100 ms after `start_time_us` and follow each
+//! other without gaps (400 rows × 625 µs); lidar mid-sweep times are at
+//! 137 ms + n·100 ms; only complete scans and sweeps inside the drive are
+//! written. `gps_post_process.csv` covers the whole drive at 200 Hz.
 
 pub mod cast;
 pub mod detections;
