@@ -418,3 +418,76 @@ fn same_seed_gives_the_same_bytes() {
         );
     }
 }
+
+#[test]
+fn vehicle_returns_carry_their_own_relative_doppler_shift() {
+    // Same double-difference as for clutter, restricted to each truth box's
+    // rows and a ±5 m range window: the shift must follow the *relative*
+    // radial velocity (ego and target), u_rel = (v_ego − v_target)·a.
+    let sink = sim(Scenario::Highway, 2.0, 31);
+    let beta = 0.049;
+    let doc = LabelDocument::from_json_slice(
+        &sink.files["groundtruth/radar_boxes.json"],
+        "radar_boxes.json",
+    )
+    .unwrap();
+    let by_ts: BTreeMap<i64, &radlab_core::labels::LabelScan> =
+        doc.scans.iter().map(|s| (s.timestamp_us, s)).collect();
+    let (mut err_rel, mut err_ego_only) = (Vec::new(), Vec::new());
+    for scan in scans(&sink) {
+        let truth = by_ts[&scan.timestamp_us()];
+        let ego = truth.ego.unwrap();
+        for b in &truth.boxes {
+            let r = b.x.hypot(b.y);
+            if !(8.0..60.0).contains(&r) {
+                continue;
+            }
+            let az = b.y.atan2(b.x).rem_euclid(std::f64::consts::TAU);
+            let half = (b.l.max(b.w) / 2.0 / r).asin();
+            let step = std::f64::consts::TAU / 400.0;
+            let lo_row = ((az - half) / step - 0.5).ceil().max(1.0) as usize;
+            let hi_row = (((az + half) / step - 0.5).floor() as usize).min(398);
+            if hi_row < lo_row + 2 {
+                continue;
+            }
+            let k_lo = ((r - 5.0 + 0.31) / scan.resolution_m) as usize;
+            let k_hi = ((r + 5.0 + 0.31) / scan.resolution_m) as usize;
+            let feats: Vec<Vec<f64>> = (lo_row - 1..=hi_row + 1)
+                .map(|i| features(scan.row_power(i), k_lo, k_hi))
+                .collect();
+            for j in 1..feats.len() - 1 {
+                let (Some(l0), Some(l1)) = (
+                    best_lag(&feats[j - 1], &feats[j], 80),
+                    best_lag(&feats[j], &feats[j + 1], 80),
+                ) else {
+                    continue;
+                };
+                let i = lo_row - 1 + j;
+                let th = scan.azimuth_rad(i);
+                let sign = if scan.chirp_bytes[i] == 255 {
+                    1.0
+                } else {
+                    -1.0
+                };
+                let delta = sign * 0.5 * (l1 - l0);
+                let u_rel =
+                    (ego.vx - b.vx.unwrap()) * th.cos() + (ego.vy - b.vy.unwrap()) * th.sin();
+                let u_ego = ego.vx * th.cos() + ego.vy * th.sin();
+                err_rel.push(delta - 2.0 * beta * u_rel / scan.resolution_m);
+                err_ego_only.push(delta - 2.0 * beta * u_ego / scan.resolution_m);
+            }
+        }
+    }
+    let median_abs = |v: &[f64]| {
+        let mut a: Vec<f64> = v.iter().map(|x| x.abs()).collect();
+        a.sort_by(f64::total_cmp);
+        a[a.len() / 2]
+    };
+    let (m_rel, m_ego) = (median_abs(&err_rel), median_abs(&err_ego_only));
+    eprintln!(
+        "vehicle Doppler: {} row triples on truth boxes; median |shift − 2β·u_rel/res| {m_rel:.2} bins vs {m_ego:.2} bins if the target's own velocity were ignored",
+        err_rel.len()
+    );
+    assert!(err_rel.len() > 100);
+    assert!(m_rel < 1.5 && m_rel < 0.5 * m_ego, "{m_rel} vs {m_ego}");
+}
