@@ -400,7 +400,7 @@ fn splat(tgt: &mut [f32], k0: f64, amp: f64, tail_m: f64) {
     let tail_bins = (tail_m / RESOLUTION_M) as i64;
     if tail_bins > 2 {
         let decay = (-RESOLUTION_M / 0.8f64).exp();
-        let mut level = amp * 0.12;
+        let mut level = amp * 0.2;
         for k in (kc + 2)..(kc + tail_bins) {
             if k >= n {
                 break;

@@ -21,6 +21,8 @@ pub enum ObstacleKind {
     Sign,
     Wall,
     Building,
+    /// A tree (trunk and canopy as one box): weak, partly transparent clutter.
+    Tree,
 }
 
 /// A static oriented box standing on the ground (ENU).
@@ -47,6 +49,7 @@ impl Obstacle {
             ObstacleKind::Sign => 3.0,
             ObstacleKind::Wall => 0.8,
             ObstacleKind::Building => 1.5,
+            ObstacleKind::Tree => 0.5,
         }
     }
 
@@ -65,6 +68,7 @@ impl Obstacle {
             ObstacleKind::Sign => 200.0,
             ObstacleKind::Wall => 20.0,
             ObstacleKind::Building => 30.0,
+            ObstacleKind::Tree => 35.0,
         }
     }
 }
@@ -474,19 +478,42 @@ impl World {
                 range,
                 &mut obstacles,
             );
-            // Noise walls on stretches, further out.
+            // Noise walls on some 300 m stretches, further out; elsewhere
+            // open land with trees (diffuse static clutter out to 200 m).
             for side in [-1.0, 1.0] {
                 let d = side * (road_edge + rng.random_range(8.0..20.0));
-                lay(
-                    ObstacleKind::Wall,
-                    d,
-                    12.0,
-                    0.3,
-                    (0.0, 4.0),
-                    0.0,
-                    range,
-                    &mut obstacles,
-                );
+                let mut s0 = range.0.max(-300.0);
+                while s0 < range.1.min(length + 300.0) {
+                    let s1 = (s0 + 300.0).min(range.1);
+                    if rng.random_bool(0.4) {
+                        lay(
+                            ObstacleKind::Wall,
+                            d,
+                            12.0,
+                            0.3,
+                            (0.0, 4.0),
+                            0.0,
+                            (s0, s1),
+                            &mut obstacles,
+                        );
+                    } else {
+                        let n_trees = rng.random_range(30..70);
+                        for _ in 0..n_trees {
+                            let s_t = rng.random_range(s0..s1);
+                            let d_t = side * (road_edge + rng.random_range(12.0..200.0));
+                            obstacles.push(Obstacle {
+                                kind: ObstacleKind::Tree,
+                                center_xy_m: path.point(s_t, d_t),
+                                yaw_rad: rng.random_range(0.0..std::f64::consts::PI),
+                                length_m: rng.random_range(1.5..4.0),
+                                width_m: rng.random_range(1.5..4.0),
+                                z_min_m: 0.0,
+                                z_max_m: rng.random_range(4.0..12.0),
+                            });
+                        }
+                    }
+                    s0 = s1;
+                }
             }
         }
         if let Some(range) = urban_range {
@@ -636,7 +663,7 @@ impl World {
                 width_m: wd,
                 height_m: h,
                 trajectory,
-                radar_gain: rng.random_range(0.6..1.6) * if truck { 2.5 } else { 1.0 },
+                radar_gain: rng.random_range(1.5..4.0) * if truck { 2.5 } else { 1.0 },
                 lidar_intensity: rng.random_range(10.0..90.0),
             }
         };
