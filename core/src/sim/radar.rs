@@ -107,17 +107,27 @@ impl RenderedScan {
     }
 }
 
-/// Fast 20·log10(x) for x > 0 (exponent bits + atanh series, |err| < 1e-3).
+/// `u8 = clamp(floor(20·log10(x)), 0, 255)` by table lookup on the top 16
+/// bits of the f32 (sign, exponent, 7 mantissa bits; cell centre value,
+/// |error| < 0.024 in u8 units before flooring).
 #[inline]
-fn db20(x: f32) -> f32 {
-    let bits = x.to_bits();
-    let e = ((bits >> 23) & 0xFF) as i32 - 127;
-    let m = f32::from_bits((bits & 0x007F_FFFF) | 0x3F80_0000);
-    // ln m = 2 atanh((m − 1)/(m + 1)), series to t⁷ (t ≤ 1/3, error < 3e-6).
-    let t = (m - 1.0) / (m + 1.0);
-    let t2 = t * t;
-    let ln_m = 2.0 * t * (1.0 + t2 * (1.0 / 3.0 + t2 * (0.2 + t2 * (1.0 / 7.0))));
-    6.020_6 * e as f32 + 8.685_89 * ln_m
+fn quantize_db20(x: f32) -> u8 {
+    static TABLE: std::sync::OnceLock<Vec<u8>> = std::sync::OnceLock::new();
+    let t = TABLE.get_or_init(|| {
+        (0u32..1 << 16)
+            .map(|hi| {
+                let lo = f32::from_bits(hi << 16) as f64;
+                let up = f32::from_bits((hi << 16) | 0xFFFF) as f64;
+                let mid = 0.5 * (lo + up);
+                if !(mid.is_finite() && mid > 0.0) {
+                    0
+                } else {
+                    (20.0 * mid.log10()).clamp(0.0, 255.0) as u8
+                }
+            })
+            .collect()
+    });
+    t[(x.to_bits() >> 16) as usize]
 }
 
 /// Median u8 noise level per 480-bin (21 m) segment of the real RAS6 frame
@@ -361,24 +371,29 @@ pub fn render_scan(
         let b = 1.0 - a;
         let (mut z1r, mut z1i, mut z2r, mut z2i) = (0f32, 0f32, 0f32, 0f32);
         // Warm the filter up so bin 0 is already stationary.
-        for _ in 0..24 {
-            let (wr, wi) = noise.normal_pair_f32();
-            z1r = a * z1r + b * wr;
-            z1i = a * z1i + b * wi;
-            z2r = a * z2r + b * z1r;
-            z2i = a * z2i + b * z1i;
+        for _ in 0..12 {
+            let w = noise.normal_quad_f32();
+            for (wr, wi) in [(w[0], w[1]), (w[2], w[3])] {
+                z1r = a * z1r + b * wr;
+                z1i = a * z1i + b * wi;
+                z2r = a * z2r + b * z1r;
+                z2i = a * z2i + b * z1i;
+            }
         }
         let out_row = &mut out.power[row * NUM_BINS..(row + 1) * NUM_BINS];
-        for k in 0..NUM_BINS {
-            let (wr, wi) = noise.normal_pair_f32();
-            z1r = a * z1r + b * wr;
-            z1i = a * z1i + b * wi;
-            z2r = a * z2r + b * z1r;
-            z2i = a * z2i + b * z1i;
-            let speckle = (z2r * z2r + z2i * z2i) * model.lowpass_norm;
-            let i_total = model.noise_mean[k] * speckle + model.leak[k] + tgt[k] + 1e-3;
-            let v = db20(i_total);
-            out_row[k] = v.clamp(0.0, 255.0) as u8;
+        // Two bins per draw of four normals (NUM_BINS is even).
+        for k in (0..NUM_BINS).step_by(2) {
+            let w = noise.normal_quad_f32();
+            for (j, (wr, wi)) in [(w[0], w[1]), (w[2], w[3])].into_iter().enumerate() {
+                z1r = a * z1r + b * wr;
+                z1i = a * z1i + b * wi;
+                z2r = a * z2r + b * z1r;
+                z2i = a * z2i + b * z1i;
+                let speckle = (z2r * z2r + z2i * z2i) * model.lowpass_norm;
+                let kk = k + j;
+                let i_total = model.noise_mean[kk] * speckle + model.leak[kk] + tgt[kk] + 1e-3;
+                out_row[kk] = quantize_db20(i_total);
+            }
         }
     }
     hits.sort_unstable();
@@ -418,15 +433,16 @@ mod tests {
     use super::*;
 
     #[test]
-    fn db20_is_accurate() {
-        for &x in &[1e-3f32, 0.5, 1.0, 3.0, 1234.5, 4.0e8] {
-            let exact = 20.0 * (x as f64).log10();
-            assert!(
-                (db20(x) as f64 - exact).abs() < 0.02,
-                "{x}: {} vs {exact}",
-                db20(x)
-            );
+    fn quantisation_table_matches_floor_of_db20() {
+        let mut off = 0;
+        for i in 0..20_000 {
+            let x = 10f32.powf(i as f32 * 0.0007 - 1.0);
+            let exact = (20.0 * (x as f64).log10()).clamp(0.0, 255.0) as u8;
+            let q = quantize_db20(x);
+            assert!((q as i32 - exact as i32).abs() <= 1);
+            off += usize::from(q != exact);
         }
+        assert!(off < 400, "{off} of 20000 differ by one count");
     }
 
     #[test]

@@ -80,6 +80,20 @@ impl FastRng {
         (t[(r & 0xFFFF) as usize], t[((r >> 16) & 0xFFFF) as usize])
     }
 
+    /// Four standard normal samples from one draw (12-bit lookups into a
+    /// 4096-entry quantile table that stays in the L1 cache).
+    #[inline]
+    pub fn normal_quad_f32(&mut self) -> [f32; 4] {
+        let t = normal_table_4k();
+        let r = self.next_u64();
+        [
+            t[(r & 0xFFF) as usize],
+            t[((r >> 12) & 0xFFF) as usize],
+            t[((r >> 24) & 0xFFF) as usize],
+            t[((r >> 36) & 0xFFF) as usize],
+        ]
+    }
+
     /// One standard normal sample.
     #[inline]
     pub fn normal(&mut self) -> f64 {
@@ -95,6 +109,17 @@ pub fn normal_table() -> &'static [f32] {
     static TABLE: OnceLock<Vec<f32>> = OnceLock::new();
     TABLE.get_or_init(|| {
         let n = 1usize << 16;
+        (0..n)
+            .map(|i| inverse_normal_cdf((i as f64 + 0.5) / n as f64) as f32)
+            .collect()
+    })
+}
+
+/// 4096 standard-normal quantiles (as [`normal_table`], coarser).
+pub fn normal_table_4k() -> &'static [f32] {
+    static TABLE: OnceLock<Vec<f32>> = OnceLock::new();
+    TABLE.get_or_init(|| {
+        let n = 1usize << 12;
         (0..n)
             .map(|i| inverse_normal_cdf((i as f64 + 0.5) / n as f64) as f32)
             .collect()
