@@ -489,5 +489,5 @@ fn vehicle_returns_carry_their_own_relative_doppler_shift() {
         err_rel.len()
     );
     assert!(err_rel.len() > 100);
-    assert!(m_rel < 1.5 && m_rel < 0.5 * m_ego, "{m_rel} vs {m_ego}");
+    assert!(m_rel < 2.0 && m_rel < 0.2 * m_ego, "{m_rel} vs {m_ego}");
 }

@@ -45,8 +45,17 @@ pub const TIMESTAMP_ROW: usize = 199;
 pub const DOPPLER_BETA_S: f64 = 0.049;
 /// Maximum rendered range, m.
 pub const MAX_RANGE_M: f64 = 300.0;
-/// Beam sub-rays: azimuth offsets (rad) and weights (0.9° two-way beam).
-const SUBRAYS: [(f64, f64); 3] = [(-0.0070, 0.55), (0.0, 1.0), (0.0070, 0.55)];
+/// Beam sub-rays: azimuth offsets (rad) and two-way power weights, a
+/// Gaussian beam of σ = 0.55° (−3 dB full width ≈ 1.3°): a point target
+/// shows in about three neighbouring azimuths (0.9° apart), as on Navtech
+/// scans, so adjacent up/down rows see the same scatterers.
+const SUBRAYS: [(f64, f64); 5] = [
+    (-0.020_94, 0.093),
+    (-0.010_47, 0.552),
+    (0.0, 1.0),
+    (0.010_47, 0.552),
+    (0.020_94, 0.093),
+];
 /// Intensity of a unit-reflectivity face at 1 m (dB scale: 20log10 → u8).
 const K_RETURN: f64 = 4.0e8;
 /// Range spread (Gaussian σ) of a point return, bins (~0.07 m, FWHM 0.17 m).
