@@ -57,6 +57,11 @@ fn main() {
         "simulated {seconds} s of highway (tiny_lidar = {tiny}) in {wall:.2} s wall clock ({:.2}x real time)",
         seconds / wall
     );
+    if let Some(cpu) = process_cpu_seconds() {
+        println!(
+            "process CPU time {cpu:.2} s (user + system; the simulator is single-threaded, so this is the one-core cost even on a loaded machine)"
+        );
+    }
     println!(
         "radar scans {}, lidar frames {}, lidar points {}, vehicles {}, radar boxes {}, lidar labels {}, detections {}",
         summary.radar_scans,
@@ -80,4 +85,14 @@ fn main() {
         summary.bytes_written,
         summary.bytes_written as f64 / 1e6
     );
+}
+
+/// User + system CPU seconds of this process (Linux `/proc/self/stat`).
+fn process_cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // Fields after the parenthesised command name; utime and stime are fields 14 and 15.
+    let rest = &stat[stat.rfind(')')? + 2..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+    Some(ticks / 100.0)
 }
