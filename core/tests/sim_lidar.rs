@@ -96,16 +96,25 @@ fn rolling_shutter_ground_and_vehicle_points_are_consistent() {
     )
     .unwrap();
     assert!(!labels.is_empty());
+    // Per vehicle: no extra points, at most the dropouts missing (1.5 %,
+    // binomial); over all vehicles the kept fraction is 1 − 1.5 %.
+    let (mut sum_in, mut sum_expected) = (0.0, 0.0);
     for l in &labels {
         let n = counts.get(&l.uuid).copied().unwrap_or(0) as f64;
         let expected = l.num_points.unwrap() as f64;
-        // 1.5 % dropouts; a few ground points near the wheels may fall inside.
+        let sigma = (expected * 0.015 * 0.985).sqrt();
         assert!(
-            (n / expected - 0.985).abs() < 0.05,
+            n <= expected + 2.0 && n >= expected * 0.985 - 5.0 * sigma - 2.0,
             "{}: {n} points in box vs numPoints {expected}",
             l.uuid
         );
+        sum_in += n;
+        sum_expected += expected;
     }
+    assert!(
+        (sum_in / sum_expected - 0.985).abs() < 0.01,
+        "{sum_in} of {sum_expected}"
+    );
     eprintln!(
         "{} labelled vehicles: points in the true boxes at their own times match numPoints",
         labels.len()

@@ -165,7 +165,7 @@ fn params(s: Scenario) -> RoadParams {
             ego_speed_mps: (25.0, 30.0),
             ego_stops: false,
             traffic_speed_mps: (20.0, 35.0),
-            traffic_gap_m: (45.0, 140.0),
+            traffic_gap_m: (30.0, 90.0),
             truck_fraction: 0.2,
             lane_changes: true,
             cross_speed_mps: (0.0, 0.0),
@@ -677,14 +677,45 @@ impl World {
                 lo + (hi - lo) * (0.15 + 0.7 * frac) + rng.random_range(-1.5..1.5)
             })
             .collect();
+        if scenario == Scenario::Highway {
+            // Followers of the ego's own lane at a steady gap (same speed
+            // profile, like adaptive cruise): one ahead (seen across the
+            // scan's azimuth-0 seam) and one behind.
+            for gap in [rng.random_range(35.0..60.0), -rng.random_range(30.0..50.0)] {
+                let tr = Trajectory {
+                    path: path.clone(),
+                    s0_m: s_ego0 + gap,
+                    speed: ego.speed.clone(),
+                    lateral: SmoothProfile::constant(lane_d(ego_lane), 0.0),
+                    reverse: false,
+                };
+                candidates.push(new_vehicle(&mut rng, false, tr));
+            }
+        }
         for dir in 0..2 {
             let reverse = dir == 1;
             for lane in 0..p.lanes_per_dir {
                 let v_lane = lane_speed[dir * p.lanes_per_dir + lane];
                 let d_mag = p.median_half_m + w * (lane as f64 + 0.5);
                 let d = if reverse { d_mag } else { -d_mag };
-                let mut s = -400.0 + rng.random_range(0.0..p.traffic_gap_m.1);
-                while s < length + 400.0 {
+                // Spawn the stream wherever a vehicle could meet the ego
+                // during the drive (the path continues straight beyond its
+                // ends): ahead for oncoming traffic, behind for faster traffic.
+                let (v_lo, v_hi) = p.traffic_speed_mps;
+                let (s_lo, s_hi) = if reverse {
+                    (
+                        s_ego0 - 600.0,
+                        s_ego0 + (ego_v_max + v_hi + 2.0) * t_end + 600.0,
+                    )
+                } else {
+                    let e_lo = if p.ego_stops { 0.0 } else { p.ego_speed_mps.0 };
+                    (
+                        s_ego0 - (v_hi + 2.0 - e_lo).max(0.0) * t_end - 600.0,
+                        s_ego0 + (ego_v_max - v_lo + 2.0).max(0.0) * t_end + 600.0,
+                    )
+                };
+                let mut s = s_lo + rng.random_range(0.0..p.traffic_gap_m.1);
+                while s < s_hi {
                     let truck = rng.random_bool(
                         p.truck_fraction
                             * if lane + 2 >= p.lanes_per_dir {
