@@ -158,7 +158,9 @@ pub struct SimSummary {
     pub bytes_written: u64,
     pub radar_bytes: u64,
     pub lidar_bytes: u64,
-    /// First and last sensor timestamps, µs.
+    /// First and last sensor timestamps, µs (first radar row or lidar sweep
+    /// start, last radar row or sweep end; both `start_time_us` when the
+    /// drive is too short for any scan).
     pub first_timestamp_us: i64,
     pub last_timestamp_us: i64,
 }
@@ -451,6 +453,11 @@ pub fn simulate(config: &SimConfig, sink: &mut dyn SimSink) -> Result<SimSummary
             .map_err(|e| Error::invalid("groundtruth", e.to_string()))?,
     )?;
 
+    if summary.first_timestamp_us > summary.last_timestamp_us {
+        // No radar scan or lidar sweep fitted in the drive.
+        summary.first_timestamp_us = start_us;
+        summary.last_timestamp_us = start_us;
+    }
     summary.files = out.files;
     summary.bytes_written = out.bytes;
     Ok(summary)
