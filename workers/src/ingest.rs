@@ -442,29 +442,58 @@ pub async fn ingest_sequence(
     };
     // Several reader threads share the work (decode dominates); each sends
     // its results to the single writer below.
-    let readers = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1).clamp(1, 4);
+    let readers = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1)
+        .clamp(1, 4);
     let work: Arc<Vec<(usize, i64, PathBuf, bool)>> = Arc::new(
         radar_files
             .iter()
             .enumerate()
             .map(|(i, (t, p))| (i, *t, p.clone(), true))
-            .chain(lidar_files.iter().enumerate().map(|(i, (t, p))| (i, *t, p.clone(), false)))
+            .chain(
+                lidar_files
+                    .iter()
+                    .enumerate()
+                    .map(|(i, (t, p))| (i, *t, p.clone(), false)),
+            )
             .collect(),
     );
     let next = Arc::new(AtomicUsize::new(0));
     let stop = Arc::new(AtomicBool::new(false));
     let reader_threads: Vec<_> = (0..readers)
         .map(|_| {
-            let (root, work, next, stop, sender) = (root.clone(), work.clone(), next.clone(), stop.clone(), sender.clone());
+            let (root, work, next, stop, sender) = (
+                root.clone(),
+                work.clone(),
+                next.clone(),
+                stop.clone(),
+                sender.clone(),
+            );
             let (radar_track, lidar_track) = (radar_track.clone(), lidar_track.clone());
             let keep = opts.copy;
             std::thread::spawn(move || {
                 while !stop.load(Ordering::Relaxed) {
                     let i = next.fetch_add(1, Ordering::Relaxed);
-                    let Some((idx, t_us, path, radar)) = work.get(i) else { return };
-                    let track = if *radar { radar_track.as_ref() } else { lidar_track.as_ref() };
+                    let Some((idx, t_us, path, radar)) = work.get(i) else {
+                        return;
+                    };
+                    let track = if *radar {
+                        radar_track.as_ref()
+                    } else {
+                        lidar_track.as_ref()
+                    };
                     let Some(track) = track else { continue };
-                    let r = read_sensor_file(&root, path, *t_us, *idx as i64, *radar, track, &decode, keep);
+                    let r = read_sensor_file(
+                        &root,
+                        path,
+                        *t_us,
+                        *idx as i64,
+                        *radar,
+                        track,
+                        &decode,
+                        keep,
+                    );
                     let failed = r.is_err();
                     if sender.blocking_send(r).is_err() || failed {
                         stop.store(true, Ordering::Relaxed);
@@ -534,7 +563,8 @@ pub async fn ingest_sequence(
     drop(receiver);
     stop.store(true, Ordering::Relaxed);
     for t in reader_threads {
-        t.join().map_err(|_| Error::Internal("ingest reader thread panicked".into()))?;
+        t.join()
+            .map_err(|_| Error::Internal("ingest reader thread panicked".into()))?;
     }
     outcome?;
 

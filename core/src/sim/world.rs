@@ -10,7 +10,7 @@ use rand_chacha::ChaCha8Rng;
 
 use super::Scenario;
 use super::rng::{self, stream};
-use super::traj::{Path, PlanarState, SmoothProfile, Trajectory};
+use super::traj::{Curve, Path, PlanarState, SmoothProfile, Trajectory};
 
 /// What a static obstacle is (sets its radar and lidar reflectivity).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -21,6 +21,8 @@ pub enum ObstacleKind {
     Sign,
     Wall,
     Building,
+    /// A tree (trunk and canopy as one box): weak, partly transparent clutter.
+    Tree,
 }
 
 /// A static oriented box standing on the ground (ENU).
@@ -47,15 +49,14 @@ impl Obstacle {
             ObstacleKind::Sign => 3.0,
             ObstacleKind::Wall => 0.8,
             ObstacleKind::Building => 1.5,
+            ObstacleKind::Tree => 0.5,
         }
     }
 
     /// Whether the radar beam is blocked behind this obstacle.
+    /// Low barriers and rails (below the 2.1 m radar) only attenuate.
     pub fn radar_opaque(&self) -> bool {
-        matches!(
-            self.kind,
-            ObstacleKind::Wall | ObstacleKind::Building | ObstacleKind::Barrier
-        )
+        matches!(self.kind, ObstacleKind::Wall | ObstacleKind::Building)
     }
 
     /// Lidar intensity (0..255 scale).
@@ -67,6 +68,7 @@ impl Obstacle {
             ObstacleKind::Sign => 200.0,
             ObstacleKind::Wall => 20.0,
             ObstacleKind::Building => 30.0,
+            ObstacleKind::Tree => 35.0,
         }
     }
 }
@@ -107,6 +109,11 @@ pub struct Vehicle {
 }
 
 impl Vehicle {
+    /// Whether the vehicle never moves (parked).
+    pub fn is_parked(&self) -> bool {
+        self.trajectory.speed.is_always_zero()
+    }
+
     /// Planar state of the box centre at `t_s` (seconds since the start).
     pub fn state(&self, t_s: f64) -> PlanarState {
         self.trajectory.state(t_s)
@@ -139,6 +146,11 @@ struct RoadParams {
     truck_fraction: f64,
     lane_changes: bool,
     cross_speed_mps: (f64, f64),
+    /// Mixed drives: the first `urban_fraction` of the drive time is urban
+    /// (cross streets, parking, buildings, stops), then the road becomes an
+    /// expressway (guard rails, walls) and the ego speeds up to `fast_speed_mps`.
+    urban_fraction: f64,
+    fast_speed_mps: Option<(f64, f64)>,
 }
 
 fn params(s: Scenario) -> RoadParams {
@@ -153,10 +165,12 @@ fn params(s: Scenario) -> RoadParams {
             ego_speed_mps: (25.0, 30.0),
             ego_stops: false,
             traffic_speed_mps: (20.0, 35.0),
-            traffic_gap_m: (45.0, 140.0),
+            traffic_gap_m: (30.0, 90.0),
             truck_fraction: 0.2,
             lane_changes: true,
             cross_speed_mps: (0.0, 0.0),
+            urban_fraction: 0.0,
+            fast_speed_mps: None,
         },
         Scenario::Urban => RoadParams {
             lanes_per_dir: 1,
@@ -172,21 +186,25 @@ fn params(s: Scenario) -> RoadParams {
             truck_fraction: 0.08,
             lane_changes: false,
             cross_speed_mps: (7.0, 15.0),
+            urban_fraction: 1.0,
+            fast_speed_mps: None,
         },
         Scenario::Mixed => RoadParams {
             lanes_per_dir: 2,
             lane_width_m: 3.5,
             median_half_m: 0.5,
             curved: true,
-            cross_every_m: Some(220.0),
+            cross_every_m: Some(140.0),
             parked: true,
-            ego_speed_mps: (14.0, 20.0),
+            ego_speed_mps: (8.0, 12.0),
             ego_stops: true,
-            traffic_speed_mps: (12.0, 22.0),
+            traffic_speed_mps: (12.0, 25.0),
             traffic_gap_m: (35.0, 110.0),
             truck_fraction: 0.12,
             lane_changes: true,
             cross_speed_mps: (8.0, 15.0),
+            urban_fraction: 0.5,
+            fast_speed_mps: Some((22.0, 27.0)),
         },
     }
 }
@@ -257,7 +275,7 @@ fn stopping_speed(
     stops_s: &[f64],
     range: (f64, f64),
     t_end: f64,
-) -> SmoothProfile {
+) -> (f64, Vec<(f64, f64, f64)>, f64) {
     let mut steps = Vec::new();
     let v_c0 = rng.random_range(range.0..range.1);
     let (mut t, mut s, mut v) = (0.0, s_start, v_c0);
@@ -281,7 +299,7 @@ fn stopping_speed(
             break;
         }
     }
-    SmoothProfile::new(v_c0, 0.0, &steps)
+    (v_c0, steps, t)
 }
 
 /// Oriented-rectangle overlap test (separating axes) with margins.
@@ -315,7 +333,9 @@ impl World {
         let mut uuid_rng = rng::chacha(seed, stream::UUID, 0);
         let p = params(scenario);
         let t_end = seconds + 1.0;
-        let ego_v_max = p.ego_speed_mps.1;
+        let ego_v_max = p
+            .fast_speed_mps
+            .map_or(p.ego_speed_mps.1, |f| f.1.max(p.ego_speed_mps.1));
         let s_ego0 = 400.0;
         let length = s_ego0 + ego_v_max * t_end + 700.0;
         let heading0 = rng.random_range(-0.6..0.6);
@@ -327,7 +347,7 @@ impl World {
         let mut acc = 0.0;
         while acc < length + 400.0 {
             let straight = rng.random_range(150.0..500.0);
-            pieces.push((straight, 0.0));
+            pieces.push(Curve::straight(straight));
             acc += straight;
             if p.curved {
                 let r: f64 = rng.random_range(if scenario == Scenario::Highway {
@@ -337,8 +357,28 @@ impl World {
                 });
                 let arc = rng.random_range(150.0..450.0);
                 let sign = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
-                pieces.push((arc, sign / r));
-                acc += arc;
+                // Curvature eases in and out (no lateral-acceleration steps).
+                let blend = if scenario == Scenario::Highway {
+                    100.0
+                } else {
+                    60.0
+                };
+                let k = sign / r;
+                pieces.push(Curve::Blend {
+                    length_m: blend,
+                    from_inv_m: 0.0,
+                    to_inv_m: k,
+                });
+                pieces.push(Curve::Arc {
+                    length_m: arc,
+                    curvature_inv_m: k,
+                });
+                pieces.push(Curve::Blend {
+                    length_m: blend,
+                    from_inv_m: k,
+                    to_inv_m: 0.0,
+                });
+                acc += arc + 2.0 * blend;
             }
         }
         let path = Arc::new(Path::new(origin, heading0, &pieces));
@@ -359,6 +399,13 @@ impl World {
             }
             None => Vec::new(),
         };
+        // Arc length where the urban part ends (mixed drives).
+        let urban_end_s = if p.urban_fraction >= 1.0 {
+            f64::INFINITY
+        } else {
+            s_ego0 + p.ego_speed_mps.1 * 0.75 * t_end * p.urban_fraction
+        };
+        let cross: Vec<f64> = cross.into_iter().filter(|&c| c < urban_end_s).collect();
         let near_cross = |s: f64, half: f64| cross.iter().any(|&c| (s - c).abs() < half);
         // Straight boxes laid along the road (segments follow the curvature).
         let lay = |kind: ObstacleKind,
@@ -367,9 +414,10 @@ impl World {
                    width: f64,
                    z: (f64, f64),
                    gap_half: f64,
+                   range: (f64, f64),
                    obstacles: &mut Vec<Obstacle>| {
-            let mut s = -200.0;
-            while s < length + 200.0 {
+            let mut s = range.0.max(-200.0);
+            while s < range.1.min(length + 200.0) {
                 if !near_cross(s + seg / 2.0, gap_half) {
                     let a = path.point(s, d);
                     let b = path.point(s + seg, d);
@@ -389,74 +437,111 @@ impl World {
             }
         };
         let street_gap = p.median_half_m + w * p.lanes_per_dir as f64 + 6.0;
-        match scenario {
-            Scenario::Highway => {
+        let full = (f64::NEG_INFINITY, f64::INFINITY);
+        let (urban_range, fast_range) = match scenario {
+            Scenario::Highway => (None, Some(full)),
+            Scenario::Urban => (Some(full), None),
+            Scenario::Mixed => (
+                Some((f64::NEG_INFINITY, urban_end_s)),
+                Some((urban_end_s, f64::INFINITY)),
+            ),
+        };
+        if let Some(range) = fast_range {
+            let rail = road_edge.min(p.median_half_m + w * p.lanes_per_dir as f64 + 1.0);
+            lay(
+                ObstacleKind::GuardRail,
+                rail,
+                8.0,
+                0.15,
+                (0.3, 0.8),
+                0.0,
+                range,
+                &mut obstacles,
+            );
+            lay(
+                ObstacleKind::GuardRail,
+                -rail,
+                8.0,
+                0.15,
+                (0.3, 0.8),
+                0.0,
+                range,
+                &mut obstacles,
+            );
+            lay(
+                ObstacleKind::Barrier,
+                0.0,
+                10.0,
+                0.5,
+                (0.0, 0.9),
+                0.0,
+                range,
+                &mut obstacles,
+            );
+            // Noise walls on some 300 m stretches, further out; elsewhere
+            // open land with trees (diffuse static clutter out to 200 m).
+            for side in [-1.0, 1.0] {
+                let d = side * (road_edge + rng.random_range(8.0..20.0));
+                let mut s0 = range.0.max(-300.0);
+                while s0 < range.1.min(length + 300.0) {
+                    let s1 = (s0 + 300.0).min(range.1);
+                    if rng.random_bool(0.4) {
+                        lay(
+                            ObstacleKind::Wall,
+                            d,
+                            12.0,
+                            0.3,
+                            (0.0, 4.0),
+                            0.0,
+                            (s0, s1),
+                            &mut obstacles,
+                        );
+                    } else {
+                        let n_trees = rng.random_range(30..70);
+                        for _ in 0..n_trees {
+                            let s_t = rng.random_range(s0..s1);
+                            let d_t = side * (road_edge + rng.random_range(12.0..200.0));
+                            obstacles.push(Obstacle {
+                                kind: ObstacleKind::Tree,
+                                center_xy_m: path.point(s_t, d_t),
+                                yaw_rad: rng.random_range(0.0..std::f64::consts::PI),
+                                length_m: rng.random_range(1.5..4.0),
+                                width_m: rng.random_range(1.5..4.0),
+                                z_min_m: 0.0,
+                                z_max_m: rng.random_range(4.0..12.0),
+                            });
+                        }
+                    }
+                    s0 = s1;
+                }
+            }
+        }
+        if let Some(range) = urban_range {
+            // Kerbside building fronts with gaps at cross streets.
+            for side in [-1.0, 1.0] {
+                let d = side * (road_edge + rng.random_range(4.0..7.0));
                 lay(
-                    ObstacleKind::GuardRail,
-                    road_edge,
+                    ObstacleKind::Building,
+                    d,
+                    15.0,
                     8.0,
-                    0.15,
-                    (0.3, 0.8),
-                    0.0,
+                    (0.0, 12.0),
+                    street_gap,
+                    range,
                     &mut obstacles,
                 );
-                lay(
-                    ObstacleKind::GuardRail,
-                    -road_edge,
-                    8.0,
-                    0.15,
-                    (0.3, 0.8),
-                    0.0,
-                    &mut obstacles,
-                );
+            }
+            if p.median_half_m > 0.0 {
                 lay(
                     ObstacleKind::Barrier,
                     0.0,
                     10.0,
-                    0.5,
-                    (0.0, 0.9),
-                    0.0,
+                    0.3,
+                    (0.0, 0.2),
+                    street_gap,
+                    range,
                     &mut obstacles,
                 );
-                // Noise walls on stretches, further out.
-                for side in [-1.0, 1.0] {
-                    let d = side * (road_edge + rng.random_range(8.0..20.0));
-                    lay(
-                        ObstacleKind::Wall,
-                        d,
-                        12.0,
-                        0.3,
-                        (0.0, 4.0),
-                        0.0,
-                        &mut obstacles,
-                    );
-                }
-            }
-            _ => {
-                // Curbside building fronts with gaps at cross streets.
-                for side in [-1.0, 1.0] {
-                    let d = side * (road_edge + rng.random_range(4.0..7.0));
-                    lay(
-                        ObstacleKind::Building,
-                        d,
-                        15.0,
-                        8.0,
-                        (0.0, 12.0),
-                        street_gap,
-                        &mut obstacles,
-                    );
-                }
-                if p.median_half_m > 0.0 {
-                    lay(
-                        ObstacleKind::Barrier,
-                        0.0,
-                        10.0,
-                        0.3,
-                        (0.0, 0.2),
-                        street_gap,
-                        &mut obstacles,
-                    );
-                }
             }
         }
         // Poles and signs.
@@ -540,7 +625,17 @@ impl World {
                 .filter(|(i, _)| i % 2 == 0)
                 .map(|(_, &c)| c - street_gap - 2.0)
                 .collect();
-            stopping_speed(&mut rng, s_ego0, &stops, p.ego_speed_mps, t_end)
+            let (v0, mut steps, t_last) =
+                stopping_speed(&mut rng, s_ego0, &stops, p.ego_speed_mps, t_end);
+            if let Some(fast) = p.fast_speed_mps {
+                // Leave the town: speed up onto the expressway, then wander.
+                let t_go = t_last.max(t_end * p.urban_fraction) + 1.0;
+                let v1 = rng.random_range(fast.0..fast.1);
+                steps.push((t_go, 10.0, v1));
+                let v2 = rng.random_range(fast.0..fast.1);
+                steps.push((t_go + 10.0 + rng.random_range(3.0..8.0), 8.0, v2));
+            }
+            SmoothProfile::new(v0, 0.0, &steps)
         } else {
             let v0 = rng.random_range(p.ego_speed_mps.0..p.ego_speed_mps.1);
             wandering_speed(&mut rng, v0, p.ego_speed_mps, t_end, 8.0)
@@ -568,7 +663,7 @@ impl World {
                 width_m: wd,
                 height_m: h,
                 trajectory,
-                radar_gain: rng.random_range(0.6..1.6) * if truck { 2.5 } else { 1.0 },
+                radar_gain: rng.random_range(1.5..4.0) * if truck { 2.5 } else { 1.0 },
                 lidar_intensity: rng.random_range(10.0..90.0),
             }
         };
@@ -582,14 +677,45 @@ impl World {
                 lo + (hi - lo) * (0.15 + 0.7 * frac) + rng.random_range(-1.5..1.5)
             })
             .collect();
+        if scenario == Scenario::Highway {
+            // Followers of the ego's own lane at a steady gap (same speed
+            // profile, like adaptive cruise): one ahead (seen across the
+            // scan's azimuth-0 seam) and one behind.
+            for gap in [rng.random_range(35.0..60.0), -rng.random_range(30.0..50.0)] {
+                let tr = Trajectory {
+                    path: path.clone(),
+                    s0_m: s_ego0 + gap,
+                    speed: ego.speed.clone(),
+                    lateral: SmoothProfile::constant(lane_d(ego_lane), 0.0),
+                    reverse: false,
+                };
+                candidates.push(new_vehicle(&mut rng, false, tr));
+            }
+        }
         for dir in 0..2 {
             let reverse = dir == 1;
             for lane in 0..p.lanes_per_dir {
                 let v_lane = lane_speed[dir * p.lanes_per_dir + lane];
                 let d_mag = p.median_half_m + w * (lane as f64 + 0.5);
                 let d = if reverse { d_mag } else { -d_mag };
-                let mut s = -400.0 + rng.random_range(0.0..p.traffic_gap_m.1);
-                while s < length + 400.0 {
+                // Spawn the stream wherever a vehicle could meet the ego
+                // during the drive (the path continues straight beyond its
+                // ends): ahead for oncoming traffic, behind for faster traffic.
+                let (v_lo, v_hi) = p.traffic_speed_mps;
+                let (s_lo, s_hi) = if reverse {
+                    (
+                        s_ego0 - 600.0,
+                        s_ego0 + (ego_v_max + v_hi + 2.0) * t_end + 600.0,
+                    )
+                } else {
+                    let e_lo = if p.ego_stops { 0.0 } else { p.ego_speed_mps.0 };
+                    (
+                        s_ego0 - (v_hi + 2.0 - e_lo).max(0.0) * t_end - 600.0,
+                        s_ego0 + (ego_v_max - v_lo + 2.0).max(0.0) * t_end + 600.0,
+                    )
+                };
+                let mut s = s_lo + rng.random_range(0.0..p.traffic_gap_m.1);
+                while s < s_hi {
                     let truck = rng.random_bool(
                         p.truck_fraction
                             * if lane + 2 >= p.lanes_per_dir {
@@ -636,7 +762,8 @@ impl World {
             for side in [-1.0, 1.0] {
                 let mut s = -100.0;
                 while s < length + 100.0 {
-                    if !near_cross(s, street_gap + 4.0) && rng.random_bool(0.6) {
+                    if s < urban_end_s && !near_cross(s, street_gap + 4.0) && rng.random_bool(0.75)
+                    {
                         let tr = Trajectory {
                             path: path.clone(),
                             s0_m: s,
@@ -671,44 +798,69 @@ impl World {
                 };
                 let turn = rng.random_range(0..3); // 0 straight, 1 right turn, 2 left turn
                 let lane0 = -lane_d(0);
-                let cross_path = match turn {
-                    1 => {
-                        let r = 6.0;
-                        let straight = 120.0 - lane0 - r;
-                        Path::new(
-                            start,
-                            heading,
-                            &[
-                                (straight, 0.0),
-                                (r * std::f64::consts::FRAC_PI_2, -1.0 / r),
-                                (400.0, 0.0),
-                            ],
-                        )
-                    }
-                    2 => {
-                        let r = 10.0;
-                        let straight = 120.0 + lane0 - r;
-                        Path::new(
-                            start,
-                            heading,
-                            &[
-                                (straight, 0.0),
-                                (r * std::f64::consts::FRAC_PI_2, 1.0 / r),
-                                (400.0, 0.0),
-                            ],
-                        )
-                    }
-                    _ => Path::straight(start, heading, 600.0),
-                };
                 // Arrive at the intersection at a random time.
                 let t_arrive = rng.random_range(0.0..t_end) + k as f64 * 3.0;
-                let s0 = 120.0 - v * t_arrive;
-                let tr = Trajectory {
-                    path: Arc::new(cross_path),
-                    s0_m: s0,
-                    speed: SmoothProfile::constant(v, 0.0),
-                    lateral: SmoothProfile::constant(0.0, 0.0),
-                    reverse: false,
+                let tr = if turn == 0 {
+                    Trajectory {
+                        path: Arc::new(Path::straight(start, heading, 600.0)),
+                        s0_m: 120.0 - v * t_arrive,
+                        speed: SmoothProfile::constant(v, 0.0),
+                        lateral: SmoothProfile::constant(0.0, 0.0),
+                        reverse: false,
+                    }
+                } else {
+                    // Right turns are tight (18 m, apex radius 5.7 m, 4 m/s),
+                    // left turns wider (28 m, apex radius 8.9 m, 5 m/s).
+                    let right = turn == 1;
+                    let (len, v_turn) = if right { (18.0, 4.0) } else { (28.0, 5.0) };
+                    let sign = if right { -1.0 } else { 1.0 };
+                    // A side's turn is symmetric, so its displacement is D along and D across.
+                    let shape = Path::new(
+                        Vector2::zeros(),
+                        0.0,
+                        &[Curve::Turn {
+                            length_m: len,
+                            angle_rad: sign * std::f64::consts::FRAC_PI_2,
+                        }],
+                    );
+                    let disp = shape.frame_at(len).0.x;
+                    let straight = if right {
+                        120.0 - lane0 - disp
+                    } else {
+                        120.0 + lane0 - disp
+                    };
+                    let path = Path::new(
+                        start,
+                        heading,
+                        &[
+                            Curve::straight(straight),
+                            Curve::Turn {
+                                length_m: len,
+                                angle_rad: sign * std::f64::consts::FRAC_PI_2,
+                            },
+                            Curve::straight(400.0),
+                        ],
+                    );
+                    let v = v.max(v_turn + 2.0);
+                    // Mean deceleration ≤ 1.5 m/s², acceleration ≤ 1.2 m/s² (peaks 1.875x).
+                    let t_dec = ((v - v_turn) / 1.5).max(3.0);
+                    let t_acc = ((v - v_turn) / 1.2).max(4.0);
+                    let t_turn = t_arrive.max(t_dec + 0.5);
+                    let speed = SmoothProfile::new(
+                        v,
+                        0.0,
+                        &[
+                            (t_turn - t_dec, t_dec, v_turn),
+                            (t_turn + len / v_turn, t_acc, v),
+                        ],
+                    );
+                    Trajectory {
+                        path: Arc::new(path),
+                        s0_m: straight - speed.integral(t_turn),
+                        speed,
+                        lateral: SmoothProfile::constant(0.0, 0.0),
+                        reverse: false,
+                    }
                 };
                 let truck = rng.random_bool(p.truck_fraction);
                 candidates.push(new_vehicle(&mut rng, truck, tr));
@@ -738,11 +890,17 @@ impl World {
             if conflict_ego {
                 continue;
             }
+            // Parked cars are laid out without overlap (spacing > length).
+            let parked = v.is_parked();
             let conflict = kept.iter().any(|(k, ks)| {
-                states.iter().zip(ks).any(|(a, b)| {
-                    (a.xy_m - b.xy_m).norm() < 25.0
-                        && boxes_conflict((a, v.length_m, v.width_m), (b, k.length_m, k.width_m))
-                })
+                !(parked && k.is_parked())
+                    && states.iter().zip(ks).any(|(a, b)| {
+                        (a.xy_m - b.xy_m).norm() < 25.0
+                            && boxes_conflict(
+                                (a, v.length_m, v.width_m),
+                                (b, k.length_m, k.width_m),
+                            )
+                    })
             });
             if !conflict {
                 kept.push((v, states));
