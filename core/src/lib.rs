@@ -11,11 +11,13 @@
 //! - [`metrics`]: detection AP and tracking metrics (HOTA, CLEAR, Identity).
 //! - [`sim`]: the Boreas-RT drive simulator with ground truth.
 //! - [`labels`]: radlab-json, the canonical label file.
+//! - [`lie`]: SE(3) exp/log, Jacobians and adjoint (STEAM convention).
 
 pub mod boreas;
 pub mod error;
 pub mod geometry;
 pub mod labels;
+pub mod lie;
 pub mod metrics;
 pub mod sim;
 
