@@ -11,6 +11,7 @@
 //! - [`metrics`]: detection AP and tracking metrics (HOTA, CLEAR, Identity).
 //! - [`sim`]: the Boreas-RT drive simulator with ground truth.
 //! - [`labels`]: radlab-json, the canonical label file.
+//! - [`trajectory`]: GP trajectory refinement of lidar tracks.
 //! - [`lie`]: SE(3) exp/log, Jacobians and adjoint (STEAM convention).
 
 pub mod boreas;
@@ -20,5 +21,6 @@ pub mod labels;
 pub mod lie;
 pub mod metrics;
 pub mod sim;
+pub mod trajectory;
 
 pub use error::{Error, Result};
