@@ -12,6 +12,7 @@
 //! - [`sim`]: the Boreas-RT drive simulator with ground truth.
 //! - [`labels`]: radlab-json, the canonical label file.
 //! - [`trajectory`]: GP trajectory refinement of lidar tracks.
+//! - [`transfer`]: refined tracks to radar scans at the azimuth-crossing time.
 //! - [`lie`]: SE(3) exp/log, Jacobians and adjoint (STEAM convention).
 
 pub mod boreas;
@@ -22,5 +23,6 @@ pub mod lie;
 pub mod metrics;
 pub mod sim;
 pub mod trajectory;
+pub mod transfer;
 
 pub use error::{Error, Result};

@@ -55,6 +55,35 @@ pub struct TrackBox {
     pub velocity_enu_mps: Option<[f64; 2]>,
 }
 
+impl TrackBox {
+    /// A world-frame box from a Boreas-convention lidar label (centre in the
+    /// lidar frame, `rotation_z` with length axis `(cos, −sin)` in the
+    /// lidar frame) and the lidar pose `T_enu_lidar` at the label's time.
+    /// The label's score (or 1 without one) becomes the box score; no velocity.
+    #[allow(non_snake_case)]
+    pub fn from_boreas_lidar_label(
+        label: &crate::boreas::BoreasLabel,
+        T_enu_lidar: &nalgebra::Isometry3<f64>,
+        t_us: i64,
+    ) -> Self {
+        let c = T_enu_lidar * nalgebra::Point3::new(label.x, label.y, label.z);
+        let axis =
+            T_enu_lidar.rotation * crate::geometry::frames::boreas_length_axis(label.rotation_z);
+        TrackBox {
+            t_us,
+            x: c.x,
+            y: c.y,
+            z: c.z,
+            yaw_rad: axis.y.atan2(axis.x),
+            l: label.l,
+            w: label.w,
+            h: label.h,
+            score: label.score.unwrap_or(1.0),
+            velocity_enu_mps: None,
+        }
+    }
+}
+
 /// A track: its id, class and boxes (sorted by time or not; refinement sorts).
 #[derive(Debug, Clone, PartialEq)]
 pub struct TrackInput {
@@ -99,6 +128,12 @@ pub struct RefineConfig {
     /// Largest heading difference (mod π) and length difference at the junction.
     pub merge_max_yaw_rad: f64,
     pub merge_max_length_diff_m: f64,
+    /// A track whose fitted centre moves less than `static_max_displacement_m`
+    /// from first to last box and never faster than `static_max_speed_mps`
+    /// is refit as a parked car with `Q_c` scaled by `static_qc_scale`.
+    pub static_max_displacement_m: f64,
+    pub static_max_speed_mps: f64,
+    pub static_qc_scale: f64,
     /// Refined-score formula, see [`refined_score`].
     pub score_weight_detector: f64,
     pub score_sigma_m: f64,
@@ -128,8 +163,11 @@ impl Default for RefineConfig {
             merge_gate_mps: 0.75,
             merge_max_yaw_rad: 0.5,
             merge_max_length_diff_m: 1.5,
+            static_max_displacement_m: 1.0,
+            static_max_speed_mps: 1.0,
+            static_qc_scale: 1e-3,
             score_weight_detector: 0.2,
-            score_sigma_m: 0.5,
+            score_sigma_m: 0.7,
             score_sigma_yaw_rad: 0.3,
             score_min_boxes: 5,
             score_threshold: 0.8,
@@ -164,6 +202,8 @@ pub struct RefinedTrack {
     pub score: f64,
     /// `score >= score_threshold`.
     pub keep: bool,
+    /// Refit as a parked vehicle (see [`RefineConfig::static_qc_scale`]).
+    pub is_static: bool,
     pub iterations: usize,
 }
 
@@ -299,6 +339,16 @@ pub fn refined_score(boxes: &[TrackBox], traj: &Trajectory, cfg: &RefineConfig) 
     (len * (alpha * s + (1.0 - alpha) * a), a)
 }
 
+/// Whether a first fit looks parked: small net displacement and speed.
+fn is_static_fit(traj: &Trajectory, cfg: &RefineConfig) -> bool {
+    let k = &traj.knots;
+    let p0 = k[0].T_v_enu.inverse().translation.vector;
+    let p1 = k[k.len() - 1].T_v_enu.inverse().translation.vector;
+    (p1 - p0).xy().norm() < cfg.static_max_displacement_m
+        && k.iter()
+            .all(|kn| crate::lie::rho(&kn.varpi).xy().norm() < cfg.static_max_speed_mps)
+}
+
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     v[v.len() / 2]
@@ -343,8 +393,17 @@ fn refine_boxes(
         ));
     }
     let flips_resolved = resolve_heading_flips(&mut boxes, cfg);
-    let out = fit::fit_boxes(&boxes, cfg)
-        .map_err(|e| Error::invalid("track", format!("track {track_id}: {e}")))?;
+    let fit_err = |e: Error| Error::invalid("track", format!("track {track_id}: {e}"));
+    let mut out = fit::fit_boxes(&boxes, cfg).map_err(fit_err)?;
+    let mut is_static = false;
+    if boxes.len() >= 3 && is_static_fit(&out.trajectory, cfg) {
+        let scfg = RefineConfig {
+            qc_diag: cfg.qc_diag.map(|q| q * cfg.static_qc_scale),
+            ..cfg.clone()
+        };
+        out = fit::fit_boxes(&boxes, &scfg).map_err(fit_err)?;
+        is_static = true;
+    }
     let outliers = out
         .position_weights
         .iter()
@@ -368,6 +427,7 @@ fn refine_boxes(
         agreement,
         keep: score >= cfg.score_threshold,
         score,
+        is_static,
         iterations: out.iterations,
     })
 }
