@@ -7,7 +7,7 @@
 use nalgebra::{Isometry3, Matrix3, SMatrix, Translation3, UnitQuaternion, Vector3, Vector6};
 
 use super::blocktri::{Block12, Vec12, solve_block_tridiagonal};
-use super::gp::{Knot, Trajectory, prior_error, q_inverse};
+use super::gp::{Knot, Trajectory, prior_error};
 use super::{RefineConfig, TrackBox};
 use crate::geometry::frames::wrap_angle;
 use crate::lie;
@@ -67,6 +67,33 @@ fn initial_knots(boxes: &[TrackBox]) -> Vec<Knot> {
             }
         })
         .collect()
+}
+
+/// Whitens a prior term in place: rows become `Lᵀ (·)` with
+/// `L Lᵀ = Q(Δt)⁻¹`, so that `eᵀ Q⁻¹ e = |Lᵀ e|²`. Per degree of freedom i,
+/// `Q⁻¹` couples rows i and i + 6 through `(1/q_i) [[12/Δt³, −6/Δt²], [−6/Δt², 4/Δt]]`,
+/// whose upper Cholesky factor is `[[√a, b/√a], [0, 1/√(q_i Δt)]]`.
+fn whiten_prior(
+    e: &mut SMatrix<f64, 12, 1>,
+    f: &mut SMatrix<f64, 12, 12>,
+    g: &mut SMatrix<f64, 12, 12>,
+    dt: f64,
+    qc: &[f64; 6],
+) {
+    for i in 0..6 {
+        let a = 12.0 / (dt * dt * dt * qc[i]);
+        let sa = a.sqrt();
+        let b_over = -6.0 / (dt * dt * qc[i]) / sa;
+        let c = 1.0 / (qc[i] * dt).sqrt();
+        e[i] = sa * e[i] + b_over * e[i + 6];
+        e[i + 6] *= c;
+        for m in [&mut *f, &mut *g] {
+            for j in 0..12 {
+                m[(i, j)] = sa * m[(i, j)] + b_over * m[(i + 6, j)];
+                m[(i + 6, j)] *= c;
+            }
+        }
+    }
 }
 
 /// Fits a trajectory to `boxes` (sorted by strictly increasing `t_us`, yaws
@@ -157,16 +184,14 @@ pub fn fit_boxes(boxes: &[TrackBox], cfg: &RefineConfig) -> Result<FitOutput> {
             }
         }
         for k in 0..n.saturating_sub(1) {
-            let (e, f, g) = prior_error(&knots[k], &knots[k + 1]);
+            let (mut e, mut f, mut g) = prior_error(&knots[k], &knots[k + 1]);
             let dt = (knots[k + 1].t_us - knots[k].t_us) as f64 * 1e-6;
-            let qi = q_inverse(dt, &cfg.qc_diag);
-            let ftq = f.transpose() * qi;
-            let gtq = g.transpose() * qi;
-            diag[k] += ftq * f;
-            diag[k + 1] += gtq * g;
-            upper[k] += ftq * g;
-            rhs[k] -= ftq * e;
-            rhs[k + 1] -= gtq * e;
+            whiten_prior(&mut e, &mut f, &mut g, dt, &cfg.qc_diag);
+            diag[k] += f.tr_mul(&f);
+            diag[k + 1] += g.tr_mul(&g);
+            upper[k] += f.tr_mul(&g);
+            rhs[k] -= f.tr_mul(&e);
+            rhs[k + 1] -= g.tr_mul(&e);
         }
         let delta = solve_block_tridiagonal(&diag, &upper, &rhs)?;
         let mut step = 0.0f64;
@@ -189,4 +214,29 @@ pub fn fit_boxes(boxes: &[TrackBox], cfg: &RefineConfig) -> Result<FitOutput> {
         rotation_weights: wr,
         iterations,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::gp::q_inverse;
+    use super::*;
+
+    #[test]
+    fn whitening_reproduces_the_information_matrix() {
+        let qc = [0.5, 0.05, 0.01, 0.001, 0.001, 0.05];
+        let dt = 0.1;
+        let mut e = SMatrix::<f64, 12, 1>::from_fn(|i, _| (i as f64 * 0.37).sin());
+        let mut f = SMatrix::<f64, 12, 12>::from_fn(|i, j| ((i * 12 + j) as f64 * 0.11).cos());
+        let mut g = SMatrix::<f64, 12, 12>::identity();
+        let qi = q_inverse(dt, &qc);
+        let want_h = f.transpose() * qi * f;
+        let want_c = (e.transpose() * qi * e)[0];
+        let want_r = f.transpose() * qi * e;
+        whiten_prior(&mut e, &mut f, &mut g, dt, &qc);
+        let scale = want_h.amax();
+        assert!((f.tr_mul(&f) - want_h).amax() < 1e-9 * scale);
+        assert!((e.norm_squared() - want_c).abs() < 1e-9 * want_c);
+        assert!((f.tr_mul(&e) - want_r).amax() < 1e-9 * scale);
+        assert!((g.tr_mul(&g) - qi).amax() < 1e-9 * qi.amax());
+    }
 }

@@ -154,7 +154,7 @@ impl Default for RefineConfig {
             sigma_velocity_prior: 100.0,
             cauchy_c: 2.0,
             max_iterations: 15,
-            convergence_step: 1e-6,
+            convergence_step: 1e-5,
             max_extrapolation_us: 300_000,
             flip_min_speed_mps: 1.5,
             flip_window_us: 500_000,
