@@ -97,6 +97,14 @@ fn tracks(rng: &mut ChaCha8Rng) -> Vec<TrackInput> {
         .collect()
 }
 
+/// CPU time of this (single-threaded) process so far, s, from
+/// /proc/self/schedstat (Linux; `None` elsewhere). The machine is shared,
+/// so wall time overstates the cost; both are printed.
+fn cpu_s() -> Option<f64> {
+    let s = std::fs::read_to_string("/proc/self/schedstat").ok()?;
+    Some(s.split_whitespace().next()?.parse::<f64>().ok()? * 1e-9)
+}
+
 fn main() {
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let inputs = tracks(&mut rng);
@@ -115,13 +123,14 @@ fn main() {
         .collect();
 
     let cfg = RefineConfig::default();
-    let t = Instant::now();
+    let (t, c) = (Instant::now(), cpu_s());
     let (refined, errs) = refine_tracks(&inputs, &cfg);
-    let refine_s = t.elapsed().as_secs_f64();
+    let refine_wall_s = t.elapsed().as_secs_f64();
+    let refine_s = cpu_s().zip(c).map_or(refine_wall_s, |(b, a)| b - a);
     assert!(errs.is_empty());
     let iters: usize = refined.iter().map(|r| r.iterations).sum();
     println!(
-        "refine: {} tracks, {n_boxes} boxes in {refine_s:.3} s = {:.0} boxes/s ({} refined tracks, {} kept, mean GN iterations {:.1})",
+        "refine: {} tracks, {n_boxes} boxes in {refine_s:.3} s CPU ({refine_wall_s:.3} s wall) = {:.0} boxes/s per CPU-s ({} refined tracks, {} kept, mean GN iterations {:.1})",
         inputs.len(),
         n_boxes as f64 / refine_s,
         refined.len(),
@@ -130,20 +139,21 @@ fn main() {
     );
 
     let tcfg = TransferConfig::default();
-    let t = Instant::now();
+    let (t, c) = (Instant::now(), cpu_s());
     let mut n_out = 0usize;
     for ts in &scans {
         let timing = ScanTiming::new(ts, &azimuths).unwrap();
         n_out += transfer_scan(&timing, &rposes, &refined, &tcfg).boxes.len();
     }
-    let transfer_s = t.elapsed().as_secs_f64();
+    let transfer_wall_s = t.elapsed().as_secs_f64();
+    let transfer_s = cpu_s().zip(c).map_or(transfer_wall_s, |(b, a)| b - a);
     println!(
-        "transfer at t*: {} scans in {transfer_s:.3} s = {:.0} scans/s ({n_out} radar boxes, {:.1} per scan)",
+        "transfer at t*: {} scans in {transfer_s:.3} s CPU ({transfer_wall_s:.3} s wall) = {:.0} scans/s per CPU-s ({n_out} radar boxes, {:.1} per scan)",
         scans.len(),
         scans.len() as f64 / transfer_s,
         n_out as f64 / scans.len() as f64
     );
-    let t = Instant::now();
+    let (t, c) = (Instant::now(), cpu_s());
     let mut n_near = 0usize;
     for ts in &scans {
         n_near +=
@@ -151,14 +161,16 @@ fn main() {
                 .boxes
                 .len();
     }
-    let near_s = t.elapsed().as_secs_f64();
+    let near_wall_s = t.elapsed().as_secs_f64();
+    let near_s = cpu_s().zip(c).map_or(near_wall_s, |(b, a)| b - a);
     println!(
-        "nearest-frame baseline: {} scans in {near_s:.3} s = {:.0} scans/s ({n_near} boxes)",
+        "nearest-frame baseline: {} scans in {near_s:.3} s CPU ({near_wall_s:.3} s wall) = {:.0} scans/s per CPU-s ({n_near} boxes)",
         scans.len(),
         scans.len() as f64 / near_s
     );
     println!(
-        "refine + transfer for a {DRIVE_S:.0} s drive: {:.2} s on one core (aim < 10 s)",
-        refine_s + transfer_s
+        "refine + transfer for a {DRIVE_S:.0} s drive: {:.2} s CPU on one core, {:.2} s wall on the shared machine (aim < 10 s)",
+        refine_s + transfer_s,
+        refine_wall_s + transfer_wall_s
     );
 }

@@ -12,6 +12,26 @@ pub type Block12 = SMatrix<f64, 12, 12>;
 /// One 12-vector.
 pub type Vec12 = SVector<f64, 12>;
 
+/// `L⁻¹ B` for a lower-triangular `L` with a positive diagonal (a Cholesky
+/// factor), by forward substitution on all 12 columns at once; written out
+/// because the generic nalgebra solve dominated the fit's profile.
+fn lower_solve_block(l: &Block12, b: &Block12) -> Block12 {
+    let ls = l.as_slice(); // column-major: L[i][k] = ls[k * 12 + i]
+    let mut x = *b;
+    let xs = x.as_mut_slice();
+    for col in 0..12 {
+        let c = &mut xs[col * 12..col * 12 + 12];
+        for i in 0..12 {
+            let mut v = c[i];
+            for k in 0..i {
+                v -= ls[k * 12 + i] * c[k];
+            }
+            c[i] = v / ls[i * 12 + i];
+        }
+    }
+    x
+}
+
 /// Solves `H x = g` for the block-tridiagonal `H` with diagonal blocks
 /// `diag[k]` and super-diagonal blocks `upper[k]` (coupling knot `k` to
 /// `k + 1`, so `H[k][k+1] = upper[k]`, `H[k+1][k] = upper[k]ᵀ`).
@@ -55,10 +75,8 @@ pub fn solve_block_tridiagonal(
     for k in 0..k_n {
         let l = nalgebra::Cholesky::new(d).ok_or_else(|| not_pd(k))?.l();
         if k + 1 < k_n {
-            let x = l
-                .solve_lower_triangular(&upper[k])
-                .ok_or_else(|| not_pd(k))?;
-            d = diag[k + 1] - x.transpose() * x;
+            let x = lower_solve_block(&l, &upper[k]);
+            d = diag[k + 1] - x.tr_mul(&x);
             xs.push(x);
         }
         ls.push(l);
