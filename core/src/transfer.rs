@@ -312,3 +312,120 @@ pub fn transfer_scan_nearest_frame(
     }
     out
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::trajectory::{RefineConfig, TrackBox, TrackInput, refine_track};
+    use nalgebra::{Matrix3, Rotation3, UnitQuaternion};
+
+    const T0: i64 = 1_000_000_000;
+
+    /// Radar at the origin facing east (x east, y south, z down), static.
+    fn radar_poses() -> PoseTrack {
+        let c = Rotation3::from_matrix_unchecked(Matrix3::new(
+            1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0,
+        ));
+        let q = UnitQuaternion::from_rotation_matrix(&c);
+        let samples = (0..20)
+            .map(|k| PoseSample {
+                t_us: T0 + k * 250_000,
+                T_enu_sensor: Isometry3::from_parts(Translation3::new(0.0, 0.0, 2.0), q),
+                v_enu_mps: Vector3::zeros(),
+                w_sensor_radps: Vector3::zeros(),
+            })
+            .collect();
+        PoseTrack::new(samples, "test radar").unwrap()
+    }
+
+    fn parked(x: f64, y: f64) -> RefinedTrack {
+        let boxes = (0..40)
+            .map(|k| TrackBox {
+                t_us: T0 + k * 100_000,
+                x,
+                y,
+                z: 0.8,
+                yaw_rad: 0.0,
+                l: 4.5,
+                w: 1.9,
+                h: 1.6,
+                score: 0.9,
+                velocity_enu_mps: None,
+            })
+            .collect();
+        let t = TrackInput {
+            track_id: "p".into(),
+            class: "Car".into(),
+            boxes,
+        };
+        refine_track(&t, &RefineConfig::default()).unwrap()
+    }
+
+    fn scan(start_us: i64) -> (Vec<i64>, Vec<f64>) {
+        let ts = (0..400).map(|i| start_us + i * 625).collect();
+        let az = (0..400)
+            .map(|i| (i as f64 + 0.5) * std::f64::consts::TAU / 400.0)
+            .collect();
+        (ts, az)
+    }
+
+    #[test]
+    fn beam_time_interpolates_and_handles_the_seam() {
+        let (ts, az) = scan(T0);
+        let s = ScanTiming::new(&ts, &az).unwrap();
+        let step = std::f64::consts::TAU / 400.0;
+        assert!((s.beam_time_us(10.5 * step) - (T0 + 6250) as f64).abs() < 1e-6);
+        assert!((s.beam_time_us(10.75 * step) - (T0 + 6250) as f64 - 156.25).abs() < 1e-6);
+        // In the seam gap: just before 2π is the end, just after 0 the start.
+        assert_eq!(s.beam_time_us(-0.1 * step), ts[399] as f64);
+        assert_eq!(s.beam_time_us(0.1 * step), ts[0] as f64);
+        assert!(ScanTiming::new(&ts[..3], &az[..2]).is_err());
+        let mut bad = az.clone();
+        bad[5] = bad[4];
+        let e = ScanTiming::new(&ts, &bad).unwrap_err().to_string();
+        assert!(e.contains("row 5"), "{e}");
+    }
+
+    #[test]
+    fn t_star_is_the_beam_time_at_the_vehicle_azimuth() {
+        let poses = radar_poses();
+        let (ts, az) = scan(T0 + 1_000_000);
+        let timing = ScanTiming::new(&ts, &az).unwrap();
+        let cfg = TransferConfig::default();
+        // 20 m east and 20 m south: radar (20, 20), azimuth 45°, row 49.5.
+        let t = parked(20.0, -20.0);
+        let t_star = crossing_time_us(&t, &timing, &poses, &cfg)
+            .unwrap()
+            .unwrap();
+        assert!(
+            (t_star - (T0 + 1_000_000 + 49 * 625 + 312)).abs() <= 1,
+            "{t_star}"
+        );
+        let out = transfer_scan(&timing, &poses, &[t.clone()], &cfg);
+        let b = &out.boxes[0];
+        assert!(
+            (b.x - 20.0).abs() < 1e-3 && (b.y - 20.0).abs() < 1e-3,
+            "{b:?}"
+        );
+        assert!(b.yaw.abs() < 1e-3 && (b.z.unwrap() - 1.2).abs() < 1e-3, "{b:?}");
+        // Straight ahead but slightly left (azimuth just below 2π): the beam
+        // sees it at the end of the scan, not in the middle.
+        let t = parked(30.0, 0.05);
+        let t_star = crossing_time_us(&t, &timing, &poses, &cfg)
+            .unwrap()
+            .unwrap();
+        assert!(t_star > ts[390], "{t_star} vs end {}", ts[399]);
+        // No overlap: a scan after the track.
+        let (ts2, az2) = scan(T0 + 9_000_000);
+        let late = ScanTiming::new(&ts2, &az2).unwrap();
+        assert_eq!(crossing_time_us(&t, &late, &poses, &cfg).unwrap(), None);
+    }
+
+    #[test]
+    fn sensor_pose_extrapolates_a_little_only() {
+        let poses = radar_poses();
+        let (_, b) = poses.span_us();
+        assert!(sensor_pose_at(&poses, b + 100_000, 200_000).is_ok());
+        assert!(sensor_pose_at(&poses, b + 300_000, 200_000).is_err());
+    }
+}
