@@ -401,7 +401,7 @@ mod tests {
             (t_star - (T0 + 1_000_000 + 49 * 625 + 312)).abs() <= 1,
             "{t_star}"
         );
-        let out = transfer_scan(&timing, &poses, &[t.clone()], &cfg);
+        let out = transfer_scan(&timing, &poses, std::slice::from_ref(&t), &cfg);
         let b = &out.boxes[0];
         assert!(
             (b.x - 20.0).abs() < 1e-3 && (b.y - 20.0).abs() < 1e-3,
