@@ -310,7 +310,11 @@ fn highway_transfer_matches_truth_at_t_star() {
     let cfg = SimConfig {
         scenario: Scenario::Highway,
         seconds: 8.0,
-        seed: 11,
+        // RADLAB_HIGHWAY_SEED picks another drive (default 11).
+        seed: std::env::var("RADLAB_HIGHWAY_SEED")
+            .ok()
+            .and_then(|s| s.parse().ok())
+            .unwrap_or(11),
         tiny_lidar: true,
         ..SimConfig::default()
     };
