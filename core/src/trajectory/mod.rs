@@ -128,6 +128,8 @@ pub struct RefineConfig {
     /// Largest heading difference (mod π) and length difference at the junction.
     pub merge_max_yaw_rad: f64,
     pub merge_max_length_diff_m: f64,
+    /// Largest speed difference between the fragments at the junction, m/s.
+    pub merge_max_speed_diff_mps: f64,
     /// A track whose fitted centre moves less than `static_max_displacement_m`
     /// from first to last box and never faster than `static_max_speed_mps`
     /// is refit as a parked car with `Q_c` scaled by `static_qc_scale`.
@@ -163,6 +165,7 @@ impl Default for RefineConfig {
             merge_gate_mps: 0.75,
             merge_max_yaw_rad: 0.5,
             merge_max_length_diff_m: 1.5,
+            merge_max_speed_diff_mps: 3.0,
             static_max_displacement_m: 1.0,
             static_max_speed_mps: 1.0,
             static_qc_scale: 1e-3,
@@ -434,7 +437,8 @@ fn refine_boxes(
 
 /// Cost of appending fragment `b` after fragment `a`, or `None` if they do
 /// not qualify: same class, `b` starts after `a` ends within the gap
-/// limit, and each one's extrapolation meets the other's end box.
+/// limit, similar length, heading (mod π) and speed at the junction, and
+/// each one's constant-velocity extrapolation meets the other's end box.
 fn merge_cost(a: &RefinedTrack, b: &RefinedTrack, cfg: &RefineConfig) -> Option<f64> {
     if a.class != b.class {
         return None;
@@ -459,7 +463,12 @@ fn merge_cost(a: &RefinedTrack, b: &RefinedTrack, cfg: &RefineConfig) -> Option<
     if dyaw > std::f64::consts::FRAC_PI_2 {
         dyaw = std::f64::consts::PI - dyaw;
     }
-    (d1 <= gate && d2 <= gate && dyaw <= cfg.merge_max_yaw_rad).then_some(0.5 * (d1 + d2))
+    let dv = (a_end.velocity_enu_mps.norm() - b_start.velocity_enu_mps.norm()).abs();
+    (d1 <= gate
+        && d2 <= gate
+        && dyaw <= cfg.merge_max_yaw_rad
+        && dv <= cfg.merge_max_speed_diff_mps)
+        .then_some(0.5 * (d1 + d2))
 }
 
 /// Refines every track, merges fragments and refits the merged ones.
