@@ -11,12 +11,18 @@
 //! - [`metrics`]: detection AP and tracking metrics (HOTA, CLEAR, Identity).
 //! - [`sim`]: the Boreas-RT drive simulator with ground truth.
 //! - [`labels`]: radlab-json, the canonical label file.
+//! - [`fusion`]: kernel box fusion of detector views and temporal refinement.
+//! - [`tracking`]: the parameterised multi-object tracker (lidar offline, radar online).
+//! - [`lidar_ops`]: lidar scan deskewing and multi-sweep accumulation.
 
 pub mod boreas;
 pub mod error;
+pub mod fusion;
 pub mod geometry;
 pub mod labels;
+pub mod lidar_ops;
 pub mod metrics;
 pub mod sim;
+pub mod tracking;
 
 pub use error::{Error, Result};

@@ -1,0 +1,524 @@
+//! Kernel box fusion (KBF) of one frame's detector views.
+//!
+//! Follows the structure of MS3D++'s `label_fusion` (ball query of box
+//! centres, vote threshold, kernel-density estimates per group, BEV NMS)
+//! with the paper's parameters as defaults (radius 0.5 m, at least 3 views)
+//! and these deliberate differences (see `shared/reference/fusion-tracking.md`):
+//!
+//! - **Grouping is greedy by score**: the highest-scoring unused box seeds a
+//!   ball of `radius_m` (3-D centre distance) over unused boxes; a view
+//!   contributes at most one box (its best) and a group needs
+//!   `min_views` distinct views. An accepted group consumes its members and
+//!   every unused box within `radius_m` of the fused centre. MS3D instead
+//!   fuses every box's ball and lets NMS remove the heavy overlap; the
+//!   greedy form gives the same boxes at a fraction of the cost. NMS still
+//!   runs afterwards (per class, rotated BEV IoU).
+//! - Votes are counted per **view** (detection set), not per unique centre.
+//! - **Heading**: kernel density on the doubled angle (an axial von Mises
+//!   kernel `exp((cos 2Δ − 1) / (4 σ²))`, ≈ Gaussian of std σ for small Δ),
+//!   so θ and θ + π vote for the same axis; the peak is refined by axial
+//!   mean shift, then the direction along that axis is decided by a
+//!   kernel-weighted vote of the members (`Σ wᵢ Kᵢ cos(θᵢ − θ̂) < 0` ⇒ flip).
+//!   MS3D's KDE on sin θ merges θ with π − θ instead and cannot resolve
+//!   flips near θ ≈ 0 or π.
+//! - Every estimate is a kernel-density **peak**: the member of highest
+//!   density (selection, as MS3D), refined by mean shift to the local maximum
+//!   of the weighted KDE. Kernel covariance = weighted sample covariance ×
+//!   bandwidth², with a floor (`min_std_*`), so groups of 1–3 members never
+//!   fail (no exception-driven fallbacks). Weights are the scores.
+//! - Deterministic and independent of input order up to exact score ties
+//!   (ties break by view index, then box index).
+
+use super::{BoxClass, DetBox};
+use crate::geometry::bev_iou;
+
+/// KBF parameters (paper defaults).
+#[derive(Debug, Clone, PartialEq)]
+pub struct KbfConfig {
+    /// Ball radius on box centres, m (paper: 0.5).
+    pub radius_m: f64,
+    /// Minimum number of distinct views supporting a group (paper: 3).
+    pub min_views: usize,
+    /// Boxes at or below this score are ignored (MS3D: 0.1).
+    pub min_input_score: f64,
+    /// Bandwidth factor of the centre KDE (MS3D bw_c = 1.0).
+    pub centre_bandwidth: f64,
+    /// Bandwidth factor of the size KDEs (MS3D bw_dim = 2.0).
+    pub size_bandwidth: f64,
+    /// Std of the heading kernel, rad (MS3D bw_ry = 0.1).
+    pub heading_bandwidth_rad: f64,
+    /// Bandwidth factor of the score KDE (MS3D bw_score = 2.0).
+    pub score_bandwidth: f64,
+    /// Floor of the kernel std of positions, m.
+    pub min_std_position_m: f64,
+    /// Floor of the kernel std of sizes, m.
+    pub min_std_size_m: f64,
+    /// Floor of the kernel std of scores.
+    pub min_std_score: f64,
+    /// BEV IoU above which the lower-scored fused box of a class is removed
+    /// (MS3D vehicles: 0.1).
+    pub nms_iou: f64,
+    /// Times the ball is re-centred on its members' weighted centre (0 =
+    /// MS3D's ball around the seed box only).
+    pub recentre_iters: usize,
+}
+
+impl Default for KbfConfig {
+    fn default() -> Self {
+        KbfConfig {
+            radius_m: 0.5,
+            min_views: 3,
+            min_input_score: 0.1,
+            centre_bandwidth: 1.0,
+            size_bandwidth: 2.0,
+            heading_bandwidth_rad: 0.1,
+            score_bandwidth: 2.0,
+            min_std_position_m: 0.02,
+            min_std_size_m: 0.02,
+            min_std_score: 0.01,
+            nms_iou: 0.1,
+            recentre_iters: 2,
+        }
+    }
+}
+
+/// One fused box with its support.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FusedBox {
+    pub det: DetBox,
+    /// Distinct views in the group.
+    pub num_views: usize,
+}
+
+/// Reusable buffers of [`fuse_frame`].
+#[derive(Debug, Default, Clone)]
+pub struct KbfScratch {
+    /// (view, index) of the candidate boxes of the current class, sorted by x.
+    by_x: Vec<(f64, u32, u32)>,
+    order: Vec<usize>,
+    used: Vec<bool>,
+    view_taken: Vec<bool>,
+    members: Vec<usize>,
+    vals: Vec<f64>,
+    wts: Vec<f64>,
+    xy: Vec<[f64; 2]>,
+    out: Vec<FusedBox>,
+}
+
+const MAX_SHIFT_ITERS: usize = 30;
+
+/// Fuses the views of one frame: `views[v]` are the boxes of view `v`.
+/// Boxes failing [`DetBox::check`] are ignored (validate input first with
+/// [`super::validate_view_frame`]). Output is sorted by class, then by
+/// descending score.
+pub fn fuse_frame(views: &[&[DetBox]], cfg: &KbfConfig, s: &mut KbfScratch) -> Vec<FusedBox> {
+    let mut result = Vec::new();
+    for class in BoxClass::ALL {
+        s.by_x.clear();
+        for (v, boxes) in views.iter().enumerate() {
+            for (i, b) in boxes.iter().enumerate() {
+                if b.class == class && b.score > cfg.min_input_score && b.check().is_ok() {
+                    s.by_x.push((b.x, v as u32, i as u32));
+                }
+            }
+        }
+        if s.by_x.is_empty() {
+            continue;
+        }
+        s.by_x
+            .sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)).then(a.2.cmp(&b.2)));
+        let n = s.by_x.len();
+        s.order.clear();
+        s.order.extend(0..n);
+        {
+            let by_x = &s.by_x;
+            s.order.sort_by(|&a, &b| {
+                let (ba, bb) = (
+                    views[by_x[a].1 as usize][by_x[a].2 as usize].score,
+                    views[by_x[b].1 as usize][by_x[b].2 as usize].score,
+                );
+                bb.total_cmp(&ba)
+                    .then(by_x[a].1.cmp(&by_x[b].1))
+                    .then(by_x[a].2.cmp(&by_x[b].2))
+            });
+        }
+        s.used.clear();
+        s.used.resize(n, false);
+        s.view_taken.clear();
+        s.view_taken.resize(views.len(), false);
+        s.out.clear();
+        let r2 = cfg.radius_m * cfg.radius_m;
+        let get = |k: usize, s: &KbfScratch| get_box(views, &s.by_x, k);
+        for oi in 0..n {
+            let seed = s.order[oi];
+            if s.used[seed] {
+                continue;
+            }
+            let c = get(seed, s);
+            // Ball query over unused boxes (best box per view) around the
+            // seed, then around the group's weighted centre (recentring
+            // moves the ball onto the density peak of noisy views).
+            ball_query(views, s, [c.x, c.y, c.z], r2, cfg.radius_m);
+            for _ in 0..cfg.recentre_iters {
+                if s.members.is_empty() {
+                    break;
+                }
+                let (mut cx, mut cy, mut cz, mut sw) = (0.0, 0.0, 0.0, 0.0);
+                for &m in &s.members {
+                    let b = get_box(views, &s.by_x, m);
+                    cx += b.score * b.x;
+                    cy += b.score * b.y;
+                    cz += b.score * b.z;
+                    sw += b.score;
+                }
+                let prev = std::mem::take(&mut s.members);
+                ball_query(views, s, [cx / sw, cy / sw, cz / sw], r2, cfg.radius_m);
+                if s.members.len() < prev.len() {
+                    s.members = prev;
+                    break;
+                }
+                if s.members == prev {
+                    break;
+                }
+            }
+            if s.members.len() < cfg.min_views {
+                continue;
+            }
+            let fused = estimate(views, cfg, s, class);
+            for &m in &s.members {
+                s.used[m] = true;
+            }
+            let lo = s.by_x.partition_point(|e| e.0 < fused.x - cfg.radius_m);
+            for k in lo..n {
+                if s.by_x[k].0 > fused.x + cfg.radius_m {
+                    break;
+                }
+                let b = get(k, s);
+                let d2 =
+                    (b.x - fused.x).powi(2) + (b.y - fused.y).powi(2) + (b.z - fused.z).powi(2);
+                if d2 <= r2 {
+                    s.used[k] = true;
+                }
+            }
+            s.out.push(FusedBox {
+                det: fused,
+                num_views: s.members.len(),
+            });
+        }
+        // NMS, highest score first (stable for ties: creation order).
+        s.out.sort_by(|a, b| b.det.score.total_cmp(&a.det.score));
+        let start = result.len();
+        for f in &s.out {
+            let bev = f.det.bev();
+            if result[start..]
+                .iter()
+                .any(|k: &FusedBox| bev_iou(&k.det.bev(), &bev) > cfg.nms_iou)
+            {
+                continue;
+            }
+            result.push(*f);
+        }
+    }
+    result
+}
+
+/// Unused boxes within the ball of squared radius `r2` around `c`, at most
+/// one per view (its highest score), into `s.members` sorted by view.
+fn ball_query(views: &[&[DetBox]], s: &mut KbfScratch, c: [f64; 3], r2: f64, r: f64) {
+    s.members.clear();
+    let n = s.by_x.len();
+    let lo = s.by_x.partition_point(|e| e.0 < c[0] - r);
+    for k in lo..n {
+        if s.by_x[k].0 > c[0] + r {
+            break;
+        }
+        if s.used[k] {
+            continue;
+        }
+        let b = get_box(views, &s.by_x, k);
+        let d2 = (b.x - c[0]).powi(2) + (b.y - c[1]).powi(2) + (b.z - c[2]).powi(2);
+        if d2 <= r2 {
+            s.members.push(k);
+        }
+    }
+    let by_x = &s.by_x;
+    s.members.sort_by(|&a, &b| {
+        let (ba, bb) = (get_box(views, by_x, a), get_box(views, by_x, b));
+        by_x[a]
+            .1
+            .cmp(&by_x[b].1)
+            .then(bb.score.total_cmp(&ba.score))
+            .then(by_x[a].2.cmp(&by_x[b].2))
+    });
+    s.members.dedup_by(|a, b| by_x[*a].1 == by_x[*b].1);
+}
+
+#[inline]
+fn get_box(views: &[&[DetBox]], by_x: &[(f64, u32, u32)], k: usize) -> DetBox {
+    let (_, v, i) = by_x[k];
+    views[v as usize][i as usize]
+}
+
+/// Kernel-density estimates of the group in `s.members`.
+fn estimate(views: &[&[DetBox]], cfg: &KbfConfig, s: &mut KbfScratch, class: BoxClass) -> DetBox {
+    let by_x = &s.by_x;
+    let boxes: Vec<DetBox> = s.members.iter().map(|&k| get_box(views, by_x, k)).collect();
+    s.wts.clear();
+    let total: f64 = boxes.iter().map(|b| b.score).sum();
+    s.wts.extend(boxes.iter().map(|b| b.score / total));
+    // Centre in x-y: 2-D KDE peak.
+    s.xy.clear();
+    s.xy.extend(boxes.iter().map(|b| [b.x, b.y]));
+    let [x, y] = peak_2d(&s.xy, &s.wts, cfg.centre_bandwidth, cfg.min_std_position_m);
+    let one = |f: &dyn Fn(&DetBox) -> f64, bw: f64, floor: f64, vals: &mut Vec<f64>| {
+        vals.clear();
+        vals.extend(boxes.iter().map(f));
+        peak_1d(vals, &s.wts, bw, floor)
+    };
+    let z = one(
+        &|b| b.z,
+        cfg.centre_bandwidth,
+        cfg.min_std_position_m,
+        &mut s.vals,
+    );
+    let l = one(
+        &|b| b.l,
+        cfg.size_bandwidth,
+        cfg.min_std_size_m,
+        &mut s.vals,
+    );
+    let w = one(
+        &|b| b.w,
+        cfg.size_bandwidth,
+        cfg.min_std_size_m,
+        &mut s.vals,
+    );
+    let h = one(
+        &|b| b.h,
+        cfg.size_bandwidth,
+        cfg.min_std_size_m,
+        &mut s.vals,
+    );
+    let score = one(
+        &|b| b.score,
+        cfg.score_bandwidth,
+        cfg.min_std_score,
+        &mut s.vals,
+    );
+    s.vals.clear();
+    s.vals.extend(boxes.iter().map(|b| b.yaw));
+    let yaw = heading_peak(&s.vals, &s.wts, cfg.heading_bandwidth_rad);
+    DetBox {
+        class,
+        x,
+        y,
+        z,
+        l: l.max(1e-3),
+        w: w.max(1e-3),
+        h: h.max(1e-3),
+        yaw,
+        score: score.clamp(0.0, 1.0),
+    }
+}
+
+/// Weighted variance with the unbiased (reliability-weights) correction,
+/// floored at `floor²`. `w` sums to 1.
+fn weighted_var(v: &[f64], w: &[f64], floor: f64) -> (f64, f64) {
+    let mean: f64 = v.iter().zip(w).map(|(a, b)| a * b).sum();
+    let s2: f64 = w.iter().map(|b| b * b).sum();
+    let raw: f64 = v.iter().zip(w).map(|(a, b)| b * (a - mean).powi(2)).sum();
+    let var = if 1.0 - s2 > 1e-12 {
+        raw / (1.0 - s2)
+    } else {
+        0.0
+    };
+    (mean, var.max(floor * floor))
+}
+
+/// Peak of the weighted 1-D Gaussian KDE with kernel variance
+/// `bw² · max(var, floor²)`: mean shift from the weighted median.
+pub fn peak_1d(v: &[f64], w: &[f64], bw: f64, floor: f64) -> f64 {
+    if v.len() == 1 {
+        return v[0];
+    }
+    let (_, var) = weighted_var(v, w, floor);
+    let inv = 1.0 / (2.0 * bw * bw * var);
+    // Weighted median.
+    let mut idx: Vec<usize> = (0..v.len()).collect();
+    idx.sort_by(|&a, &b| v[a].total_cmp(&v[b]));
+    let mut acc = 0.0;
+    let mut x = v[idx[idx.len() - 1]];
+    for &i in &idx {
+        acc += w[i];
+        if acc >= 0.5 {
+            x = v[i];
+            break;
+        }
+    }
+    let tol = 1e-3 * bw * var.sqrt();
+    let h2 = bw * bw * var;
+    for _ in 0..MAX_SHIFT_ITERS {
+        // Gradient and curvature of the KDE (up to a positive factor):
+        // g = Σ kᵢ (vᵢ − x), c = Σ kᵢ ((vᵢ − x)² / h² − 1).
+        let (mut g, mut c, mut den) = (0.0, 0.0, 0.0);
+        for (a, b) in v.iter().zip(w) {
+            let d = a - x;
+            let k = b * (-d * d * inv).exp();
+            g += k * d;
+            c += k * (d * d / h2 - 1.0);
+            den += k;
+        }
+        if den <= 0.0 {
+            break;
+        }
+        // Newton step where the density is concave, else a mean-shift step.
+        let step = if c < 0.0 { -g / c } else { g / den };
+        let step = step.clamp(-3.0 * h2.sqrt(), 3.0 * h2.sqrt());
+        x += step;
+        if step.abs() < tol {
+            break;
+        }
+    }
+    x
+}
+
+/// Peak of the weighted 2-D Gaussian KDE (kernel covariance = weighted
+/// covariance × bw², floored): the member of highest density, refined by
+/// mean shift.
+pub fn peak_2d(p: &[[f64; 2]], w: &[f64], bw: f64, floor: f64) -> [f64; 2] {
+    if p.len() == 1 {
+        return p[0];
+    }
+    let mx: f64 = p.iter().zip(w).map(|(a, b)| a[0] * b).sum();
+    let my: f64 = p.iter().zip(w).map(|(a, b)| a[1] * b).sum();
+    let s2: f64 = w.iter().map(|b| b * b).sum();
+    let corr = if 1.0 - s2 > 1e-12 {
+        1.0 / (1.0 - s2)
+    } else {
+        0.0
+    };
+    let (mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0);
+    for (a, b) in p.iter().zip(w) {
+        let (dx, dy) = (a[0] - mx, a[1] - my);
+        sxx += b * dx * dx;
+        sxy += b * dx * dy;
+        syy += b * dy * dy;
+    }
+    let f2 = floor * floor;
+    let (sxx, sxy, syy) = (
+        (sxx * corr + f2) * bw * bw,
+        sxy * corr * bw * bw,
+        (syy * corr + f2) * bw * bw,
+    );
+    let det = sxx * syy - sxy * sxy;
+    // Inverse of [[sxx, sxy], [sxy, syy]] (det > 0 thanks to the floor).
+    let (ixx, ixy, iyy) = (syy / det, -sxy / det, sxx / det);
+    let kern =
+        |dx: f64, dy: f64| (-0.5 * (ixx * dx * dx + 2.0 * ixy * dx * dy + iyy * dy * dy)).exp();
+    let mut best = (f64::NEG_INFINITY, 0usize);
+    for (i, a) in p.iter().enumerate() {
+        let d: f64 = p
+            .iter()
+            .zip(w)
+            .map(|(q, b)| b * kern(q[0] - a[0], q[1] - a[1]))
+            .sum();
+        if d > best.0 {
+            best = (d, i);
+        }
+    }
+    let mut x = p[best.1];
+    let tol = 1e-3 * sxx.min(syy).sqrt().max(1e-9);
+    for _ in 0..MAX_SHIFT_ITERS {
+        let (mut nx, mut ny, mut den) = (0.0, 0.0, 0.0);
+        for (q, b) in p.iter().zip(w) {
+            let k = b * kern(q[0] - x[0], q[1] - x[1]);
+            nx += k * q[0];
+            ny += k * q[1];
+            den += k;
+        }
+        if den <= 0.0 {
+            break;
+        }
+        let n = [nx / den, ny / den];
+        let done = (n[0] - x[0]).abs() < tol && (n[1] - x[1]).abs() < tol;
+        x = n;
+        if done {
+            break;
+        }
+    }
+    x
+}
+
+/// Heading peak with the 180° ambiguity resolved: axial KDE on the doubled
+/// angle (member selection + axial mean shift), then a kernel-weighted
+/// direction vote. Returns an angle in (−π, π].
+pub fn heading_peak(yaw: &[f64], w: &[f64], sigma_rad: f64) -> f64 {
+    use crate::geometry::frames::wrap_angle;
+    if yaw.len() == 1 {
+        return wrap_angle(yaw[0]);
+    }
+    let inv = 1.0 / (4.0 * sigma_rad * sigma_rad);
+    // Doubled-angle unit vectors: K(θᵢ − a) = exp((cos 2θᵢ cos 2a + sin 2θᵢ sin 2a − 1) / (4σ²)).
+    let mut d2 = [(0.0f64, 0.0f64); 64];
+    let mut d2v = Vec::new();
+    let dbl: &mut [(f64, f64)] = if yaw.len() <= 64 {
+        &mut d2[..yaw.len()]
+    } else {
+        d2v.resize(yaw.len(), (0.0, 0.0));
+        &mut d2v
+    };
+    for (d, y) in dbl.iter_mut().zip(yaw) {
+        let (s, c) = (2.0 * y).sin_cos();
+        *d = (c, s);
+    }
+    let kern = |c: f64, s: f64, a: (f64, f64)| ((c * a.0 + s * a.1 - 1.0) * inv).exp();
+    let mut best = (f64::NEG_INFINITY, 0usize);
+    for (i, a) in dbl.iter().enumerate() {
+        let d: f64 = dbl.iter().zip(w).map(|(b, c)| c * kern(b.0, b.1, *a)).sum();
+        if d > best.0 {
+            best = (d, i);
+        }
+    }
+    let mut axis = yaw[best.1];
+    let mut a2 = dbl[best.1];
+    for _ in 0..MAX_SHIFT_ITERS {
+        let (mut sx, mut sy) = (0.0, 0.0);
+        for (b, c) in dbl.iter().zip(w) {
+            let k = c * kern(b.0, b.1, a2);
+            sx += k * b.0;
+            sy += k * b.1;
+        }
+        if sx == 0.0 && sy == 0.0 {
+            break;
+        }
+        // The doubled mean angle, halved onto the branch nearest `axis`.
+        let half = 0.5 * sy.atan2(sx);
+        let next = if wrap_angle(half - axis).abs() > std::f64::consts::FRAC_PI_2 {
+            half + std::f64::consts::PI
+        } else {
+            half
+        };
+        let done = wrap_angle(next - axis).abs() < 1e-3 * sigma_rad;
+        axis = next;
+        let (s, c) = (2.0 * axis).sin_cos();
+        a2 = (c, s);
+        if done {
+            break;
+        }
+    }
+    let (sa, ca) = axis.sin_cos();
+    let vote: f64 = yaw
+        .iter()
+        .zip(dbl.iter())
+        .zip(w)
+        .map(|((b, d), c)| {
+            let (sb, cb) = b.sin_cos();
+            c * kern(d.0, d.1, a2) * (cb * ca + sb * sa)
+        })
+        .sum();
+    wrap_angle(if vote < 0.0 {
+        axis + std::f64::consts::PI
+    } else {
+        axis
+    })
+}
