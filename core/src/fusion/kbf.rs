@@ -97,7 +97,7 @@ pub struct KbfScratch {
     by_x: Vec<(f64, u32, u32)>,
     order: Vec<usize>,
     used: Vec<bool>,
-    view_taken: Vec<bool>,
+    best_of_view: Vec<usize>,
     members: Vec<usize>,
     vals: Vec<f64>,
     wts: Vec<f64>,
@@ -144,8 +144,6 @@ pub fn fuse_frame(views: &[&[DetBox]], cfg: &KbfConfig, s: &mut KbfScratch) -> V
         }
         s.used.clear();
         s.used.resize(n, false);
-        s.view_taken.clear();
-        s.view_taken.resize(views.len(), false);
         s.out.clear();
         let r2 = cfg.radius_m * cfg.radius_m;
         let get = |k: usize, s: &KbfScratch| get_box(views, &s.by_x, k);
@@ -226,6 +224,10 @@ pub fn fuse_frame(views: &[&[DetBox]], cfg: &KbfConfig, s: &mut KbfScratch) -> V
 /// one per view (its highest score), into `s.members` sorted by view.
 fn ball_query(views: &[&[DetBox]], s: &mut KbfScratch, c: [f64; 3], r2: f64, r: f64) {
     s.members.clear();
+    if s.best_of_view.len() != views.len() {
+        s.best_of_view.clear();
+        s.best_of_view.resize(views.len(), usize::MAX);
+    }
     let n = s.by_x.len();
     let lo = s.by_x.partition_point(|e| e.0 < c[0] - r);
     for k in lo..n {
@@ -237,20 +239,29 @@ fn ball_query(views: &[&[DetBox]], s: &mut KbfScratch, c: [f64; 3], r2: f64, r: 
         }
         let b = get_box(views, &s.by_x, k);
         let d2 = (b.x - c[0]).powi(2) + (b.y - c[1]).powi(2) + (b.z - c[2]).powi(2);
-        if d2 <= r2 {
-            s.members.push(k);
+        if d2 > r2 {
+            continue;
+        }
+        let v = s.by_x[k].1 as usize;
+        let cur = s.best_of_view[v];
+        if cur == usize::MAX {
+            s.best_of_view[v] = k;
+            s.members.push(v);
+        } else {
+            // Highest score wins; ties go to the lower box index.
+            let old = get_box(views, &s.by_x, cur);
+            if b.score > old.score || (b.score == old.score && s.by_x[k].2 < s.by_x[cur].2) {
+                s.best_of_view[v] = k;
+            }
         }
     }
-    let by_x = &s.by_x;
-    s.members.sort_by(|&a, &b| {
-        let (ba, bb) = (get_box(views, by_x, a), get_box(views, by_x, b));
-        by_x[a]
-            .1
-            .cmp(&by_x[b].1)
-            .then(bb.score.total_cmp(&ba.score))
-            .then(by_x[a].2.cmp(&by_x[b].2))
-    });
-    s.members.dedup_by(|a, b| by_x[*a].1 == by_x[*b].1);
+    // `members` holds views; turn them into boxes sorted by view.
+    s.members.sort_unstable();
+    for m in s.members.iter_mut() {
+        let v = *m;
+        *m = s.best_of_view[v];
+        s.best_of_view[v] = usize::MAX;
+    }
 }
 
 #[inline]
@@ -344,14 +355,24 @@ pub fn peak_1d(v: &[f64], w: &[f64], bw: f64, floor: f64) -> f64 {
     let (_, var) = weighted_var(v, w, floor);
     let inv = 1.0 / (2.0 * bw * bw * var);
     // Weighted median.
-    let mut idx: Vec<usize> = (0..v.len()).collect();
-    idx.sort_by(|&a, &b| v[a].total_cmp(&v[b]));
+    let mut stack = [(0.0f64, 0.0f64); 32];
+    let mut heap = Vec::new();
+    let pairs: &mut [(f64, f64)] = if v.len() <= 32 {
+        &mut stack[..v.len()]
+    } else {
+        heap.resize(v.len(), (0.0, 0.0));
+        &mut heap
+    };
+    for (p, (a, b)) in pairs.iter_mut().zip(v.iter().zip(w)) {
+        *p = (*a, *b);
+    }
+    pairs.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
     let mut acc = 0.0;
-    let mut x = v[idx[idx.len() - 1]];
-    for &i in &idx {
-        acc += w[i];
+    let mut x = pairs[pairs.len() - 1].0;
+    for &(a, b) in pairs.iter() {
+        acc += b;
         if acc >= 0.5 {
-            x = v[i];
+            x = a;
             break;
         }
     }
