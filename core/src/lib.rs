@@ -14,14 +14,20 @@
 //! - [`trajectory`]: GP trajectory refinement of lidar tracks.
 //! - [`transfer`]: refined tracks to radar scans at the azimuth-crossing time.
 //! - [`lie`]: SE(3) exp/log, Jacobians and adjoint (STEAM convention).
+//! - [`fusion`]: kernel box fusion of detector views and temporal refinement.
+//! - [`tracking`]: the parameterised multi-object tracker (lidar offline, radar online).
+//! - [`lidar_ops`]: lidar scan deskewing and multi-sweep accumulation.
 
 pub mod boreas;
 pub mod error;
+pub mod fusion;
 pub mod geometry;
 pub mod labels;
+pub mod lidar_ops;
 pub mod lie;
 pub mod metrics;
 pub mod sim;
+pub mod tracking;
 pub mod trajectory;
 pub mod transfer;
 
