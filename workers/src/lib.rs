@@ -8,6 +8,7 @@
 pub mod error;
 pub mod evaluate;
 pub mod ingest;
+pub mod pipeline;
 pub mod runner;
 
 pub use error::{Error, Result};
