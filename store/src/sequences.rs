@@ -551,3 +551,31 @@ pub async fn list_detection_sets(
     .fetch_all(pool)
     .await?)
 }
+
+/// One stored detection (lidar frame, Boreas convention) with its view.
+#[derive(Debug, Clone, FromRow)]
+pub struct DetectionRow {
+    pub view: String,
+    pub frame_timestamp_us: i64,
+    pub class: String,
+    pub x: f64,
+    pub y: f64,
+    pub z: f64,
+    pub l: f64,
+    pub w: f64,
+    pub h: f64,
+    pub yaw: f64,
+    pub score: f64,
+}
+
+/// Every detection of every view of a sequence, by view then frame.
+pub async fn load_detections(pool: &SqlitePool, sequence_id: i64) -> Result<Vec<DetectionRow>> {
+    Ok(sqlx::query_as(
+        "SELECT s.view, d.frame_timestamp_us, d.class, d.x, d.y, d.z, d.l, d.w, d.h, d.yaw, d.score \
+         FROM detections d JOIN detection_sets s ON s.id = d.detection_set_id \
+         WHERE s.sequence_id = ? ORDER BY s.view, d.frame_timestamp_us",
+    )
+    .bind(sequence_id)
+    .fetch_all(pool)
+    .await?)
+}
