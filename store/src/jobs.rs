@@ -36,6 +36,8 @@ pub struct Job {
     pub error: Option<String>,
     pub idempotency_key: Option<String>,
     pub lease_owner: Option<String>,
+    /// The label run this job belongs to, if any.
+    pub run_id: Option<i64>,
     pub created_us: i64,
     pub started_us: Option<i64>,
     pub finished_us: Option<i64>,
@@ -68,10 +70,10 @@ impl Job {
 }
 
 const JOB_COLS: &str = "id, kind, sequence_id, params_json, status, priority, progress, message, attempts, max_attempts, \
-                        result_json, error, idempotency_key, lease_owner, created_us, started_us, finished_us";
+                        result_json, error, idempotency_key, lease_owner, run_id, created_us, started_us, finished_us";
 
 /// What to enqueue.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Default)]
 pub struct NewJob {
     pub kind: String,
     pub sequence_id: Option<i64>,
@@ -79,6 +81,21 @@ pub struct NewJob {
     pub priority: i64,
     pub max_attempts: i64,
     pub idempotency_key: Option<String>,
+    /// Jobs that must succeed before this one starts.
+    pub depends_on: Vec<i64>,
+    pub run_id: Option<i64>,
+}
+
+impl NewJob {
+    /// A job of `kind` with `params`, priority 0 and 3 attempts.
+    pub fn new(kind: impl Into<String>, params: serde_json::Value) -> Self {
+        NewJob {
+            kind: kind.into(),
+            params,
+            max_attempts: 3,
+            ..NewJob::default()
+        }
+    }
 }
 
 /// Enqueue a job; with an idempotency key already used, the first job is
@@ -89,35 +106,136 @@ pub async fn enqueue(pool: &SqlitePool, job: &NewJob) -> Result<(Job, bool)> {
     {
         return Ok((existing, false));
     }
-    let now = now_us();
-    let res = sqlx::query_as::<_, Job>(sqlx::AssertSqlSafe(format!(
-        "INSERT INTO jobs (kind, sequence_id, params_json, status, priority, max_attempts, run_after_us, \
-         idempotency_key, created_us) VALUES (?, ?, ?, 'queued', ?, ?, ?, ?, ?) RETURNING {JOB_COLS}"
-    )))
-    .bind(&job.kind)
-    .bind(job.sequence_id)
-    .bind(job.params.to_string())
-    .bind(job.priority)
-    .bind(job.max_attempts)
-    .bind(now)
-    .bind(&job.idempotency_key)
-    .bind(now)
-    .fetch_one(pool)
-    .await;
+    let mut tx = pool.begin().await?;
+    let res = enqueue_in(&mut tx, job).await;
     match res {
-        Ok(j) => Ok((j, true)),
+        Ok(j) => {
+            tx.commit().await?;
+            Ok((j, true))
+        }
         // Two requests raced on one key: the loser returns the winner's job.
-        Err(sqlx::Error::Database(d))
+        Err(Error::Db(sqlx::Error::Database(d)))
             if d.is_unique_violation() && job.idempotency_key.is_some() =>
         {
+            drop(tx);
             let key = job.idempotency_key.as_deref().unwrap_or_default();
             let existing = find_by_idempotency_key(pool, key)
                 .await?
                 .ok_or_else(|| Error::Conflict(d.to_string()))?;
             Ok((existing, false))
         }
-        Err(e) => Err(e.into()),
+        Err(e) => Err(e),
     }
+}
+
+/// Insert a job and its dependencies on `conn` (inside the caller's
+/// transaction). A dependency that does not exist is a conflict; one that
+/// already failed or was cancelled fails the new job at once.
+pub async fn enqueue_in(conn: &mut SqliteConnection, job: &NewJob) -> Result<Job> {
+    let now = now_us();
+    let inserted: Job = sqlx::query_as(sqlx::AssertSqlSafe(format!(
+        "INSERT INTO jobs (kind, sequence_id, params_json, status, priority, max_attempts, run_after_us, \
+         idempotency_key, run_id, created_us) VALUES (?, ?, ?, 'queued', ?, ?, ?, ?, ?, ?) RETURNING {JOB_COLS}"
+    )))
+    .bind(&job.kind)
+    .bind(job.sequence_id)
+    .bind(job.params.to_string())
+    .bind(job.priority)
+    .bind(job.max_attempts.max(1))
+    .bind(now)
+    .bind(&job.idempotency_key)
+    .bind(job.run_id)
+    .bind(now)
+    .fetch_one(&mut *conn)
+    .await?;
+    for dep in &job.depends_on {
+        let status: Option<(String, Option<String>)> =
+            sqlx::query_as("SELECT status, error FROM jobs WHERE id = ?")
+                .bind(dep)
+                .fetch_optional(&mut *conn)
+                .await?;
+        let Some((status, error)) = status else {
+            return Err(Error::Conflict(format!(
+                "depends_on: job {dep} does not exist"
+            )));
+        };
+        sqlx::query("INSERT OR IGNORE INTO job_dependencies (job_id, depends_on) VALUES (?, ?)")
+            .bind(inserted.id)
+            .bind(dep)
+            .execute(&mut *conn)
+            .await?;
+        if status == "failed" || status == "cancelled" {
+            let reason = dependency_reason(*dep, &status, error.as_deref());
+            sqlx::query(
+                "UPDATE jobs SET status = 'failed', error = ?1, message = 'failed: ' || ?1, finished_us = ?2 \
+                 WHERE id = ?3 AND status = 'queued'",
+            )
+            .bind(&reason)
+            .bind(now)
+            .bind(inserted.id)
+            .execute(&mut *conn)
+            .await?;
+        }
+    }
+    if job.depends_on.is_empty() {
+        Ok(inserted)
+    } else {
+        get_job_in(conn, inserted.id).await
+    }
+}
+
+fn dependency_reason(dep: i64, status: &str, error: Option<&str>) -> String {
+    match error {
+        Some(e) => format!("dependency job {dep} {status}: {e}"),
+        None => format!("dependency job {dep} {status}"),
+    }
+}
+
+/// Fail every queued job that (transitively) depends on `id`, naming `id`
+/// and its reason.
+pub async fn fail_dependants(
+    conn: &mut SqliteConnection,
+    id: i64,
+    status: &str,
+    error: Option<&str>,
+) -> Result<u64> {
+    let reason = dependency_reason(id, status, error);
+    Ok(sqlx::query(
+        "WITH RECURSIVE dependants(id) AS ( \
+             SELECT job_id FROM job_dependencies WHERE depends_on = ?1 \
+             UNION SELECT d.job_id FROM job_dependencies d JOIN dependants x ON d.depends_on = x.id) \
+         UPDATE jobs SET status = 'failed', error = ?2, message = 'failed: ' || ?2, finished_us = ?3 \
+         WHERE id IN (SELECT id FROM dependants) AND status = 'queued'",
+    )
+    .bind(id)
+    .bind(reason)
+    .bind(now_us())
+    .execute(&mut *conn)
+    .await?
+    .rows_affected())
+}
+
+/// The ids of the jobs `id` depends on.
+pub async fn dependencies(pool: &SqlitePool, id: i64) -> Result<Vec<i64>> {
+    Ok(sqlx::query_scalar(
+        "SELECT depends_on FROM job_dependencies WHERE job_id = ? ORDER BY depends_on",
+    )
+    .bind(id)
+    .fetch_all(pool)
+    .await?)
+}
+
+async fn get_job_in(conn: &mut SqliteConnection, id: i64) -> Result<Job> {
+    sqlx::query_as(sqlx::AssertSqlSafe(format!(
+        "SELECT {JOB_COLS} FROM jobs WHERE id = ?"
+    )))
+    .bind(id)
+    .fetch_optional(&mut *conn)
+    .await?
+    .ok_or(Error::NotFound {
+        what: "job",
+        id: id.to_string(),
+    })
 }
 
 pub async fn find_by_idempotency_key(pool: &SqlitePool, key: &str) -> Result<Option<Job>> {
@@ -164,17 +282,21 @@ pub async fn list_jobs(
     Ok((rows, total))
 }
 
-/// Claim the most urgent runnable job (queued and due, or running with an
-/// expired lease and attempts left) for `worker`, leasing it for `lease_us`.
+/// Claim the most urgent runnable job (queued, due and with every
+/// dependency succeeded; or running with an expired lease and attempts
+/// left) for `worker`, leasing it for `lease_us`. One statement: on Postgres
+/// the inner select gains `FOR UPDATE SKIP LOCKED`.
 pub async fn claim(pool: &SqlitePool, worker: &str, lease_us: i64) -> Result<Option<Job>> {
     let now = now_us();
     Ok(sqlx::query_as(sqlx::AssertSqlSafe(format!(
         "UPDATE jobs SET status = 'running', lease_owner = ?1, lease_expires_us = ?2 + ?3, heartbeat_us = ?2, \
                 attempts = attempts + 1, started_us = COALESCE(started_us, ?2), message = 'claimed by ' || ?1 \
-         WHERE id = (SELECT id FROM jobs \
-                     WHERE (status = 'queued' AND run_after_us <= ?2) \
-                        OR (status = 'running' AND lease_expires_us < ?2 AND attempts < max_attempts) \
-                     ORDER BY priority DESC, id LIMIT 1) \
+         WHERE id = (SELECT j.id FROM jobs j \
+                     WHERE ((j.status = 'queued' AND j.run_after_us <= ?2) \
+                            OR (j.status = 'running' AND j.lease_expires_us < ?2 AND j.attempts < j.max_attempts)) \
+                       AND NOT EXISTS (SELECT 1 FROM job_dependencies d JOIN jobs p ON p.id = d.depends_on \
+                                       WHERE d.job_id = j.id AND p.status <> 'succeeded') \
+                     ORDER BY j.priority DESC, j.id LIMIT 1) \
          RETURNING {JOB_COLS}"
     )))
     .bind(worker)
@@ -237,8 +359,9 @@ pub async fn succeed(
     Ok(n == 1)
 }
 
-/// Record a failure: retried later with exponential backoff while attempts
-/// remain and `retryable`, else failed for good.
+/// Record a failure: retried later with exponential backoff (1 s << attempts)
+/// while attempts remain and `retryable`, else failed for good, failing its
+/// dependants with the reason in the same transaction.
 pub async fn fail(
     pool: &SqlitePool,
     id: i64,
@@ -247,50 +370,139 @@ pub async fn fail(
     retryable: bool,
 ) -> Result<()> {
     let now = now_us();
-    sqlx::query(
+    let mut tx = pool.begin().await?;
+    let status: Option<String> = sqlx::query_scalar(
         "UPDATE jobs SET \
             status = CASE WHEN ?1 AND attempts < max_attempts THEN 'queued' ELSE 'failed' END, \
             run_after_us = ?2 + (1000000 << MIN(attempts, 10)), \
             finished_us = CASE WHEN ?1 AND attempts < max_attempts THEN NULL ELSE ?2 END, \
             error = ?3, message = 'failed: ' || ?3, lease_owner = NULL, lease_expires_us = NULL \
-         WHERE id = ?4 AND status = 'running' AND lease_owner = ?5",
+         WHERE id = ?4 AND status = 'running' AND lease_owner = ?5 RETURNING status",
     )
     .bind(retryable)
     .bind(now)
     .bind(error)
     .bind(id)
     .bind(worker)
-    .execute(pool)
+    .fetch_optional(&mut *tx)
     .await?;
+    if status.as_deref() == Some("failed") {
+        fail_dependants(&mut tx, id, "failed", Some(error)).await?;
+    }
+    tx.commit().await?;
     Ok(())
 }
 
-/// Mark a job cancelled by its worker after it saw the cancel request.
-pub async fn mark_cancelled(pool: &SqlitePool, id: i64) -> Result<()> {
-    sqlx::query(
-        "UPDATE jobs SET status = 'cancelled', finished_us = ?1, message = 'cancelled', lease_owner = NULL, \
+/// Fail the running jobs whose lease expired with no attempts left (their
+/// workers died on every attempt), and their dependants. Returns how many.
+pub async fn reap_expired(pool: &SqlitePool) -> Result<u64> {
+    let now = now_us();
+    let mut tx = pool.begin().await?;
+    let ids: Vec<(i64, i64)> = sqlx::query_as(
+        "UPDATE jobs SET status = 'failed', finished_us = ?1, lease_owner = NULL, lease_expires_us = NULL, \
+                error = 'lease expired on every one of ' || attempts || ' attempts (worker died?)', \
+                message = 'failed: lease expired on every attempt' \
+         WHERE status = 'running' AND lease_expires_us < ?1 AND attempts >= max_attempts RETURNING id, attempts",
+    )
+    .bind(now)
+    .fetch_all(&mut *tx)
+    .await?;
+    for (id, attempts) in &ids {
+        let e = format!("lease expired on every one of {attempts} attempts (worker died?)");
+        fail_dependants(&mut tx, *id, "failed", Some(&e)).await?;
+    }
+    tx.commit().await?;
+    Ok(ids.len() as u64)
+}
+
+/// Give a running job back to the queue without counting the attempt (the
+/// worker is shutting down before it finished).
+pub async fn release(pool: &SqlitePool, id: i64, worker: &str) -> Result<bool> {
+    let n = sqlx::query(
+        "UPDATE jobs SET status = 'queued', attempts = MAX(attempts - 1, 0), lease_owner = NULL, \
+                lease_expires_us = NULL, run_after_us = ?1, message = 'released by ' || ?3 || ' (shutdown)' \
+         WHERE id = ?2 AND status = 'running' AND lease_owner = ?3",
+    )
+    .bind(now_us())
+    .bind(id)
+    .bind(worker)
+    .execute(pool)
+    .await?
+    .rows_affected();
+    Ok(n == 1)
+}
+
+/// What a running job learns at a progress step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StepState {
+    /// Go on.
+    Continue,
+    /// A cancel was requested: stop and record nothing.
+    Cancel,
+    /// Another worker holds the job now (this one's lease expired).
+    LeaseLost,
+}
+
+/// One cheap read: should the job held by `worker` go on?
+pub async fn step_state(pool: &SqlitePool, id: i64, worker: &str) -> Result<StepState> {
+    let row: Option<(String, Option<String>, i64)> =
+        sqlx::query_as("SELECT status, lease_owner, cancel_requested FROM jobs WHERE id = ?")
+            .bind(id)
+            .fetch_optional(pool)
+            .await?;
+    Ok(match row {
+        Some((status, Some(owner), 0)) if status == "running" && owner == worker => {
+            StepState::Continue
+        }
+        Some((_, _, c)) if c != 0 => StepState::Cancel,
+        _ => StepState::LeaseLost,
+    })
+}
+
+/// Mark a job cancelled by its worker after it saw the cancel request, and
+/// fail its dependants.
+pub async fn mark_cancelled(pool: &SqlitePool, id: i64, message: &str) -> Result<()> {
+    let mut tx = pool.begin().await?;
+    let n = sqlx::query(
+        "UPDATE jobs SET status = 'cancelled', finished_us = ?1, message = ?3, lease_owner = NULL, \
          lease_expires_us = NULL WHERE id = ?2 AND status IN ('queued', 'running')",
     )
     .bind(now_us())
     .bind(id)
-    .execute(pool)
-    .await?;
+    .bind(message)
+    .execute(&mut *tx)
+    .await?
+    .rows_affected();
+    if n == 1 {
+        fail_dependants(&mut tx, id, "cancelled", None).await?;
+    }
+    tx.commit().await?;
     Ok(())
 }
 
 /// Ask for cancellation: a queued job is cancelled at once, a running one
-/// at its next progress step.
+/// at its next progress step. Dependants of a cancelled job fail.
 pub async fn request_cancel(pool: &SqlitePool, id: i64) -> Result<Job> {
+    let mut tx = pool.begin().await?;
+    let now = now_us();
     sqlx::query(
-        "UPDATE jobs SET cancel_requested = 1 WHERE id = ? AND status IN ('queued', 'running')",
+        "UPDATE jobs SET cancel_requested = 1, cancel_requested_us = COALESCE(cancel_requested_us, ?2) \
+         WHERE id = ?1 AND status IN ('queued', 'running')",
     )
     .bind(id)
-    .execute(pool)
+    .bind(now)
+    .execute(&mut *tx)
     .await?;
-    sqlx::query("UPDATE jobs SET status = 'cancelled', finished_us = ?1, message = 'cancelled' WHERE id = ?2 AND status = 'queued'")
-        .bind(now_us())
+    let n = sqlx::query("UPDATE jobs SET status = 'cancelled', finished_us = ?1, message = 'cancelled' WHERE id = ?2 AND status = 'queued'")
+        .bind(now)
         .bind(id)
-        .execute(pool)
-        .await?;
-    get_job(pool, id).await
+        .execute(&mut *tx)
+        .await?
+        .rows_affected();
+    if n == 1 {
+        fail_dependants(&mut tx, id, "cancelled", None).await?;
+    }
+    let job = get_job_in(&mut tx, id).await?;
+    tx.commit().await?;
+    Ok(job)
 }

@@ -218,12 +218,13 @@ async fn insert_box(
     Ok(())
 }
 
+/// Every read sees only `ready` versions: a `building` one is invisible.
 const VERSION_COLS: &str = "SELECT id, kind, sequence_id, frame, parents_json, job_id, params_json, code_version, creator, \
-                            created_us, stats_json FROM label_versions";
+                            created_us, stats_json FROM label_versions WHERE state = 'ready'";
 
 pub async fn get_label_version(pool: &SqlitePool, id: i64) -> Result<LabelVersion> {
     let row: VersionDbRow =
-        sqlx::query_as(sqlx::AssertSqlSafe(format!("{VERSION_COLS} WHERE id = ?")))
+        sqlx::query_as(sqlx::AssertSqlSafe(format!("{VERSION_COLS} AND id = ?")))
             .bind(id)
             .fetch_optional(pool)
             .await?
@@ -236,7 +237,7 @@ pub async fn get_label_version(pool: &SqlitePool, id: i64) -> Result<LabelVersio
 
 pub async fn list_label_versions(pool: &SqlitePool, sequence_id: i64) -> Result<Vec<LabelVersion>> {
     let rows: Vec<VersionDbRow> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
-        "{VERSION_COLS} WHERE sequence_id = ? ORDER BY id"
+        "{VERSION_COLS} AND sequence_id = ? ORDER BY id"
     )))
     .bind(sequence_id)
     .fetch_all(pool)
@@ -398,4 +399,396 @@ pub async fn nearest_label_frame(
         (Some(b), Some(a)) => Some(if t_us - b <= a - t_us { b } else { a }),
         (b, a) => b.or(a),
     })
+}
+
+// ---------------------------------------------------------------------------
+// Versions written in chunks.
+//
+// A long stage writes its version as `building` in several short
+// transactions (so it never holds the database's write lock for long), and
+// flips it to `ready` in the transaction that records its job's success.
+// Every read filters on `state = 'ready'`, so a half-written version is
+// never visible; a killed or cancelled job's leftovers are deleted by
+// [`discard_building_versions`] before the job runs again.
+
+/// Start a `building` version; add scans with [`append_scans`] or
+/// [`copy_scans`], then publish it with [`publish_version`].
+pub async fn begin_version(conn: &mut SqliteConnection, v: &NewLabelVersion<'_>) -> Result<i64> {
+    if !KINDS.contains(&v.kind) {
+        return Err(Error::Conflict(format!(
+            "unknown label version kind {:?} (known: {})",
+            v.kind,
+            KINDS.join(", ")
+        )));
+    }
+    Ok(sqlx::query_scalar(
+        "INSERT INTO label_versions (sequence_id, kind, frame, parents_json, job_id, params_json, code_version, \
+         creator, created_us, stats_json, state) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, '{}', 'building') RETURNING id",
+    )
+    .bind(v.sequence_id)
+    .bind(v.kind)
+    .bind(frame_str(v.frame))
+    .bind(serde_json::to_string(v.parents).expect("ids serialise"))
+    .bind(v.job_id)
+    .bind(v.params.to_string())
+    .bind(CODE_VERSION)
+    .bind(v.creator)
+    .bind(v.created_us)
+    .fetch_one(&mut *conn)
+    .await?)
+}
+
+async fn ensure_building(conn: &mut SqliteConnection, version: i64) -> Result<()> {
+    let state: Option<String> = sqlx::query_scalar("SELECT state FROM label_versions WHERE id = ?")
+        .bind(version)
+        .fetch_optional(&mut *conn)
+        .await?;
+    match state.as_deref() {
+        Some("building") => Ok(()),
+        Some(_) => Err(Error::Conflict(format!(
+            "label version {version} is published and immutable"
+        ))),
+        None => Err(Error::NotFound {
+            what: "building label version",
+            id: version.to_string(),
+        }),
+    }
+}
+
+/// Add scans (with their boxes) to a `building` version.
+pub async fn append_scans(
+    conn: &mut SqliteConnection,
+    version: i64,
+    scans: &[LabelScan],
+) -> Result<()> {
+    ensure_building(conn, version).await?;
+    for scan in scans {
+        sqlx::query(
+            "INSERT INTO label_scans (label_version_id, frame_timestamp_us, ego_vx_mps, ego_vy_mps) VALUES (?, ?, ?, ?)",
+        )
+        .bind(version)
+        .bind(scan.timestamp_us)
+        .bind(scan.ego.map(|e| e.vx))
+        .bind(scan.ego.map(|e| e.vy))
+        .execute(&mut *conn)
+        .await?;
+        for (ordinal, b) in scan.boxes.iter().enumerate() {
+            insert_box(conn, version, scan.timestamp_us, ordinal as i64, b).await?;
+        }
+    }
+    Ok(())
+}
+
+/// Copy the scans of `from` with `first_us <= timestamp <= last_us` (and
+/// their boxes, as they are) into the `building` version `to`. Returns the
+/// number of boxes copied.
+pub async fn copy_scans(
+    conn: &mut SqliteConnection,
+    from: i64,
+    to: i64,
+    first_us: i64,
+    last_us: i64,
+) -> Result<u64> {
+    ensure_building(conn, to).await?;
+    sqlx::query(
+        "INSERT INTO label_scans (label_version_id, frame_timestamp_us, ego_vx_mps, ego_vy_mps) \
+         SELECT ?1, frame_timestamp_us, ego_vx_mps, ego_vy_mps FROM label_scans \
+         WHERE label_version_id = ?2 AND frame_timestamp_us BETWEEN ?3 AND ?4",
+    )
+    .bind(to)
+    .bind(from)
+    .bind(first_us)
+    .bind(last_us)
+    .execute(&mut *conn)
+    .await?;
+    Ok(sqlx::query(
+        "INSERT INTO label_boxes (label_version_id, frame_timestamp_us, ordinal, track_id, class, x, y, z, yaw, l, w, h, \
+         vx, vy, score, t_us, doppler_v_long, doppler_pairs_used, doppler_pairs_total, source, num_points) \
+         SELECT ?1, frame_timestamp_us, ordinal, track_id, class, x, y, z, yaw, l, w, h, \
+         vx, vy, score, t_us, doppler_v_long, doppler_pairs_used, doppler_pairs_total, source, num_points \
+         FROM label_boxes WHERE label_version_id = ?2 AND frame_timestamp_us BETWEEN ?3 AND ?4",
+    )
+    .bind(to)
+    .bind(from)
+    .bind(first_us)
+    .bind(last_us)
+    .execute(&mut *conn)
+    .await?
+    .rows_affected())
+}
+
+/// Summary statistics of a stored version, computed in the database.
+pub async fn stats_in_db(conn: &mut SqliteConnection, version: i64) -> Result<serde_json::Value> {
+    let num_scans: i64 =
+        sqlx::query_scalar("SELECT COUNT(*) FROM label_scans WHERE label_version_id = ?")
+            .bind(version)
+            .fetch_one(&mut *conn)
+            .await?;
+    let (num_boxes, num_tracks): (i64, i64) = sqlx::query_as(
+        "SELECT COUNT(*), COUNT(DISTINCT track_id) FROM label_boxes WHERE label_version_id = ?",
+    )
+    .bind(version)
+    .fetch_one(&mut *conn)
+    .await?;
+    let classes: Vec<(String, i64)> = sqlx::query_as(
+        "SELECT class, COUNT(*) FROM label_boxes WHERE label_version_id = ? GROUP BY class ORDER BY class",
+    )
+    .bind(version)
+    .fetch_all(&mut *conn)
+    .await?;
+    let classes: BTreeMap<String, i64> = classes.into_iter().collect();
+    Ok(serde_json::json!({
+        "num_scans": num_scans,
+        "num_boxes": num_boxes,
+        "num_tracks": num_tracks,
+        "classes": classes,
+    }))
+}
+
+/// Make a `building` version `ready` (with its statistics); call in the
+/// transaction that records the job's success.
+pub async fn publish_version(conn: &mut SqliteConnection, version: i64) -> Result<()> {
+    ensure_building(conn, version).await?;
+    let stats = stats_in_db(conn, version).await?;
+    sqlx::query("UPDATE label_versions SET state = 'ready', stats_json = ? WHERE id = ? AND state = 'building'")
+        .bind(stats.to_string())
+        .bind(version)
+        .execute(&mut *conn)
+        .await?;
+    Ok(())
+}
+
+/// Delete the `building` versions of a job (a previous attempt's or a
+/// cancelled run's leftovers). Returns how many.
+pub async fn discard_building_versions(pool: &SqlitePool, job_id: i64) -> Result<u64> {
+    Ok(
+        sqlx::query("DELETE FROM label_versions WHERE job_id = ? AND state = 'building'")
+            .bind(job_id)
+            .execute(pool)
+            .await?
+            .rows_affected(),
+    )
+}
+
+/// The number of versions in the `building` state (all jobs).
+pub async fn count_building(pool: &SqlitePool) -> Result<i64> {
+    Ok(
+        sqlx::query_scalar("SELECT COUNT(*) FROM label_versions WHERE state = 'building'")
+            .fetch_one(pool)
+            .await?,
+    )
+}
+
+// ---------------------------------------------------------------------------
+// Reading a version scan by scan.
+
+/// Reads a version's scans in pages, in timestamp order, without loading
+/// the whole version.
+#[derive(Debug)]
+pub struct ScanPager {
+    pool: SqlitePool,
+    version: i64,
+    page_scans: i64,
+    after_us: Option<i64>,
+    done: bool,
+}
+
+impl ScanPager {
+    pub fn new(pool: SqlitePool, version: i64, page_scans: usize) -> Self {
+        ScanPager {
+            pool,
+            version,
+            page_scans: page_scans.max(1) as i64,
+            after_us: None,
+            done: false,
+        }
+    }
+
+    /// The next page of scans (empty at the end).
+    pub async fn next_page(&mut self) -> Result<Vec<LabelScan>> {
+        if self.done {
+            return Ok(Vec::new());
+        }
+        let scan_rows: Vec<(i64, Option<f64>, Option<f64>)> = sqlx::query_as(
+            "SELECT frame_timestamp_us, ego_vx_mps, ego_vy_mps FROM label_scans WHERE label_version_id = ?1 \
+             AND (?2 IS NULL OR frame_timestamp_us > ?2) ORDER BY frame_timestamp_us LIMIT ?3",
+        )
+        .bind(self.version)
+        .bind(self.after_us)
+        .bind(self.page_scans)
+        .fetch_all(&self.pool)
+        .await?;
+        if (scan_rows.len() as i64) < self.page_scans {
+            self.done = true;
+        }
+        let (Some(first), Some(last)) = (scan_rows.first(), scan_rows.last()) else {
+            return Ok(Vec::new());
+        };
+        let (first_us, last_us) = (first.0, last.0);
+        self.after_us = Some(last_us);
+        let rows: Vec<BoxDbRow> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
+            "{BOX_COLS} WHERE label_version_id = ? AND frame_timestamp_us BETWEEN ? AND ? \
+             ORDER BY frame_timestamp_us, ordinal"
+        )))
+        .bind(self.version)
+        .bind(first_us)
+        .bind(last_us)
+        .fetch_all(&self.pool)
+        .await?;
+        let mut scans: Vec<LabelScan> = scan_rows
+            .into_iter()
+            .map(|(ts, vx, vy)| LabelScan {
+                timestamp_us: ts,
+                ego: match (vx, vy) {
+                    (Some(vx), Some(vy)) => Some(EgoVelocity { vx, vy }),
+                    _ => None,
+                },
+                boxes: Vec::new(),
+            })
+            .collect();
+        let mut si = 0;
+        for r in rows {
+            let (ts, b) = r.into_box();
+            while si < scans.len() && scans[si].timestamp_us < ts {
+                si += 1;
+            }
+            match scans.get_mut(si) {
+                Some(s) if s.timestamp_us == ts => s.boxes.push(b),
+                _ => {
+                    return Err(Error::Corrupt {
+                        table: "label_boxes",
+                        column: "frame_timestamp_us",
+                        message: format!(
+                            "box at {ts} of version {} has no label_scans row",
+                            self.version
+                        ),
+                    });
+                }
+            }
+        }
+        Ok(scans)
+    }
+}
+
+/// Streams a version as radlab-json, scan by scan: the bytes equal
+/// `serde_json::to_vec` of [`load_document`]'s document, but only one page
+/// of scans is in memory at a time.
+#[derive(Debug)]
+pub struct ExportStream {
+    pager: ScanPager,
+    header: Option<Vec<u8>>,
+    first_scan: bool,
+    finished: bool,
+}
+
+impl ExportStream {
+    /// Scans are read `page_scans` at a time.
+    pub async fn open(
+        pool: &SqlitePool,
+        version: i64,
+        sequence_name: Option<&str>,
+        page_scans: usize,
+    ) -> Result<ExportStream> {
+        let info = get_label_version(pool, version).await?;
+        let mut doc = LabelDocument::new(info.frame);
+        doc.sequence = sequence_name.map(str::to_string);
+        doc.label_version_id = Some(version);
+        doc.kind = Some(info.kind.clone());
+        let mut header = serde_json::to_vec(&doc).map_err(|e| Error::Corrupt {
+            table: "label_versions",
+            column: "kind",
+            message: e.to_string(),
+        })?;
+        // `...,"scans":[]}` -> `...,"scans":[`
+        if !header.ends_with(b"[]}") {
+            return Err(Error::Corrupt {
+                table: "label_versions",
+                column: "frame",
+                message: "radlab-json header does not end with the scans list".into(),
+            });
+        }
+        header.truncate(header.len() - 2);
+        Ok(ExportStream {
+            pager: ScanPager::new(pool.clone(), version, page_scans),
+            header: Some(header),
+            first_scan: true,
+            finished: false,
+        })
+    }
+
+    /// The next chunk of the document (`None` at the end).
+    pub async fn next_chunk(&mut self) -> Result<Option<Vec<u8>>> {
+        if self.finished {
+            return Ok(None);
+        }
+        let mut buf = self.header.take().unwrap_or_default();
+        let page = self.pager.next_page().await?;
+        if page.is_empty() {
+            buf.extend_from_slice(b"]}");
+            self.finished = true;
+            return Ok(Some(buf));
+        }
+        for scan in &page {
+            if !self.first_scan {
+                buf.push(b',');
+            }
+            self.first_scan = false;
+            serde_json::to_writer(&mut buf, scan).map_err(|e| Error::Corrupt {
+                table: "label_boxes",
+                column: "*",
+                message: e.to_string(),
+            })?;
+        }
+        Ok(Some(buf))
+    }
+}
+
+/// [`begin_version`] for a job's output, in one statement that checks the
+/// job is still running under `worker`'s lease (`None` when it is not, so a
+/// worker that lost its lease cannot start a version for the job).
+pub async fn begin_version_for_job(
+    conn: &mut SqliteConnection,
+    v: &NewLabelVersion<'_>,
+    worker: &str,
+) -> Result<Option<i64>> {
+    if !KINDS.contains(&v.kind) {
+        return Err(Error::Conflict(format!(
+            "unknown label version kind {:?} (known: {})",
+            v.kind,
+            KINDS.join(", ")
+        )));
+    }
+    Ok(sqlx::query_scalar(
+        "INSERT INTO label_versions (sequence_id, kind, frame, parents_json, job_id, params_json, code_version, \
+         creator, created_us, stats_json, state) \
+         SELECT ?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, '{}', 'building' \
+         WHERE EXISTS (SELECT 1 FROM jobs WHERE id = ?5 AND status = 'running' AND lease_owner = ?10) RETURNING id",
+    )
+    .bind(v.sequence_id)
+    .bind(v.kind)
+    .bind(frame_str(v.frame))
+    .bind(serde_json::to_string(v.parents).expect("ids serialise"))
+    .bind(v.job_id)
+    .bind(v.params.to_string())
+    .bind(CODE_VERSION)
+    .bind(v.creator)
+    .bind(v.created_us)
+    .bind(worker)
+    .fetch_optional(&mut *conn)
+    .await?)
+}
+
+/// Publish every `building` version of a job; call in the transaction that
+/// records the job's success. Returns their ids.
+pub async fn publish_job_versions(conn: &mut SqliteConnection, job_id: i64) -> Result<Vec<i64>> {
+    let ids: Vec<i64> = sqlx::query_scalar(
+        "SELECT id FROM label_versions WHERE job_id = ? AND state = 'building' ORDER BY id",
+    )
+    .bind(job_id)
+    .fetch_all(&mut *conn)
+    .await?;
+    for id in &ids {
+        publish_version(conn, *id).await?;
+    }
+    Ok(ids)
 }

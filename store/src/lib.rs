@@ -6,7 +6,9 @@
 //! - [`sequences`]: sequences, files, poses, radar scans, lidar frames,
 //!   detection sets.
 //! - [`labels`]: immutable label versions and their boxes.
-//! - [`jobs`]: the durable job queue.
+//! - [`jobs`]: the durable job queue (dependencies, leases, retries).
+//! - [`runs`]: label runs, a sequence's stage DAG enqueued as jobs.
+//! - [`schedules`]: cron / new-detections schedules and their fires.
 //! - [`files`]: reading a stored file back with its size and hash checked.
 //!
 //! Functions that write take a `&mut SqliteConnection`, so a caller can run
@@ -16,6 +18,8 @@ pub mod error;
 pub mod files;
 pub mod jobs;
 pub mod labels;
+pub mod runs;
+pub mod schedules;
 pub mod sequences;
 
 use std::path::{Path, PathBuf};

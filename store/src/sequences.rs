@@ -176,7 +176,7 @@ pub async fn sequence_counts(pool: &SqlitePool, id: i64) -> Result<SequenceCount
             "SELECT (SELECT COUNT(*) FROM radar_scans WHERE sequence_id = ?1), \
                 (SELECT COUNT(*) FROM lidar_frames WHERE sequence_id = ?1), \
                 (SELECT COUNT(*) FROM detection_sets WHERE sequence_id = ?1), \
-                (SELECT COUNT(*) FROM label_versions WHERE sequence_id = ?1)",
+                (SELECT COUNT(*) FROM label_versions WHERE sequence_id = ?1 AND state = 'ready')",
         )
         .bind(id)
         .fetch_one(pool)
