@@ -65,6 +65,18 @@ pub enum Command {
     },
     /// Print a sequence's label versions as JSON lines.
     Versions { seq: String },
+    /// Run the labelling pipeline (or the named stages) as queued jobs.
+    Label {
+        seq: String,
+        /// Comma-separated stage names (default: the pipeline stages available).
+        #[arg(long, value_delimiter = ',')]
+        stages: Option<Vec<String>>,
+        /// Follow the run with a progress bar and print the versions it made.
+        #[arg(long)]
+        wait: bool,
+        #[arg(long)]
+        idempotency_key: Option<String>,
+    },
     /// Write an export of a label version.
     Export {
         version: i64,
@@ -166,6 +178,39 @@ async fn shutdown_signal() {
     ctrl_c.await.ok();
 }
 
+fn env_ms(name: &str) -> Result<Option<std::time::Duration>> {
+    match std::env::var(name) {
+        Ok(v) if !v.trim().is_empty() => {
+            let ms: u64 = v
+                .trim()
+                .parse()
+                .with_context(|| format!("{name}={v:?}: expected milliseconds"))?;
+            Ok(Some(std::time::Duration::from_millis(ms)))
+        }
+        _ => Ok(None),
+    }
+}
+
+/// A worker configuration; `RADLAB_LEASE_MS`, `RADLAB_POLL_MS`,
+/// `RADLAB_SCHEDULER_TICK_MS` (0 = no scheduler in this process) and
+/// `RADLAB_SHUTDOWN_GRACE_MS` override the defaults.
+pub fn worker_config(id: String, concurrency: usize) -> Result<WorkerConfig> {
+    let mut cfg = WorkerConfig::new(id, concurrency);
+    if let Some(d) = env_ms("RADLAB_LEASE_MS")? {
+        cfg.lease = d.max(std::time::Duration::from_millis(30));
+    }
+    if let Some(d) = env_ms("RADLAB_POLL_MS")? {
+        cfg.poll_interval = d.max(std::time::Duration::from_millis(1));
+    }
+    if let Some(d) = env_ms("RADLAB_SCHEDULER_TICK_MS")? {
+        cfg.scheduler_tick = (!d.is_zero()).then_some(d);
+    }
+    if let Some(d) = env_ms("RADLAB_SHUTDOWN_GRACE_MS")? {
+        cfg.shutdown_grace = d;
+    }
+    Ok(cfg)
+}
+
 fn worker_id(prefix: &str) -> String {
     format!("{prefix}-{}-{}", std::process::id(), now_us() % 1_000_000)
 }
@@ -180,7 +225,7 @@ pub async fn serve(
     let (stop_tx, stop_rx) = watch::channel(false);
     let mut worker_tasks = Vec::new();
     if workers > 0 {
-        let cfg = WorkerConfig::new(worker_id("serve"), workers);
+        let cfg = worker_config(worker_id("serve"), workers)?;
         worker_tasks.push(tokio::spawn(run_worker(
             store.clone(),
             cfg,
@@ -222,13 +267,11 @@ pub async fn run(cli: Cli) -> Result<()> {
             eprintln!(
                 "radlab worker {id} running {concurrency} job(s) at a time; SIGINT/SIGTERM to stop"
             );
-            let task = tokio::spawn(run_worker(
-                store,
-                WorkerConfig::new(id, concurrency),
-                stop_rx,
-            ));
+            let task = tokio::spawn(run_worker(store, worker_config(id, concurrency)?, stop_rx));
             shutdown_signal().await;
-            eprintln!("stopping: finishing the jobs in hand");
+            eprintln!(
+                "stopping: finishing the jobs in hand (or releasing them after the grace period)"
+            );
             stop_tx.send(true).ok();
             task.await??;
             Ok(())
@@ -258,13 +301,48 @@ pub async fn run(cli: Cli) -> Result<()> {
             let store = Store::open(&cli.db, &cli.data_dir).await?;
             let v = labels::get_label_version(&store.pool, version).await?;
             let s = sequences::get_sequence(&store.pool, v.sequence_id).await?;
-            let doc = labels::load_document(&store.pool, version, Some(&s.name)).await?;
-            let tmp = out.with_extension("partial");
-            std::fs::write(&tmp, serde_json::to_vec(&doc)?)
-                .with_context(|| format!("cannot write {}", tmp.display()))?;
-            std::fs::rename(&tmp, &out)
-                .with_context(|| format!("cannot write {}", out.display()))?;
+            export_cli(&store, version, &s.name, &out).await?;
             stdout_json(&serde_json::json!({"path": out}));
+            Ok(())
+        }
+        Command::Label {
+            seq,
+            stages,
+            wait,
+            idempotency_key,
+        } => {
+            let store = Store::open(&cli.db, &cli.data_dir).await?;
+            let s = sequences::resolve_sequence(&store.pool, &seq).await?;
+            let plan = radlab_workers::stages::plan_run(
+                s.id,
+                stages.as_deref(),
+                &serde_json::Value::Null,
+                idempotency_key,
+                None,
+            )
+            .map_err(|e| anyhow::anyhow!("--stages: {e}"))?;
+            let (run, created) = radlab_store::runs::create_run(&store.pool, &plan).await?;
+            eprintln!(
+                "{} label run {} on sequence {} ({}): stages {}",
+                if created { "queued" } else { "already queued:" },
+                run.run_id,
+                s.id,
+                s.name,
+                run.stages.join(" -> ")
+            );
+            if !wait {
+                stdout_json(&serde_json::to_value(&run)?);
+                return Ok(());
+            }
+            let out = wait_for_run(&store, run.run_id).await?;
+            stdout_json(&out);
+            if out["failed"].as_array().is_some_and(|f| !f.is_empty()) {
+                bail!(
+                    "label run {} did not succeed: {}",
+                    run.run_id,
+                    out["failed"]
+                );
+            }
             Ok(())
         }
         Command::Simulate {
@@ -486,4 +564,88 @@ pub async fn ingest_cli(
         out.detection_sets
     );
     Ok(out)
+}
+
+/// Write a version as radlab-json to `out`, scan by scan (only one page of
+/// scans in memory), through a temporary file renamed at the end.
+pub async fn export_cli(
+    store: &Store,
+    version: i64,
+    sequence_name: &str,
+    out: &Path,
+) -> Result<u64> {
+    use std::io::Write as _;
+    let tmp = out.with_extension("partial");
+    let file =
+        std::fs::File::create(&tmp).with_context(|| format!("cannot write {}", tmp.display()))?;
+    let mut w = std::io::BufWriter::new(file);
+    let mut export =
+        labels::ExportStream::open(&store.pool, version, Some(sequence_name), 256).await?;
+    let mut bytes = 0u64;
+    while let Some(chunk) = export.next_chunk().await? {
+        bytes += chunk.len() as u64;
+        w.write_all(&chunk)
+            .with_context(|| format!("cannot write {}", tmp.display()))?;
+    }
+    w.flush()
+        .with_context(|| format!("cannot write {}", tmp.display()))?;
+    drop(w);
+    std::fs::rename(&tmp, out).with_context(|| format!("cannot write {}", out.display()))?;
+    Ok(bytes)
+}
+
+/// Follow a label run until every job ended; a progress bar on stderr.
+/// Returns `{"run_id", "versions": {kind: id}, "jobs": {stage: status}, "failed": [...]}`.
+pub async fn wait_for_run(store: &Store, run_id: i64) -> Result<serde_json::Value> {
+    let bar = progress_bar("label");
+    loop {
+        let run = radlab_store::runs::get_run(&store.pool, run_id).await?;
+        let n = run.jobs.len().max(1) as f64;
+        let total: f64 = run
+            .jobs
+            .iter()
+            .map(|j| {
+                if j.status == "succeeded" {
+                    1.0
+                } else {
+                    j.progress
+                }
+            })
+            .sum();
+        bar.set_position((total / n * 1000.0) as u64);
+        if let Some(j) = run.jobs.iter().find(|j| j.status == "running") {
+            bar.set_message(format!("{}: {}", j.kind, j.message));
+        }
+        let finished = run
+            .jobs
+            .iter()
+            .all(|j| matches!(j.status.as_str(), "succeeded" | "failed" | "cancelled"));
+        if finished {
+            bar.finish_and_clear();
+            let mut versions = serde_json::Map::new();
+            let mut statuses = serde_json::Map::new();
+            let mut failed = Vec::new();
+            for j in &run.jobs {
+                let stage = j.params_value()["stage"]
+                    .as_str()
+                    .unwrap_or(&j.kind)
+                    .to_string();
+                statuses.insert(stage.clone(), serde_json::json!(j.status));
+                if j.status != "succeeded" {
+                    failed.push(serde_json::json!({"job_id": j.id, "stage": stage, "status": j.status, "error": j.error}));
+                }
+                if let Some(vid) = j
+                    .result_value()
+                    .and_then(|r| r["label_version_id"].as_i64())
+                    && let Ok(v) = labels::get_label_version(&store.pool, vid).await
+                {
+                    versions.insert(v.kind, serde_json::json!(vid));
+                }
+            }
+            return Ok(
+                serde_json::json!({"run_id": run_id, "versions": versions, "jobs": statuses, "failed": failed}),
+            );
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(200)).await;
+    }
 }

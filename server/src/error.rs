@@ -95,6 +95,11 @@ impl From<radlab_workers::Error> for ApiError {
                 message: e.to_string(),
             },
             E::Params { .. } => ApiError::bad_request(e.to_string()),
+            E::Released | E::LeaseLost => ApiError {
+                status: StatusCode::CONFLICT,
+                code: "released",
+                message: e.to_string(),
+            },
             E::Cancelled => ApiError {
                 status: StatusCode::CONFLICT,
                 code: "cancelled",

@@ -64,8 +64,13 @@ impl Env {
     }
     /// Start `radlab serve` on a free port; returns the server and its base URL.
     pub fn serve(&self, extra_env: &[(&str, &str)]) -> Server {
+        self.serve_workers(1, extra_env)
+    }
+    /// `radlab serve` with `workers` embedded workers (0: API only).
+    pub fn serve_workers(&self, workers: usize, extra_env: &[(&str, &str)]) -> Server {
         let mut c = self.command();
-        c.args(["serve", "--addr", "127.0.0.1:0", "--workers", "1"])
+        let workers = workers.to_string();
+        c.args(["serve", "--addr", "127.0.0.1:0", "--workers", &workers])
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit());
         for (k, v) in extra_env {

@@ -15,11 +15,18 @@ pub enum Error {
         "path {path} is outside the allowed ingest roots ({roots}); set RADLAB_INGEST_ROOTS to allow it"
     )]
     PathNotAllowed { path: String, roots: String },
-    /// Bad job parameters: names the field.
-    #[error("invalid params.{field}: {message}")]
+    /// Bad job parameters: names the field (`kind`, `params`,
+    /// `params.version`, `stages[1]`, ...).
+    #[error("invalid {field}: {message}")]
     Params { field: String, message: String },
     #[error("job was cancelled")]
     Cancelled,
+    /// The worker is shutting down: the job goes back to the queue.
+    #[error("job released: the worker is shutting down")]
+    Released,
+    /// Another worker holds the job now; this attempt's output is dropped.
+    #[error("lease lost: another worker holds the job")]
+    LeaseLost,
     #[error("internal error: {0}")]
     Internal(String),
 }
@@ -28,6 +35,13 @@ pub enum Error {
 pub type Result<T, E = Error> = std::result::Result<T, E>;
 
 impl Error {
+    /// A bad parameter, named.
+    pub fn params(field: impl Into<String>, message: impl Into<String>) -> Self {
+        Error::Params {
+            field: field.into(),
+            message: message.into(),
+        }
+    }
     pub fn input(path: impl Into<String>, message: impl Into<String>) -> Self {
         Error::Input {
             path: path.into(),

@@ -2,11 +2,20 @@
 //!
 //! - [`ingest`]: turn a Boreas / Boreas-RT directory into a stored sequence,
 //!   streaming and all-or-nothing.
-//! - [`runner`]: claim jobs from the queue, run them off the async runtime,
-//!   heartbeat their leases and record the outcome.
+//! - [`runner`]: claim jobs from the queue, heartbeat their leases, run them
+//!   and record the outcome (publishing their label versions atomically).
+//! - [`stages`]: the registries of job kinds and labelling stages, and the
+//!   planning of label runs.
+//! - [`clone`]: the `clone-version` job kind (and `review-copy` stage).
+//! - [`scheduler`]: cron and new-detections schedules.
+//! - [`diff`]: the difference between two label versions.
 
+pub mod clone;
+pub mod diff;
 pub mod error;
 pub mod ingest;
 pub mod runner;
+pub mod scheduler;
+pub mod stages;
 
 pub use error::{Error, Result};

@@ -1,27 +1,35 @@
 //! The job runner: claim, heartbeat, run, record.
 //!
 //! Each claimed job runs in its own task; a heartbeat task renews its lease
-//! and writes its latest progress (at most once per heartbeat, so progress
-//! writes are throttled). A heartbeat that fails (lease lost, or a cancel
-//! was requested) raises the job's stop flag, which stages check between
-//! chunks of work. A panicking stage becomes a failed job with the panic's
-//! message; the worker lives on.
+//! and writes its latest progress. Stages call [`JobContext::step`] between
+//! chunks of work: it reads the job's row (a cancel request or a lost lease
+//! stops the stage at once, within one step) and writes progress at most
+//! every [`PROGRESS_WRITE_EVERY`], so progress writes are throttled.
+//!
+//! Output: a stage writes its label versions as `building` (see
+//! `radlab_store::labels::begin_version`) tagged with its job; the runner
+//! publishes them in the transaction that records the job's success, and
+//! deletes them on failure, cancel, release and before a retry. A
+//! panicking stage becomes a failed job with the panic's message; the
+//! worker lives on.
+//!
+//! Shutdown: when `shutdown` turns true the worker stops claiming, lets
+//! the jobs in hand finish for `shutdown_grace`, then asks them to stop at
+//! their next step and gives them back to the queue (attempt not counted).
 
-use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicU8, Ordering};
 use std::sync::{Arc, Mutex};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use futures_lite::FutureExt as _;
-use radlab_store::{Store, jobs};
-use serde::Deserialize;
+use radlab_store::{SqlitePool, Store, jobs, labels};
 use tokio::sync::{Semaphore, watch};
 
-use crate::ingest::{IngestOptions, ingest_sequence};
+use crate::stages::{self, job_kind};
 use crate::{Error, Result};
 
-/// The job kinds this worker runs.
-pub const JOB_KINDS: [&str; 1] = ["ingest"];
+/// Progress is written to the database at most this often per job.
+pub const PROGRESS_WRITE_EVERY: Duration = Duration::from_millis(250);
 
 /// How a worker runs.
 #[derive(Debug, Clone)]
@@ -31,6 +39,11 @@ pub struct WorkerConfig {
     pub concurrency: usize,
     pub lease: Duration,
     pub poll_interval: Duration,
+    /// How long jobs in hand may run on after a shutdown request before
+    /// they are released back to the queue.
+    pub shutdown_grace: Duration,
+    /// Run the schedule ticker in this worker, ticking this often.
+    pub scheduler_tick: Option<Duration>,
 }
 
 impl WorkerConfig {
@@ -40,61 +53,144 @@ impl WorkerConfig {
             concurrency: concurrency.max(1),
             lease: Duration::from_secs(30),
             poll_interval: Duration::from_millis(200),
+            shutdown_grace: Duration::from_secs(10),
+            scheduler_tick: Some(Duration::from_secs(1)),
         }
     }
 }
 
 /// Parameters of an `ingest` job.
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct IngestParams {
-    pub path: PathBuf,
-    #[serde(default)]
-    pub name: Option<String>,
-    #[serde(default)]
-    pub copy: bool,
-}
+pub use crate::stages::IngestParams;
+pub use crate::stages::{JOB_KINDS, validate_job};
 
-/// Check a job's kind and params before it is enqueued; the error names the
-/// field at fault.
-pub fn validate_job(kind: &str, params: &serde_json::Value) -> Result<()> {
-    match kind {
-        "ingest" => serde_json::from_value::<IngestParams>(params.clone())
-            .map(|_| ())
-            .map_err(|e| Error::Params {
-                field: "params".into(),
-                message: e.to_string(),
-            }),
-        other => Err(Error::Params {
-            field: "kind".into(),
-            message: format!(
-                "unknown job kind {other:?} (known: {})",
-                JOB_KINDS.join(", ")
-            ),
-        }),
-    }
-}
+const GO: u8 = 0;
+const CANCEL: u8 = 1;
+const LEASE_LOST: u8 = 2;
+const RELEASE: u8 = 3;
 
-/// The running job's view of the queue: progress and the stop flag.
+/// The running job's view of the queue: progress, the stop reason and the
+/// database.
 #[derive(Debug, Clone)]
 pub struct JobContext {
-    stop: Arc<AtomicBool>,
+    pub store: Store,
+    pub job_id: i64,
+    pub worker: String,
+    stop: Arc<AtomicU8>,
     progress: Arc<Mutex<(f64, String)>>,
+    last_write: Arc<Mutex<Option<Instant>>>,
+    lease_us: i64,
 }
 
 impl JobContext {
-    /// Record progress; `false` when the job must stop (cancelled, or its
-    /// lease was lost to another worker).
+    fn new(store: Store, job_id: i64, worker: String, lease_us: i64) -> Self {
+        JobContext {
+            store,
+            job_id,
+            worker,
+            stop: Arc::new(AtomicU8::new(GO)),
+            progress: Arc::new(Mutex::new((0.0, String::new()))),
+            last_write: Arc::new(Mutex::new(None)),
+            lease_us,
+        }
+    }
+
+    pub fn pool(&self) -> &SqlitePool {
+        &self.store.pool
+    }
+
+    fn stop_error(&self) -> Option<Error> {
+        match self.stop.load(Ordering::SeqCst) {
+            CANCEL => Some(Error::Cancelled),
+            LEASE_LOST => Some(Error::LeaseLost),
+            RELEASE => Some(Error::Released),
+            _ => None,
+        }
+    }
+
+    /// Record progress without touching the database (the heartbeat writes
+    /// it); `false` when the job must stop.
     pub fn progress(&self, fraction: f64, message: &str) -> bool {
         if let Ok(mut p) = self.progress.lock() {
             *p = (fraction, message.to_string());
         }
-        !self.stop.load(Ordering::SeqCst)
+        self.stop.load(Ordering::SeqCst) == GO
+    }
+
+    /// A progress step between chunks of work: records progress (written
+    /// at most every [`PROGRESS_WRITE_EVERY`]) and checks the job's row, so
+    /// a cancel request or a lost lease stops the stage here.
+    pub async fn step(&self, fraction: f64, message: &str) -> Result<()> {
+        self.progress(fraction, message);
+        if let Some(e) = self.stop_error() {
+            return Err(e);
+        }
+        let due = {
+            let mut last = self.last_write.lock().unwrap_or_else(|p| p.into_inner());
+            let due = last.is_none_or(|t| t.elapsed() >= PROGRESS_WRITE_EVERY);
+            if due {
+                *last = Some(Instant::now());
+            }
+            due
+        };
+        if due
+            && jobs::heartbeat(
+                self.pool(),
+                self.job_id,
+                &self.worker,
+                self.lease_us,
+                Some((fraction, message)),
+            )
+            .await?
+        {
+            return Ok(());
+        }
+        match jobs::step_state(self.pool(), self.job_id, &self.worker).await? {
+            jobs::StepState::Continue => Ok(()),
+            jobs::StepState::Cancel => {
+                self.stop.store(CANCEL, Ordering::SeqCst);
+                Err(Error::Cancelled)
+            }
+            jobs::StepState::LeaseLost => {
+                self.stop.store(LEASE_LOST, Ordering::SeqCst);
+                Err(Error::LeaseLost)
+            }
+        }
+    }
+
+    /// Run CPU-heavy stage code on the blocking pool, off the async runtime.
+    pub async fn blocking<T, F>(&self, f: F) -> Result<T>
+    where
+        F: FnOnce() -> Result<T> + Send + 'static,
+        T: Send + 'static,
+    {
+        match tokio::task::spawn_blocking(f).await {
+            Ok(r) => r,
+            Err(e) if e.is_panic() => std::panic::resume_unwind(e.into_panic()),
+            Err(e) => Err(Error::Internal(format!("blocking task: {e}"))),
+        }
+    }
+
+    /// Start this job's output version (`building`, invisible until the job
+    /// succeeds). Fails with [`Error::LeaseLost`] when the job is no longer
+    /// this worker's.
+    pub async fn begin_version(&self, v: &labels::NewLabelVersion<'_>) -> Result<i64> {
+        let mut conn = self
+            .pool()
+            .acquire()
+            .await
+            .map_err(radlab_store::Error::from)?;
+        let v = labels::NewLabelVersion {
+            job_id: Some(self.job_id),
+            ..v.clone()
+        };
+        labels::begin_version_for_job(&mut conn, &v, &self.worker)
+            .await?
+            .ok_or(Error::LeaseLost)
     }
 }
 
-/// Run jobs until `shutdown` turns true; then finish the jobs in hand (their
-/// leases keep being renewed) and return.
+/// Run jobs until `shutdown` turns true; then give the jobs in hand
+/// `shutdown_grace` to finish, release the rest, and return.
 pub async fn run_worker(
     store: Store,
     cfg: WorkerConfig,
@@ -102,6 +198,16 @@ pub async fn run_worker(
 ) -> Result<()> {
     let permits = Arc::new(Semaphore::new(cfg.concurrency));
     let lease_us = cfg.lease.as_micros() as i64;
+    let in_hand: Arc<Mutex<Vec<JobContext>>> = Arc::default();
+    let scheduler = cfg.scheduler_tick.map(|tick| {
+        tokio::spawn(crate::scheduler::run_scheduler(
+            store.clone(),
+            cfg.worker_id.clone(),
+            tick,
+            shutdown.clone(),
+        ))
+    });
+    let mut last_reap = Instant::now();
     loop {
         if *shutdown.borrow() {
             break;
@@ -110,6 +216,12 @@ pub async fn run_worker(
             p = permits.clone().acquire_owned() => p.map_err(|e| Error::Internal(e.to_string()))?,
             _ = shutdown.changed() => break,
         };
+        if last_reap.elapsed() >= cfg.poll_interval * 5 {
+            last_reap = Instant::now();
+            if let Err(e) = jobs::reap_expired(&store.pool).await {
+                tracing::warn!("reaping expired jobs failed: {e}");
+            }
+        }
         let claimed = match jobs::claim(&store.pool, &cfg.worker_id, lease_us).await {
             Ok(j) => j,
             Err(e) => {
@@ -125,24 +237,49 @@ pub async fn run_worker(
             }
             continue;
         };
-        let store = store.clone();
+        let ctx = JobContext::new(store.clone(), job.id, cfg.worker_id.clone(), lease_us);
+        in_hand
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .push(ctx.clone());
         let cfg = cfg.clone();
+        let in_hand = in_hand.clone();
         tokio::spawn(async move {
-            run_one(&store, &cfg, job).await;
+            let id = job.id;
+            run_one(&cfg, job, ctx).await;
+            in_hand
+                .lock()
+                .unwrap_or_else(|p| p.into_inner())
+                .retain(|c| c.job_id != id);
             drop(permit);
         });
     }
-    // Wait for the jobs in hand.
-    let _all = permits.acquire_many(cfg.concurrency as u32).await;
+    // Finish the jobs in hand, or release them after the grace period.
+    let all = permits.clone().acquire_many_owned(cfg.concurrency as u32);
+    tokio::pin!(all);
+    tokio::select! {
+        _ = &mut all => {}
+        _ = tokio::time::sleep(cfg.shutdown_grace) => {
+            for c in in_hand.lock().unwrap_or_else(|p| p.into_inner()).iter() {
+                c.stop.store(RELEASE, Ordering::SeqCst);
+            }
+            let _ = all.await;
+        }
+    }
+    if let Some(s) = scheduler {
+        s.await
+            .map_err(|e| Error::Internal(format!("scheduler task: {e}")))?;
+    }
     Ok(())
 }
 
-async fn run_one(store: &Store, cfg: &WorkerConfig, job: jobs::Job) {
-    let lease_us = cfg.lease.as_micros() as i64;
-    let ctx = JobContext {
-        stop: Arc::new(AtomicBool::new(false)),
-        progress: Arc::new(Mutex::new((0.0, String::new()))),
-    };
+async fn run_one(cfg: &WorkerConfig, job: jobs::Job, ctx: JobContext) {
+    let store = &ctx.store;
+    let lease_us = ctx.lease_us;
+    // A previous attempt's half-written output goes first.
+    if let Err(e) = labels::discard_building_versions(&store.pool, job.id).await {
+        tracing::warn!("job {}: cannot discard earlier partial output: {e}", job.id);
+    }
     let beat = {
         let (pool, ctx, worker, id) = (
             store.pool.clone(),
@@ -158,7 +295,13 @@ async fn run_one(store: &Store, cfg: &WorkerConfig, job: jobs::Job) {
                 match jobs::heartbeat(&pool, id, &worker, lease_us, Some((p, &m))).await {
                     Ok(true) => {}
                     Ok(false) => {
-                        ctx.stop.store(true, Ordering::SeqCst);
+                        let why = match jobs::step_state(&pool, id, &worker).await {
+                            Ok(jobs::StepState::Cancel) => CANCEL,
+                            _ => LEASE_LOST,
+                        };
+                        let _ =
+                            ctx.stop
+                                .compare_exchange(GO, why, Ordering::SeqCst, Ordering::SeqCst);
                         break;
                     }
                     Err(e) => tracing::warn!("heartbeat of job {id} failed: {e}"),
@@ -166,15 +309,29 @@ async fn run_one(store: &Store, cfg: &WorkerConfig, job: jobs::Job) {
             }
         })
     };
-    let outcome = std::panic::AssertUnwindSafe(execute(store, &job, &ctx))
+    let outcome = std::panic::AssertUnwindSafe(execute(&ctx, &job))
         .catch_unwind()
         .await;
     beat.abort();
     let worker = cfg.worker_id.as_str();
     let record = async {
+        let outcome = match outcome {
+            // A stage that noticed a stop through `progress` returns some
+            // error; the stop reason decides what happens.
+            Ok(Err(e)) => Ok(Err(ctx.stop_error().unwrap_or(e))),
+            other => other,
+        };
         match outcome {
             Ok(Ok(result)) => {
                 let mut tx = store.pool.begin().await?;
+                let published = labels::publish_job_versions(&mut tx, job.id).await?;
+                let mut result = result;
+                if let serde_json::Value::Object(m) = &mut result
+                    && !published.is_empty()
+                {
+                    m.entry("label_version_ids")
+                        .or_insert_with(|| serde_json::json!(published));
+                }
                 if jobs::succeed(&mut tx, job.id, worker, &result).await? {
                     tx.commit().await?;
                 } else {
@@ -184,8 +341,28 @@ async fn run_one(store: &Store, cfg: &WorkerConfig, job: jobs::Job) {
                     );
                 }
             }
-            Ok(Err(Error::Cancelled)) => jobs::mark_cancelled(&store.pool, job.id).await?,
+            Ok(Err(Error::LeaseLost)) => {
+                tracing::warn!(
+                    "job {}: lease lost; this attempt's output is dropped",
+                    job.id
+                );
+            }
+            Ok(Err(Error::Released)) => {
+                labels::discard_building_versions(&store.pool, job.id).await?;
+                jobs::release(&store.pool, job.id, worker).await?;
+            }
+            Ok(Err(Error::Cancelled)) => {
+                labels::discard_building_versions(&store.pool, job.id).await?;
+                let (p, m) = ctx.progress.lock().map(|g| g.clone()).unwrap_or_default();
+                let msg = if m.is_empty() {
+                    "cancelled".to_string()
+                } else {
+                    format!("cancelled at progress {p:.4} ({m})")
+                };
+                jobs::mark_cancelled(&store.pool, job.id, &msg).await?
+            }
             Ok(Err(e)) => {
+                labels::discard_building_versions(&store.pool, job.id).await?;
                 let retryable = matches!(
                     &e,
                     Error::Store(radlab_store::Error::Db(_)) | Error::Internal(_)
@@ -193,6 +370,7 @@ async fn run_one(store: &Store, cfg: &WorkerConfig, job: jobs::Job) {
                 jobs::fail(&store.pool, job.id, worker, &e.to_string(), retryable).await?;
             }
             Err(panic) => {
+                labels::discard_building_versions(&store.pool, job.id).await?;
                 let msg = panic
                     .downcast_ref::<String>()
                     .cloned()
@@ -216,32 +394,19 @@ async fn run_one(store: &Store, cfg: &WorkerConfig, job: jobs::Job) {
 }
 
 /// Run one job's stage and return its result object.
-pub async fn execute(
-    store: &Store,
-    job: &jobs::Job,
-    ctx: &JobContext,
-) -> Result<serde_json::Value> {
-    if ctx.stop.load(Ordering::SeqCst) {
-        return Err(Error::Cancelled);
+pub async fn execute(ctx: &JobContext, job: &jobs::Job) -> Result<serde_json::Value> {
+    if let Some(e) = ctx.stop_error() {
+        return Err(e);
     }
-    match job.kind.as_str() {
-        "ingest" => {
-            let p: IngestParams =
-                serde_json::from_value(job.params_value()).map_err(|e| Error::Params {
-                    field: "params".into(),
-                    message: e.to_string(),
-                })?;
-            let opts = IngestOptions {
-                name: p.name,
-                copy: p.copy,
-            };
-            let progress = |f: f64, m: &str| ctx.progress(f, m);
-            let out = ingest_sequence(store, &p.path, &opts, &progress).await?;
-            Ok(serde_json::to_value(&out).map_err(|e| Error::Internal(e.to_string()))?)
-        }
-        other => Err(Error::Params {
-            field: "kind".into(),
-            message: format!("unknown job kind {other:?}"),
-        }),
-    }
+    let kind = job_kind(&job.kind).ok_or_else(|| {
+        Error::params(
+            "kind",
+            format!(
+                "unknown job kind {:?} (known: {})",
+                job.kind,
+                stages::kind_names()
+            ),
+        )
+    })?;
+    (kind.run)(ctx, job).await
 }

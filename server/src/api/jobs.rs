@@ -25,6 +25,11 @@ pub struct CreateJob {
     pub params: Value,
     pub idempotency_key: Option<String>,
     pub priority: Option<i64>,
+    /// Job ids that must succeed first; one that fails fails this job.
+    #[serde(default)]
+    pub depends_on: Vec<i64>,
+    /// Attempts before the job fails for good (1..=100, default 3).
+    pub max_attempts: Option<i64>,
 }
 
 #[utoipa::path(post, path = "/api/v1/jobs", request_body = CreateJob,
@@ -50,6 +55,19 @@ pub async fn create(
             &state.ingest_roots,
         )?;
     }
+    let max_attempts = body.max_attempts.unwrap_or(3);
+    if !(1..=100).contains(&max_attempts) {
+        return Err(ApiError::bad_request(format!(
+            "invalid max_attempts: must be in 1..=100, got {max_attempts}"
+        )));
+    }
+    for (i, d) in body.depends_on.iter().enumerate() {
+        if jobs::get_job(&state.store.pool, *d).await.is_err() {
+            return Err(ApiError::bad_request(format!(
+                "invalid depends_on[{i}]: job {d} does not exist"
+            )));
+        }
+    }
     if let Some(seq) = body.sequence_id {
         radlab_store::sequences::get_sequence(&state.store.pool, seq).await?;
     }
@@ -60,8 +78,10 @@ pub async fn create(
             sequence_id: body.sequence_id,
             params,
             priority: body.priority.unwrap_or(0),
-            max_attempts: 3,
+            max_attempts,
             idempotency_key: body.idempotency_key,
+            depends_on: body.depends_on,
+            run_id: None,
         },
     )
     .await?;

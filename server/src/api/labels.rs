@@ -57,9 +57,20 @@ pub async fn export(
     }
     let v = labels::get_label_version(&state.store.pool, id).await?;
     let seq = seqs::get_sequence(&state.store.pool, v.sequence_id).await?;
-    let doc = labels::load_document(&state.store.pool, id, Some(&seq.name)).await?;
-    let body = serde_json::to_vec(&doc).map_err(|e| ApiError::bad_request(e.to_string()))?;
-    let mut r = body.into_response();
+    // Scan by scan: only one page of scans is in memory at a time.
+    let export = labels::ExportStream::open(&state.store.pool, id, Some(&seq.name), 256).await?;
+    let stream = futures::stream::unfold(Some(export), |st| async move {
+        let mut st = st?;
+        match st.next_chunk().await {
+            Ok(Some(chunk)) => Some((Ok::<_, std::io::Error>(Bytes::from(chunk)), Some(st))),
+            Ok(None) => None,
+            Err(e) => {
+                tracing::error!("export of label version failed mid-stream: {e}");
+                Some((Err(std::io::Error::other(e.to_string())), None))
+            }
+        }
+    });
+    let mut r = axum::body::Body::from_stream(stream).into_response();
     r.headers_mut().insert(
         header::CONTENT_TYPE,
         HeaderValue::from_static("application/json"),

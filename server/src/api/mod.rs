@@ -3,6 +3,7 @@
 mod jobs;
 mod labels;
 mod openapi;
+mod runs;
 mod sensors;
 mod sequences;
 
@@ -153,6 +154,17 @@ pub fn router(state: AppState) -> Router {
         .route("/lidar-frames/{id}/points", get(sensors::lidar_points))
         .route("/label-versions/{id}", get(labels::get_one))
         .route("/label-versions/{id}/export", get(labels::export))
+        .route("/label-versions/{a}/diff/{b}", get(runs::diff))
+        .route("/sequences/{id}/label-runs", post(runs::create_run))
+        .route("/label-runs/{id}", get(runs::get_run))
+        .route(
+            "/schedules",
+            post(runs::create_schedule).get(runs::list_schedules),
+        )
+        .route(
+            "/schedules/{id}",
+            get(runs::get_schedule).delete(runs::delete_schedule),
+        )
         .route("/jobs", post(jobs::create).get(jobs::list))
         .route("/jobs/{id}", get(jobs::get_one))
         .route("/jobs/{id}/cancel", post(jobs::cancel))

@@ -3,7 +3,7 @@
 use axum::Json;
 use utoipa::OpenApi;
 
-use super::{jobs, labels, sensors, sequences};
+use super::{jobs, labels, runs, sensors, sequences};
 
 #[derive(OpenApi)]
 #[openapi(
@@ -34,8 +34,20 @@ use super::{jobs, labels, sensors, sequences};
         jobs::get_one,
         jobs::cancel,
         jobs::events,
+        runs::create_run,
+        runs::get_run,
+        runs::create_schedule,
+        runs::list_schedules,
+        runs::get_schedule,
+        runs::delete_schedule,
+        runs::diff,
     ),
-    components(schemas(sequences::CreateSequence, jobs::CreateJob))
+    components(schemas(
+        sequences::CreateSequence,
+        jobs::CreateJob,
+        runs::CreateRun,
+        runs::CreateSchedule
+    ))
 )]
 pub struct ApiDoc;
 

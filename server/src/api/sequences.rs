@@ -38,6 +38,8 @@ pub async fn create(
         &state.ingest_roots,
     )?;
     let job = NewJob {
+        depends_on: Vec::new(),
+        run_id: None,
         kind: "ingest".into(),
         sequence_id: None,
         params: json!({"path": canonical, "name": body.name, "copy": body.copy}),
