@@ -47,6 +47,8 @@ pub async fn create(
             priority: 5,
             max_attempts: 3,
             idempotency_key: body.idempotency_key,
+            depends_on: Vec::new(),
+            run_id: None,
         },
     )
     .await?;

@@ -4,6 +4,7 @@ mod evaluations;
 mod jobs;
 mod labels;
 mod openapi;
+mod runs;
 mod sensors;
 mod sequences;
 
@@ -160,6 +161,17 @@ pub fn router(state: AppState) -> Router {
         )
         .route("/evaluations", post(evaluations::create))
         .route("/evaluations/{id}", get(evaluations::get_one))
+        .route("/label-versions/{a}/diff/{b}", get(runs::diff))
+        .route("/sequences/{id}/label-runs", post(runs::create_run))
+        .route("/label-runs/{id}", get(runs::get_run))
+        .route(
+            "/schedules",
+            post(runs::create_schedule).get(runs::list_schedules),
+        )
+        .route(
+            "/schedules/{id}",
+            get(runs::get_schedule).delete(runs::delete_schedule),
+        )
         .route("/jobs", post(jobs::create).get(jobs::list))
         .route("/jobs/{id}", get(jobs::get_one))
         .route("/jobs/{id}/cancel", post(jobs::cancel))

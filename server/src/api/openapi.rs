@@ -3,7 +3,7 @@
 use axum::Json;
 use utoipa::OpenApi;
 
-use super::{evaluations, jobs, labels, sensors, sequences};
+use super::{evaluations, jobs, labels, runs, sensors, sequences};
 
 #[derive(OpenApi)]
 #[openapi(
@@ -34,11 +34,20 @@ use super::{evaluations, jobs, labels, sensors, sequences};
         jobs::get_one,
         jobs::cancel,
         jobs::events,
+        runs::create_run,
+        runs::get_run,
+        runs::create_schedule,
+        runs::list_schedules,
+        runs::get_schedule,
+        runs::delete_schedule,
+        runs::diff,
     ),
     components(schemas(
         sequences::CreateSequence,
         jobs::CreateJob,
-        evaluations::CreateEvaluation
+        evaluations::CreateEvaluation,
+        runs::CreateRun,
+        runs::CreateSchedule
     ))
 )]
 pub struct ApiDoc;
