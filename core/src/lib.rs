@@ -9,10 +9,13 @@
 //!   polar-to-Cartesian rendering.
 //! - [`geometry`]: rigid transforms, boxes, rotated bird's-eye-view IoU.
 //! - [`metrics`]: detection AP and tracking metrics (HOTA, CLEAR, Identity).
+//! - [`doppler`]: radar Doppler: ego velocity, undistortion, per-vehicle
+//!   velocity prior.
 //! - [`sim`]: the Boreas-RT drive simulator with ground truth.
 //! - [`labels`]: radlab-json, the canonical label file.
 
 pub mod boreas;
+pub mod doppler;
 pub mod error;
 pub mod geometry;
 pub mod labels;

@@ -1,0 +1,470 @@
+//! Per-row preprocessing and adjacent-azimuth cross-correlation
+//! (doppler.md §4.2 steps 1–2; srd `doppler_extractor.cpp`).
+//!
+//! Both the Gaussian smoothing of the filter and the correlation are done
+//! with one cached real FFT plan pair of length `L ≥ N + max(2h, pad + 1)`
+//! (N window bins, h the kernel half-width, pad the lag range) with small
+//! prime factors; the correlation is linear (no wrap-around) over the lags
+//! −pad..=pad because both rows are zero-padded to `L`.
+
+use std::sync::Arc;
+
+use realfft::num_complex::Complex;
+use realfft::{ComplexToReal, RealFftPlanner, RealToComplex};
+
+use crate::boreas::radar::RadarScan;
+use crate::{Error, Result};
+
+/// The published preprocessing and correlation parameters (srd
+/// `config/doppler_config.yaml`, doppler.md §4.1).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PreprocessParams {
+    /// Window start, m (`min_range`, 4).
+    pub min_range_m: f64,
+    /// Window end, m (`max_range`, 200).
+    pub max_range_m: f64,
+    /// Gaussian σ of the filter, bins (`sigma_gauss`, 15).
+    pub sigma_gauss_bins: f64,
+    /// Detection threshold in noise σ (`z_q`, 2.5).
+    pub z_q: f64,
+    /// Zero padding of row i+1, bins; the lags searched are −pad..=pad (`pad_num`, 100).
+    pub pad_bins: usize,
+}
+
+impl Default for PreprocessParams {
+    fn default() -> Self {
+        PreprocessParams {
+            min_range_m: 4.0,
+            max_range_m: 200.0,
+            sigma_gauss_bins: 15.0,
+            z_q: 2.5,
+            pad_bins: 100,
+        }
+    }
+}
+
+/// The filtered rows of one scan over the range window.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct FilteredScan {
+    /// First bin of the window (`floor(min_range / res)`).
+    pub first_bin: usize,
+    /// Bins per row in the window.
+    pub len: usize,
+    /// Row-major, `num_rows * len`; zero where below the threshold.
+    pub rows: Vec<f32>,
+    /// Whether row i has any non-zero value.
+    pub nonzero: Vec<bool>,
+}
+
+impl FilteredScan {
+    /// Number of rows.
+    pub fn num_rows(&self) -> usize {
+        self.nonzero.len()
+    }
+    /// Filtered row `i` (window bins `first_bin..first_bin + len`).
+    pub fn row(&self, i: usize) -> &[f32] {
+        &self.rows[i * self.len..(i + 1) * self.len]
+    }
+}
+
+/// Integer-lag result of one adjacent pair.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PairLag {
+    /// Row i of the pair (i, i + 1).
+    pub row: usize,
+    /// Argmax lag d, bins: row i+1 at bin k + d matches row i at bin k.
+    pub lag_bins: i32,
+    /// Normalised correlation at the argmax (TM_CCORR_NORMED, in [0, 1] for
+    /// non-negative rows).
+    pub peak: f32,
+}
+
+/// Preprocessing and FFT correlation with cached plans and scratch buffers.
+///
+/// Built for one scan geometry (bins and resolution); reuse it for every
+/// scan of a sequence.
+pub struct RowCorrelator {
+    params: PreprocessParams,
+    num_bins: usize,
+    first_bin: usize,
+    len: usize,
+    half: usize,
+    fft_len: usize,
+    r2c: Arc<dyn RealToComplex<f32>>,
+    c2r: Arc<dyn ComplexToReal<f32>>,
+    /// FFT of the circularly centred Gaussian kernel.
+    gauss_spec: Vec<Complex<f32>>,
+    time: Vec<f32>,
+    spec: Vec<Complex<f32>>,
+    scratch: Vec<Complex<f32>>,
+    q: Vec<f32>,
+    spec_prev: Vec<Complex<f32>>,
+    spec_cur: Vec<Complex<f32>>,
+    prefix_cur: Vec<f64>,
+}
+
+impl std::fmt::Debug for RowCorrelator {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RowCorrelator")
+            .field("params", &self.params)
+            .field("num_bins", &self.num_bins)
+            .field("first_bin", &self.first_bin)
+            .field("len", &self.len)
+            .field("fft_len", &self.fft_len)
+            .finish()
+    }
+}
+
+/// Smallest 2^a·3^b·5^c ≥ n.
+fn fast_len(n: usize) -> usize {
+    let mut best = usize::MAX;
+    let mut p2 = 1usize;
+    while p2 < 2 * n.max(1) {
+        let mut p3 = p2;
+        while p3 < 2 * n.max(1) {
+            let mut p5 = p3;
+            while p5 < 2 * n.max(1) {
+                if p5 >= n && p5 < best {
+                    best = p5;
+                }
+                p5 *= 5;
+            }
+            p3 *= 3;
+        }
+        p2 *= 2;
+    }
+    best
+}
+
+/// Reflect-101 index into `0..n` (OpenCV BORDER_REFLECT_101).
+fn reflect101(i: isize, n: usize) -> usize {
+    let n = n as isize;
+    if n == 1 {
+        return 0;
+    }
+    let period = 2 * (n - 1);
+    let mut j = i.rem_euclid(period);
+    if j >= n {
+        j = period - j;
+    }
+    j as usize
+}
+
+/// Normalised Gaussian kernel of σ `sigma` bins, size `ceil(6σ)` (+1 if even).
+pub fn gaussian_kernel(sigma: f64) -> Vec<f64> {
+    let mut size = (6.0 * sigma).ceil().max(1.0) as usize;
+    if size.is_multiple_of(2) {
+        size += 1;
+    }
+    let h = (size / 2) as f64;
+    let g: Vec<f64> = (0..size)
+        .map(|j| (-(j as f64 - h).powi(2) / (2.0 * sigma * sigma)).exp())
+        .collect();
+    let s: f64 = g.iter().sum();
+    g.into_iter().map(|x| x / s).collect()
+}
+
+impl RowCorrelator {
+    /// Plans the FFTs for rows of `num_bins` bins spaced `resolution_m`.
+    pub fn new(params: PreprocessParams, num_bins: usize, resolution_m: f64) -> Result<Self> {
+        let bad = |m: String| Error::invalid("doppler preprocessing", m);
+        if !(resolution_m.is_finite() && resolution_m > 0.0) {
+            return Err(bad(format!("resolution must be > 0 m, got {resolution_m}")));
+        }
+        if !(params.min_range_m >= 0.0 && params.max_range_m > params.min_range_m) {
+            return Err(bad(format!(
+                "range window [{}, {}) m is empty",
+                params.min_range_m, params.max_range_m
+            )));
+        }
+        if !(params.sigma_gauss_bins.is_finite() && params.sigma_gauss_bins > 0.0) {
+            return Err(bad(format!(
+                "sigma_gauss must be > 0 bins, got {}",
+                params.sigma_gauss_bins
+            )));
+        }
+        let first_bin = (params.min_range_m / resolution_m).floor() as usize;
+        let end_bin = ((params.max_range_m / resolution_m).floor() as usize).min(num_bins);
+        if end_bin <= first_bin + 1 {
+            return Err(bad(format!(
+                "range window [{}, {}) m covers no bins of a {num_bins}-bin row at {resolution_m} m/bin",
+                params.min_range_m, params.max_range_m
+            )));
+        }
+        let len = end_bin - first_bin;
+        let kernel = gaussian_kernel(params.sigma_gauss_bins);
+        let half = kernel.len() / 2;
+        let fft_len = fast_len(len + (2 * half).max(params.pad_bins + 1));
+        let mut planner = RealFftPlanner::<f32>::new();
+        let r2c = planner.plan_fft_forward(fft_len);
+        let c2r = planner.plan_fft_inverse(fft_len);
+        let scratch_len = r2c.get_scratch_len().max(c2r.get_scratch_len());
+        let mut time = r2c.make_input_vec();
+        for (j, g) in kernel.iter().enumerate() {
+            let idx = (j as isize - half as isize).rem_euclid(fft_len as isize) as usize;
+            // The inverse FFT is unnormalised: fold 1/L into the kernel.
+            time[idx] = (*g / fft_len as f64) as f32;
+        }
+        let mut gauss_spec = r2c.make_output_vec();
+        let mut scratch = vec![Complex::new(0.0, 0.0); scratch_len];
+        r2c.process_with_scratch(&mut time, &mut gauss_spec, &mut scratch)
+            .map_err(|e| bad(format!("FFT of the Gaussian kernel: {e}")))?;
+        let spec = r2c.make_output_vec();
+        Ok(RowCorrelator {
+            params,
+            num_bins,
+            first_bin,
+            len,
+            half,
+            fft_len,
+            spec_prev: spec.clone(),
+            spec_cur: spec.clone(),
+            spec,
+            r2c,
+            c2r,
+            gauss_spec,
+            time,
+            scratch,
+            q: vec![0.0; len],
+            prefix_cur: vec![0.0; len + 1],
+        })
+    }
+
+    /// The parameters.
+    pub fn params(&self) -> &PreprocessParams {
+        &self.params
+    }
+    /// First window bin.
+    pub fn first_bin(&self) -> usize {
+        self.first_bin
+    }
+    /// Window length, bins.
+    pub fn window_len(&self) -> usize {
+        self.len
+    }
+    /// The FFT length used.
+    pub fn fft_len(&self) -> usize {
+        self.fft_len
+    }
+    /// Row length this correlator was built for.
+    pub fn num_bins(&self) -> usize {
+        self.num_bins
+    }
+
+    fn forward(&mut self) {
+        // Lengths are fixed at construction: the call cannot fail.
+        self.r2c
+            .process_with_scratch(&mut self.time, &mut self.spec, &mut self.scratch)
+            .expect("forward FFT lengths fixed at construction");
+    }
+
+    fn inverse(&mut self) {
+        let n = self.spec.len();
+        self.spec[0].im = 0.0;
+        self.spec[n - 1].im = 0.0;
+        self.c2r
+            .process_with_scratch(&mut self.spec, &mut self.time, &mut self.scratch)
+            .expect("inverse FFT lengths fixed at construction");
+    }
+
+    /// Filters one full row of power bytes (`num_bins`) into `out` (window
+    /// length): doppler.md §4.2 step 1 with the C++ noise estimate.
+    pub fn filter_row(&mut self, power: &[u8], out: &mut [f32]) {
+        let n = self.len;
+        let h = self.half;
+        let src = &power[self.first_bin..self.first_bin + n];
+        let mean = src.iter().map(|&b| f64::from(b)).sum::<f64>() / (255.0 * n as f64);
+        for (q, &b) in self.q.iter_mut().zip(src) {
+            *q = (f64::from(b) / 255.0 - mean) as f32;
+        }
+        // p = q ⊛ g with reflect-101 borders, by FFT.
+        for j in 0..n + 2 * h {
+            self.time[j] = self.q[reflect101(j as isize - h as isize, n)];
+        }
+        self.time[n + 2 * h..].iter_mut().for_each(|x| *x = 0.0);
+        self.forward();
+        for (s, g) in self.spec.iter_mut().zip(&self.gauss_spec) {
+            *s *= *g;
+        }
+        self.inverse();
+        // Noise level from the negative part of q.
+        let (mut sum2, mut cnt) = (0f64, 0usize);
+        for &q in &self.q {
+            if q < 0.0 {
+                sum2 += 2.0 * f64::from(q) * f64::from(q);
+                cnt += 1;
+            }
+        }
+        let sigma_q = if cnt > 0 {
+            0.1 * (sum2 / cnt as f64).sqrt()
+        } else {
+            0.034
+        } as f32;
+        let inv2s2 = 1.0 / (2.0 * sigma_q * sigma_q);
+        let thr = self.params.z_q as f32 * sigma_q;
+        for k in 0..n {
+            let q = self.q[k];
+            let p = self.time[k + h];
+            let e_qp = (-(q - p) * (q - p) * inv2s2).exp();
+            let e_p = (-p * p * inv2s2).exp();
+            let y = q * (1.0 - e_qp) + p * (e_qp - e_p);
+            out[k] = if y > thr { y } else { 0.0 };
+        }
+    }
+
+    /// Filters every row of `scan` into `out`.
+    pub fn filter_scan(&mut self, scan: &RadarScan, out: &mut FilteredScan) -> Result<()> {
+        if scan.num_bins != self.num_bins {
+            return Err(Error::invalid(
+                "radar scan",
+                format!(
+                    "scan has {} bins per row, the Doppler correlator was built for {}",
+                    scan.num_bins, self.num_bins
+                ),
+            ));
+        }
+        let m = scan.num_azimuths();
+        out.first_bin = self.first_bin;
+        out.len = self.len;
+        out.rows.clear();
+        out.rows.resize(m * self.len, 0.0);
+        out.nonzero.clear();
+        let mut row = vec![0f32; self.len];
+        for i in 0..m {
+            self.filter_row(scan.row_power(i), &mut row);
+            out.rows[i * self.len..(i + 1) * self.len].copy_from_slice(&row);
+            out.nonzero.push(row.iter().any(|&x| x != 0.0));
+        }
+        Ok(())
+    }
+
+    /// Spectrum of a window-length row into `spec_cur` and its energy prefix sums.
+    fn load_row(&mut self, row: &[f32]) {
+        let n = self.len;
+        self.time[..n].copy_from_slice(row);
+        self.time[n..].iter_mut().for_each(|x| *x = 0.0);
+        self.prefix_cur[0] = 0.0;
+        for k in 0..n {
+            self.prefix_cur[k + 1] = self.prefix_cur[k] + f64::from(row[k]) * f64::from(row[k]);
+        }
+        self.forward();
+        std::mem::swap(&mut self.spec, &mut self.spec_cur);
+    }
+
+    /// Normalised cross-correlation of every adjacent pair (i, i+1) of
+    /// `filtered` whose rows are both non-zero, argmax lag over
+    /// −pad..=pad (first maximum wins, as OpenCV's `minMaxLoc`).
+    pub fn correlate_adjacent(&mut self, filtered: &FilteredScan, out: &mut Vec<PairLag>) {
+        out.clear();
+        let m = filtered.num_rows();
+        if m < 2 || filtered.len != self.len {
+            return;
+        }
+        let pad = self.params.pad_bins as i64;
+        let n = self.len;
+        let l = self.fft_len as i64;
+        let mut prev_loaded = false;
+        let mut prefix_prev = vec![0f64; n + 1];
+        for i in 0..m - 1 {
+            if !(filtered.nonzero[i] && filtered.nonzero[i + 1]) {
+                prev_loaded = false;
+                continue;
+            }
+            if !prev_loaded {
+                self.load_row(filtered.row(i));
+                std::mem::swap(&mut self.spec_prev, &mut self.spec_cur);
+                prefix_prev.copy_from_slice(&self.prefix_cur);
+            }
+            self.load_row(filtered.row(i + 1));
+            let e_a = prefix_prev[n];
+            for ((s, a), b) in self
+                .spec
+                .iter_mut()
+                .zip(&self.spec_prev)
+                .zip(&self.spec_cur)
+            {
+                *s = a.conj() * *b;
+            }
+            self.inverse();
+            let mut best = (i32::MIN, f32::NEG_INFINITY);
+            for d in -pad..=pad {
+                let e_b = if d >= 0 {
+                    let d = (d as usize).min(n);
+                    self.prefix_cur[n] - self.prefix_cur[d]
+                } else {
+                    let e = (n as i64 + d).max(0) as usize;
+                    self.prefix_cur[e]
+                };
+                let denom = (e_a * e_b).sqrt();
+                let c = self.time[d.rem_euclid(l) as usize] as f64 / self.fft_len as f64;
+                let v = if denom > 0.0 { (c / denom) as f32 } else { 0.0 };
+                if v > best.1 {
+                    best = (d as i32, v);
+                }
+            }
+            out.push(PairLag {
+                row: i,
+                lag_bins: best.0,
+                peak: best.1,
+            });
+            // Row i+1 becomes the next pair's row i.
+            std::mem::swap(&mut self.spec_prev, &mut self.spec_cur);
+            prefix_prev.copy_from_slice(&self.prefix_cur);
+            prev_loaded = true;
+        }
+    }
+}
+
+/// Direct (O(N·pad)) normalised cross-correlation of template `a` against
+/// `b` zero-padded by `pad` on both sides: `out[d + pad]` for d in
+/// −pad..=pad is `Σ_k a[k] b[k+d] / sqrt(Σ a² · Σ_k b[k+d]²)` (OpenCV
+/// `TM_CCORR_NORMED`), 0 where a denominator vanishes. `a` and `b` have the
+/// same length.
+pub fn normalized_xcorr_direct(a: &[f32], b: &[f32], pad: usize, out: &mut Vec<f32>) {
+    let n = a.len().min(b.len());
+    out.clear();
+    let e_a: f64 = a[..n].iter().map(|&x| f64::from(x) * f64::from(x)).sum();
+    let mut prefix = vec![0f64; n + 1];
+    for k in 0..n {
+        prefix[k + 1] = prefix[k] + f64::from(b[k]) * f64::from(b[k]);
+    }
+    for d in -(pad as i64)..=(pad as i64) {
+        let (k0, k1) = if d >= 0 {
+            (0usize, (n as i64 - d).max(0) as usize)
+        } else {
+            ((-d) as usize, n)
+        };
+        let mut c = 0f64;
+        for k in k0..k1.max(k0) {
+            c += f64::from(a[k]) * f64::from(b[(k as i64 + d) as usize]);
+        }
+        let e_b = if d >= 0 {
+            prefix[n] - prefix[(d as usize).min(n)]
+        } else {
+            prefix[(n as i64 + d).max(0) as usize]
+        };
+        let denom = (e_a * e_b).sqrt();
+        out.push(if denom > 0.0 { (c / denom) as f32 } else { 0.0 });
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fast_len_and_reflect() {
+        assert_eq!(fast_len(4575), 4608);
+        assert_eq!(fast_len(1), 1);
+        assert_eq!(fast_len(7), 8);
+        // reflect-101 of 0..5: -2 -> 2, -1 -> 1, 5 -> 3, 6 -> 2.
+        let r: Vec<usize> = [-2, -1, 0, 4, 5, 6]
+            .iter()
+            .map(|&i| reflect101(i, 5))
+            .collect();
+        assert_eq!(r, vec![2, 1, 0, 4, 3, 2]);
+        let g = gaussian_kernel(15.0);
+        assert_eq!(g.len(), 91);
+        assert!((g.iter().sum::<f64>() - 1.0).abs() < 1e-12);
+    }
+}

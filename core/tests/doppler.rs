@@ -1,0 +1,554 @@
+//! Doppler: ego velocity on the real stationary RAS6 frame and on simulated
+//! drives against the simulator's ground truth, undistortion against the
+//! true positions of static poles, and the per-vehicle velocity prior
+//! against the truth radar boxes at t*.
+//!
+//! Figures are printed (`cargo test -p radlab-core --test doppler --release
+//! -- --nocapture`).
+
+use std::path::PathBuf;
+
+use nalgebra::{Point3, Vector2};
+use radlab_core::boreas::radar::{self, RadarDecodeOptions, RadarScan};
+use radlab_core::doppler::correlate::{FilteredScan, normalized_xcorr_direct};
+use radlab_core::doppler::{
+    self, BETA_DEFAULT_S, BETA_SRD_S, EgoParams, EgoVelocityEstimator, PreprocessParams,
+    RowCorrelator, UndistortOptions, VehicleDopplerEstimator, VehicleParams,
+};
+use radlab_core::labels::LabelDocument;
+use radlab_core::sim::{MemorySink, Scenario, SimConfig, cast, frames::Rig, simulate, world};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+fn shared_dir() -> PathBuf {
+    if let Ok(dir) = std::env::var("RADLAB_SHARED_DIR") {
+        return PathBuf::from(dir);
+    }
+    for rel in ["/../../shared", "/../../../shared"] {
+        let p = PathBuf::from(format!("{}{rel}", env!("CARGO_MANIFEST_DIR")));
+        if p.join("data/real").is_dir() {
+            return p;
+        }
+    }
+    panic!("shared data not found: set RADLAB_SHARED_DIR");
+}
+
+fn quantile(v: &[f64], q: f64) -> f64 {
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    if s.is_empty() {
+        return f64::NAN;
+    }
+    let i = ((s.len() - 1) as f64 * q).round() as usize;
+    s[i]
+}
+
+struct Drive {
+    cfg: SimConfig,
+    scans: Vec<RadarScan>,
+    truth: LabelDocument,
+}
+
+fn drive(scenario: Scenario, seconds: f64, seed: u64) -> Drive {
+    let cfg = SimConfig {
+        scenario,
+        seconds,
+        seed,
+        tiny_lidar: true,
+        ..SimConfig::default()
+    };
+    let mut sink = MemorySink::default();
+    simulate(&cfg, &mut sink).unwrap();
+    let scans = sink
+        .files
+        .iter()
+        .filter(|(k, _)| k.starts_with("radar/"))
+        .map(|(k, v)| radar::decode_radar_png(v, k, &RadarDecodeOptions::default()).unwrap())
+        .collect();
+    let truth = LabelDocument::from_json_slice(
+        &sink.files["groundtruth/radar_boxes.json"],
+        "radar_boxes.json",
+    )
+    .unwrap();
+    // The simulator writes β = 0.049 s into misc_calibrations.yaml.
+    let misc = String::from_utf8(sink.files["calib/misc_calibrations.yaml"].clone()).unwrap();
+    assert!(misc.contains("0.049"), "misc_calibrations: {misc}");
+    Drive { cfg, scans, truth }
+}
+
+#[test]
+fn fft_correlation_matches_direct_correlation() {
+    // Random sparse non-negative rows: the FFT path's argmax equals the
+    // direct TM_CCORR_NORMED argmax and the peak values agree.
+    let params = PreprocessParams::default();
+    let mut c = RowCorrelator::new(params, radar::RAS6_BINS, radar::RES_AFTER_M).unwrap();
+    let n = c.window_len();
+    assert_eq!(
+        (c.first_bin(), n),
+        (91, 4565 - 91),
+        "doppler.md §4.1 window"
+    );
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let mut f = FilteredScan {
+        first_bin: c.first_bin(),
+        len: n,
+        rows: vec![0.0; 8 * n],
+        nonzero: vec![true; 8],
+    };
+    for r in 0..8 {
+        for _ in 0..60 {
+            let k = rng.random_range(0..n);
+            f.rows[r * n + k] = rng.random_range(0.05f32..1.0);
+        }
+    }
+    // Row 3 = row 2 shifted by +17 bins (plus its own clutter).
+    for k in 0..n - 17 {
+        let v = f.rows[2 * n + k];
+        if v > 0.0 {
+            f.rows[3 * n + k + 17] = v;
+        }
+    }
+    let mut lags = Vec::new();
+    c.correlate_adjacent(&f, &mut lags);
+    assert_eq!(lags.len(), 7);
+    let mut direct = Vec::new();
+    for l in &lags {
+        normalized_xcorr_direct(f.row(l.row), f.row(l.row + 1), 100, &mut direct);
+        let (mut bi, mut bv) = (0usize, f32::NEG_INFINITY);
+        for (i, &v) in direct.iter().enumerate() {
+            if v > bv {
+                bi = i;
+                bv = v;
+            }
+        }
+        assert_eq!(l.lag_bins, bi as i32 - 100, "pair {}", l.row);
+        assert!(
+            (l.peak - bv).abs() < 1e-4,
+            "pair {}: {} vs {bv}",
+            l.row,
+            l.peak
+        );
+    }
+    assert_eq!(lags[2].lag_bins, 17);
+    assert!(lags[2].peak > 0.6);
+}
+
+#[test]
+fn real_stationary_scan_gives_near_zero_velocity() {
+    let bytes = std::fs::read(shared_dir().join("data/real/ras6_polar_stationary.png")).unwrap();
+    let scan =
+        radar::decode_radar_png(&bytes, "ras6_polar_stationary.png", &Default::default()).unwrap();
+    for (name, beta, bias) in [
+        ("srd beta, no bias", BETA_SRD_S, None),
+        (
+            "srd beta, srd bias",
+            BETA_SRD_S,
+            Some(doppler::ego::BiasCorrection::SRD_BOREAS_RT),
+        ),
+        ("beta 0.049, no bias", BETA_DEFAULT_S, None),
+    ] {
+        let mut p = EgoParams::published(beta);
+        p.bias = bias;
+        let mut est = EgoVelocityEstimator::new(p, scan.num_bins, scan.resolution_m).unwrap();
+        let e = est.estimate(&scan, None).unwrap();
+        let mut hist = std::collections::BTreeMap::new();
+        for m in est.measurements() {
+            *hist.entry(m.lag_bins).or_insert(0) += 1;
+        }
+        let top: Vec<_> = hist.iter().filter(|(_, n)| **n >= 10).collect();
+        let speed = e.vx_mps.hypot(e.vy_mps);
+        eprintln!(
+            "real stationary [{name}]: v = ({:.3}, {:.3}) m/s, |v| = {speed:.3}, {} measurements, {} inliers, lags with >= 10 pairs: {top:?}",
+            e.vx_mps, e.vy_mps, e.num_measurements, e.num_inliers
+        );
+        assert!(e.accepted);
+        assert!(speed < 0.3, "|v| = {speed} m/s on a stationary scan");
+        // Reference re-implementation: ~398 measurements, 384 inliers.
+        assert!(e.num_measurements >= 350, "{}", e.num_measurements);
+        assert!(e.num_inliers >= 300, "{}", e.num_inliers);
+    }
+}
+
+#[test]
+fn too_few_measurements_are_rejected() {
+    // A scan of pure zeros has no pair measurement: rejected, prior returned.
+    let bytes = std::fs::read(shared_dir().join("data/real/ras6_polar_stationary.png")).unwrap();
+    let mut scan =
+        radar::decode_radar_png(&bytes, "ras6_polar_stationary.png", &Default::default()).unwrap();
+    scan.power.iter_mut().for_each(|b| *b = 0);
+    let mut est = EgoVelocityEstimator::new(
+        EgoParams::published(BETA_SRD_S),
+        scan.num_bins,
+        scan.resolution_m,
+    )
+    .unwrap();
+    let e = est.estimate(&scan, Some((3.0, -1.0))).unwrap();
+    assert!(!e.accepted);
+    assert_eq!(e.velocity_mps(), None);
+    assert_eq!((e.vx_mps, e.vy_mps), (3.0, -1.0));
+    assert!(e.num_inliers < 10);
+}
+
+/// Ego-velocity error over simulated drives (0–30 m/s).
+#[test]
+fn simulated_ego_velocity_error() {
+    let mut all = Vec::new();
+    let mut by_bin: [Vec<f64>; 4] = Default::default();
+    let mut rejected = 0usize;
+    for (scenario, seed) in [
+        (Scenario::Highway, 3u64),
+        (Scenario::Urban, 4),
+        (Scenario::Mixed, 5),
+        (Scenario::Urban, 6),
+    ] {
+        let d = drive(scenario, 4.0, seed);
+        let s0 = &d.scans[0];
+        let mut est = EgoVelocityEstimator::new(
+            EgoParams::published(BETA_DEFAULT_S),
+            s0.num_bins,
+            s0.resolution_m,
+        )
+        .unwrap();
+        let mut errs = Vec::new();
+        for (scan, t) in d.scans.iter().zip(&d.truth.scans) {
+            assert_eq!(scan.timestamp_us(), t.timestamp_us);
+            let g = t.ego.unwrap();
+            let e = est.estimate(scan, None).unwrap();
+            if !e.accepted {
+                rejected += 1;
+                continue;
+            }
+            let err = (e.vx_mps - g.vx).hypot(e.vy_mps - g.vy);
+            let speed = g.vx.hypot(g.vy);
+            let bin = ((speed / 10.0) as usize).min(3);
+            by_bin[bin].push(err);
+            errs.push(err);
+            all.push(err);
+        }
+        eprintln!(
+            "ego {scenario} seed {seed} ({} s): {} scans, error median {:.3} m/s, p95 {:.3} m/s, max {:.3}",
+            d.cfg.seconds,
+            errs.len(),
+            quantile(&errs, 0.5),
+            quantile(&errs, 0.95),
+            quantile(&errs, 1.0)
+        );
+    }
+    for (i, b) in by_bin.iter().enumerate() {
+        eprintln!(
+            "ego speed {}-{} m/s: n = {}, median {:.3}, p95 {:.3}",
+            i * 10,
+            i * 10 + 10,
+            b.len(),
+            quantile(b, 0.5),
+            quantile(b, 0.95)
+        );
+    }
+    let med = quantile(&all, 0.5);
+    let p95 = quantile(&all, 0.95);
+    eprintln!(
+        "ego all: n = {}, rejected {rejected}, median {med:.3} m/s, p95 {p95:.3} m/s",
+        all.len()
+    );
+    assert_eq!(rejected, 0);
+    // One lag bin is 0.44 m/s per pair; RANSAC + IRLS over ~390 pairs should
+    // be well below that.
+    assert!(med < 0.3, "median error {med} m/s");
+    assert!(p95 < 1.0, "p95 error {p95} m/s");
+}
+
+/// Brightest pixel near a truth point: searches rows within ±6 of the
+/// expected azimuth and ±4 m of the expected range; returns its radar-frame
+/// position.
+fn peak_near(scan: &RadarScan, x: f64, y: f64) -> Option<Vector2<f64>> {
+    let m = scan.num_azimuths();
+    let step = std::f64::consts::TAU / m as f64;
+    let az = y.atan2(x).rem_euclid(std::f64::consts::TAU);
+    let r = x.hypot(y);
+    let row_c = (az / step - 0.5).round() as i64;
+    let (mut best, mut at) = (0u8, None);
+    for dr in -6..=6i64 {
+        let row = (row_c + dr).rem_euclid(m as i64) as usize;
+        let k0 = scan.fractional_bin(r - 4.0).max(0.0) as usize;
+        let k1 = (scan.fractional_bin(r + 4.0) as usize).min(scan.num_bins - 1);
+        let p = scan.row_power(row);
+        for k in k0..=k1 {
+            if p[k] > best {
+                best = p[k];
+                let a = scan.azimuth_rad(row);
+                let rr = scan.range_m(k);
+                at = Some(Vector2::new(rr * a.cos(), rr * a.sin()));
+            }
+        }
+    }
+    at
+}
+
+/// Undistortion against truth: the brightest return of every isolated pole
+/// (8–60 m) compared with the pole's true front face at the scan time,
+/// raw vs Doppler-corrected vs Doppler + motion corrected (truth ego).
+#[test]
+fn undistortion_moves_pole_returns_to_their_true_positions() {
+    for (scenario, seed, min_speed) in [(Scenario::Highway, 3u64, 20.0), (Scenario::Mixed, 5, 0.0)]
+    {
+        let d = drive(scenario, 2.5, seed);
+        let w = world::World::build(scenario, d.cfg.seconds, seed);
+        let rig = Rig::default();
+        let poles: Vec<&world::Obstacle> = w
+            .obstacles
+            .iter()
+            .filter(|o| o.kind == world::ObstacleKind::Pole)
+            .collect();
+        let mut errs: [Vec<f64>; 3] = Default::default();
+        let mut radial: [Vec<f64>; 3] = Default::default();
+        for (scan, t) in d.scans.iter().zip(&d.truth.scans) {
+            let g = t.ego.unwrap();
+            if g.vx.hypot(g.vy) < min_speed {
+                continue;
+            }
+            let dop = doppler::undistort(
+                scan,
+                g.vx,
+                g.vy,
+                &UndistortOptions::doppler_only(BETA_DEFAULT_S),
+            )
+            .unwrap();
+            let full =
+                doppler::undistort(scan, g.vx, g.vy, &UndistortOptions::full(BETA_DEFAULT_S))
+                    .unwrap();
+            let t_s = (scan.timestamp_us() - d.cfg.start_time_us) as f64 * 1e-6;
+            let pose = rig.t_enu_sensor(&w.ego, t_s, &rig.t_applanix_radar);
+            let o = pose.translation.vector.xy();
+            let inv = pose.inverse();
+            for pole in &poles {
+                let c = inv * Point3::new(pole.center_xy_m.x, pole.center_xy_m.y, 0.0);
+                let r = c.x.hypot(c.y);
+                if !(8.0..60.0).contains(&r) {
+                    continue;
+                }
+                // Isolated: no other obstacle centre within 6 m.
+                if w.obstacles.iter().any(|q| {
+                    !std::ptr::eq(q, *pole) && (q.center_xy_m - pole.center_xy_m).norm() < 6.0
+                }) {
+                    continue;
+                }
+                let dir = (pole.center_xy_m - o).normalize();
+                let Some(hit) = cast::ray_box_2d(
+                    o,
+                    dir,
+                    pole.center_xy_m,
+                    pole.yaw_rad,
+                    pole.length_m / 2.0,
+                    pole.width_m / 2.0,
+                ) else {
+                    continue;
+                };
+                let truth = Vector2::new(c.x, c.y) * (hit.t_in_m / r);
+                for (j, img) in [scan, &dop, &full].into_iter().enumerate() {
+                    if let Some(p) = peak_near(img, truth.x, truth.y) {
+                        errs[j].push((p - truth).norm());
+                        radial[j].push((p.norm() - truth.norm()).abs());
+                    }
+                }
+            }
+        }
+        let names = ["raw", "doppler", "doppler+motion"];
+        for j in 0..3 {
+            eprintln!(
+                "undistort {scenario}: {:>15}: n = {}, 2-D error median {:.3} m, p90 {:.3} m; range error median {:.3} m",
+                names[j],
+                errs[j].len(),
+                quantile(&errs[j], 0.5),
+                quantile(&errs[j], 0.9),
+                quantile(&radial[j], 0.5)
+            );
+        }
+        assert!(
+            errs[0].len() >= 20,
+            "{scenario}: only {} pole looks",
+            errs[0].len()
+        );
+        let (raw, full) = (quantile(&errs[0], 0.5), quantile(&errs[2], 0.5));
+        assert!(full < raw, "{scenario}: full {full} m vs raw {raw} m");
+        assert!(
+            full < 0.6,
+            "{scenario}: full-correction median error {full} m"
+        );
+    }
+}
+
+/// The paper's per-vehicle velocity on the truth radar boxes at t*.
+#[test]
+fn per_vehicle_velocity_on_truth_boxes() {
+    let (mut n_box, mut n_est, mut n_within) = (0usize, 0usize, 0usize);
+    let (mut n_est_e, mut n_within_e) = (0usize, 0usize);
+    let mut errors = Vec::new();
+    let mut moving = (0usize, 0usize, 0usize);
+    for (scenario, seed) in [
+        (Scenario::Highway, 3u64),
+        (Scenario::Urban, 4),
+        (Scenario::Mixed, 5),
+    ] {
+        let d = drive(scenario, 4.0, seed);
+        let s0 = &d.scans[0];
+        let mut veh = VehicleDopplerEstimator::new(
+            VehicleParams::paper(BETA_DEFAULT_S),
+            s0.num_bins,
+            s0.resolution_m,
+        )
+        .unwrap();
+        let mut ego = EgoVelocityEstimator::new(
+            EgoParams::published(BETA_DEFAULT_S),
+            s0.num_bins,
+            s0.resolution_m,
+        )
+        .unwrap();
+        let (mut sb, mut se, mut sw) = (0, 0, 0);
+        for (scan, t) in d.scans.iter().zip(&d.truth.scans) {
+            let g = t.ego.unwrap();
+            let est_v = ego.estimate(scan, None).unwrap();
+            for (which, (vx, vy)) in [(g.vx, g.vy), (est_v.vx_mps, est_v.vy_mps)]
+                .into_iter()
+                .enumerate()
+            {
+                let corr = doppler::undistort(
+                    scan,
+                    vx,
+                    vy,
+                    &UndistortOptions::doppler_only(BETA_DEFAULT_S),
+                )
+                .unwrap();
+                let res = veh.estimate_scan(&corr, &t.boxes).unwrap();
+                for (b, r) in t.boxes.iter().zip(&res) {
+                    let v_true = b.vx.unwrap() * b.yaw.cos() + b.vy.unwrap() * b.yaw.sin();
+                    let Some(v) = r.v_long_mps else {
+                        if which == 0 {
+                            n_box += 1;
+                            sb += 1;
+                            if v_true.abs() > 2.0 {
+                                moving.0 += 1;
+                            }
+                        }
+                        continue;
+                    };
+                    let ok = (v - v_true).abs() <= 2.0;
+                    if which == 0 {
+                        n_box += 1;
+                        n_est += 1;
+                        sb += 1;
+                        se += 1;
+                        errors.push(v - v_true);
+                        if ok {
+                            n_within += 1;
+                            sw += 1;
+                        }
+                        if v_true.abs() > 2.0 {
+                            moving.0 += 1;
+                            moving.1 += 1;
+                            if ok {
+                                moving.2 += 1;
+                            }
+                        }
+                    } else {
+                        n_est_e += 1;
+                        if ok {
+                            n_within_e += 1;
+                        }
+                    }
+                }
+            }
+        }
+        eprintln!(
+            "vehicle {scenario} seed {seed}: boxes {sb}, estimated {se} ({:.1}%), within 2 m/s {sw} ({:.1}% of estimated)",
+            100.0 * se as f64 / sb.max(1) as f64,
+            100.0 * sw as f64 / se.max(1) as f64
+        );
+    }
+    let abs: Vec<f64> = errors.iter().map(|e| e.abs()).collect();
+    eprintln!(
+        "vehicle all (truth ego): boxes {n_box}, estimated {n_est} ({:.1}%), within 2 m/s {n_within} ({:.1}% of estimated); |error| median {:.2} m/s, p90 {:.2}",
+        100.0 * n_est as f64 / n_box as f64,
+        100.0 * n_within as f64 / n_est.max(1) as f64,
+        quantile(&abs, 0.5),
+        quantile(&abs, 0.9)
+    );
+    eprintln!(
+        "vehicle all (estimated ego): estimated {n_est_e} ({:.1}%), within 2 m/s {n_within_e} ({:.1}% of estimated)",
+        100.0 * n_est_e as f64 / n_box as f64,
+        100.0 * n_within_e as f64 / n_est_e.max(1) as f64
+    );
+    eprintln!(
+        "vehicle moving (|v_true| > 2 m/s, truth ego): boxes {}, estimated {} ({:.1}%), within 2 m/s {} ({:.1}%)",
+        moving.0,
+        moving.1,
+        100.0 * moving.1 as f64 / moving.0.max(1) as f64,
+        moving.2,
+        100.0 * moving.2 as f64 / moving.1.max(1) as f64
+    );
+    assert!(n_box >= 50, "{n_box} boxes");
+    let share_est = n_est as f64 / n_box as f64;
+    let share_ok = n_within as f64 / n_est.max(1) as f64;
+    assert!(share_est > 0.5, "estimated share {share_est}");
+    assert!(share_ok > 0.7, "within-2 m/s share {share_ok}");
+}
+
+#[test]
+fn sector_covers_the_box_with_a_one_metre_buffer() {
+    use radlab_core::doppler::vehicle::sector_of_box;
+    let b = radlab_core::labels::LabelBox {
+        track_id: None,
+        class: "Car".into(),
+        x: 20.0,
+        y: 5.0,
+        z: None,
+        yaw: 0.3,
+        l: 4.5,
+        w: 1.9,
+        h: None,
+        vx: None,
+        vy: None,
+        score: None,
+        t_us: None,
+        doppler: None,
+        source: None,
+    };
+    let s = sector_of_box(&b, 1.0).unwrap();
+    // Every box point moved by up to 0.99 m in range and in cross-range
+    // lies inside the sector.
+    let (sn, cs) = b.yaw.sin_cos();
+    for i in 0..=10 {
+        for j in 0..=10 {
+            let u = -b.l / 2.0 + b.l * i as f64 / 10.0;
+            let v = -b.w / 2.0 + b.w * j as f64 / 10.0;
+            let px = b.x + cs * u - sn * v;
+            let py = b.y + sn * u + cs * v;
+            let pr = px.hypot(py);
+            let (ax, ay) = (px / pr, py / pr);
+            for (dr, dc) in [
+                (0.99, 0.0),
+                (-0.99, 0.0),
+                (0.0, 0.99),
+                (0.0, -0.99),
+                (0.0, 0.0),
+            ] {
+                let x = px + dr * ax - dc * ay;
+                let y = py + dr * ay + dc * ax;
+                let r = x.hypot(y);
+                let rel = (y.atan2(x) - s.az_center_rad).sin().asin();
+                assert!(
+                    r >= s.r_min_m - 1e-9 && r <= s.r_max_m + 1e-9,
+                    "r {r} {s:?}"
+                );
+                assert!(
+                    rel >= s.az_lo_rad - 1e-9 && rel <= s.az_hi_rad + 1e-9,
+                    "az {rel} {s:?}"
+                );
+            }
+        }
+    }
+    // The radar inside a box: no sector.
+    let mut inside = b.clone();
+    inside.x = 0.5;
+    inside.y = 0.0;
+    assert!(sector_of_box(&inside, 1.0).is_none());
+}
