@@ -278,7 +278,8 @@ impl RowCorrelator {
             *q = (f64::from(b) / 255.0 - mean) as f32;
         }
         // p = q ⊛ g with reflect-101 borders, by FFT.
-        for j in 0..n + 2 * h {
+        self.time[h..h + n].copy_from_slice(&self.q);
+        for j in (0..h).chain(n + h..n + 2 * h) {
             self.time[j] = self.q[reflect101(j as isize - h as isize, n)];
         }
         self.time[n + 2 * h..].iter_mut().for_each(|x| *x = 0.0);
@@ -305,8 +306,12 @@ impl RowCorrelator {
         for k in 0..n {
             let q = self.q[k];
             let p = self.time[k + h];
-            let e_qp = (-(q - p) * (q - p) * inv2s2).exp();
-            let e_p = (-p * p * inv2s2).exp();
+            // exp(−x) for x > 40 is below 5e-18: skipping it changes y by
+            // less than f32 resolution (most bins, since σ_q is small).
+            let x_qp = (q - p) * (q - p) * inv2s2;
+            let x_p = p * p * inv2s2;
+            let e_qp = if x_qp > 40.0 { 0.0 } else { (-x_qp).exp() };
+            let e_p = if x_p > 40.0 { 0.0 } else { (-x_p).exp() };
             let y = q * (1.0 - e_qp) + p * (e_qp - e_p);
             out[k] = if y > thr { y } else { 0.0 };
         }

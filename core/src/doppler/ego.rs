@@ -61,6 +61,14 @@ pub struct EgoParams {
     pub cauchy_rho_mps: f64,
     /// Optional bias correction; `None` for simulated data (it has no bias).
     pub bias: Option<BiasCorrection>,
+    /// **Not in srd** (off in [`EgoParams::published`]): replace the pair
+    /// measurements of consecutive pairs (i, i+1) and (i+1, i+2) by their
+    /// mean. A purely geometric range change between neighbouring azimuths
+    /// (an extended target seen at grazing incidence, e.g. a guard rail)
+    /// adds a lag of the same sign to both pairs, which the chirp-dependent
+    /// sign of the pair formula turns into ±b on alternating pairs; the mean
+    /// cancels it to first order while keeping the Doppler term.
+    pub average_adjacent_pairs: bool,
 }
 
 impl EgoParams {
@@ -78,6 +86,7 @@ impl EgoParams {
             irls_tol_mps: 1e-6,
             cauchy_rho_mps: 0.8,
             bias: None,
+            average_adjacent_pairs: false,
         }
     }
 }
@@ -185,9 +194,6 @@ impl EgoVelocityEstimator {
                 self.params.beta_s,
                 up,
             );
-            if u.abs() > self.params.max_vel_mps {
-                continue;
-            }
             let a0 = scan.azimuth_rad(i);
             let mut a1 = scan.azimuth_rad(i + 1);
             if a1 < a0 - std::f64::consts::PI {
@@ -201,6 +207,26 @@ impl EgoVelocityEstimator {
                 u_mps: u,
             });
         }
+        if self.params.average_adjacent_pairs {
+            let raw = std::mem::take(&mut self.measurements);
+            for w in raw.windows(2) {
+                if w[1].row == w[0].row + 1 {
+                    let mut a1 = w[1].azimuth_rad;
+                    if a1 < w[0].azimuth_rad - std::f64::consts::PI {
+                        a1 += std::f64::consts::TAU;
+                    }
+                    self.measurements.push(PairMeasurement {
+                        row: w[0].row,
+                        azimuth_rad: 0.5 * (w[0].azimuth_rad + a1),
+                        t_us: (w[0].t_us + w[1].t_us) / 2,
+                        lag_bins: w[0].lag_bins,
+                        u_mps: 0.5 * (w[0].u_mps + w[1].u_mps),
+                    });
+                }
+            }
+        }
+        let max_vel = self.params.max_vel_mps;
+        self.measurements.retain(|m| m.u_mps.abs() <= max_vel);
         Ok(&self.measurements)
     }
 

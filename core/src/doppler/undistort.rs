@@ -12,11 +12,12 @@
 //! - Motion: a static point at `p` in the radar frame at the reference time
 //!   t_ref was seen from the row at time t as `p − v (t − t_ref)`. For
 //!   every output pixel (row i, bin k) the source azimuth, its row time and
-//!   the source point are found by a fixed-point iteration (three steps),
+//!   the source point are found by a fixed-point iteration (two steps),
 //!   and the source is sampled bilinearly (fractional row × range), each of
 //!   the two source rows with its own Doppler term. The exact mapping is
-//!   evaluated every [`MOTION_GRID_BINS`] bins beyond 20 m and linearly
-//!   interpolated in between (the mapping is smooth there).
+//!   evaluated every [`MOTION_GRID_NEAR_BINS`] bins within 20 m and every
+//!   [`MOTION_GRID_BINS`] beyond, linearly interpolated in between (exactly
+//!   where the source azimuth crosses the scan's seam).
 //!
 //! The output keeps the input's `timestamps_us`, encoders and chirp bytes
 //! (rows keep their azimuth and chirp; with `motion`, their content refers to
@@ -26,7 +27,9 @@ use crate::boreas::radar::{Chirp, RadarScan};
 use crate::{Error, Result};
 
 /// Spacing of exact motion-mapping evaluations beyond 20 m, bins.
-pub const MOTION_GRID_BINS: usize = 8;
+pub const MOTION_GRID_BINS: usize = 64;
+/// Spacing of exact motion-mapping evaluations within 20 m, bins.
+pub const MOTION_GRID_NEAR_BINS: usize = 8;
 
 /// What [`undistort`] corrects.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -62,6 +65,7 @@ impl UndistortOptions {
 }
 
 #[inline]
+#[cfg(test)]
 fn sample_row(row: &[u8], fbin: f64) -> f64 {
     if !(fbin >= 0.0) {
         return 0.0;
@@ -76,6 +80,31 @@ fn sample_row(row: &[u8], fbin: f64) -> f64 {
     }
     let w = fbin - k0 as f64;
     f64::from(row[k0]) * (1.0 - w) + f64::from(row[k0 + 1]) * w
+}
+
+/// `dst[k] = src(k + db)` by linear interpolation, 0 outside the row.
+fn shift_row(src: &[u8], dst: &mut [u8], db: f64) {
+    let n = src.len() as i64;
+    let i0 = db.floor() as i64;
+    let w = ((db - i0 as f64) * 256.0).round() as u32;
+    let (i0, w) = if w == 256 { (i0 + 1, 0) } else { (i0, w) };
+    // Output k reads src[k + i0] and src[k + i0 + 1].
+    let k_lo = (-i0).clamp(0, n) as usize;
+    let k_hi = (n - 1 - i0).clamp(0, n) as usize;
+    dst[..k_lo].iter_mut().for_each(|d| *d = 0);
+    dst[k_hi..].iter_mut().for_each(|d| *d = 0);
+    if k_hi > k_lo {
+        let s0 = (k_lo as i64 + i0) as usize;
+        let a = &src[s0..s0 + (k_hi - k_lo)];
+        let b = &src[s0 + 1..s0 + 1 + (k_hi - k_lo)];
+        for ((d, &x), &y) in dst[k_lo..k_hi].iter_mut().zip(a).zip(b) {
+            *d = ((u32::from(x) * (256 - w) + u32::from(y) * w + 128) >> 8) as u8;
+        }
+    }
+    // The last source bin itself when the offset is integral.
+    if w == 0 && (0..n).contains(&(k_hi as i64 + i0)) && k_hi < dst.len() {
+        dst[k_hi] = src[(k_hi as i64 + i0) as usize];
+    }
 }
 
 /// Returns the corrected copy of `scan` for radar ego velocity
@@ -126,15 +155,21 @@ pub fn undistort(
         .collect();
     let mut out = scan.clone();
     if !opts.motion {
+        // Row-local shift: one fractional offset per row, 8-bit fixed-point
+        // weights.
         for j in 0..m {
             let src = scan.row_power(j);
             let dst = &mut out.power[j * nb..(j + 1) * nb];
-            let db = -shift_m[j] / res;
-            for (k, d) in dst.iter_mut().enumerate() {
-                *d = sample_row(src, k as f64 + db).round() as u8;
-            }
+            shift_row(src, dst, -shift_m[j] / res);
         }
         return Ok(out);
+    }
+    // Doppler first (row-local), then the motion remap of the corrected rows.
+    let mut dop = out.clone();
+    for j in 0..m {
+        let src = scan.row_power(j);
+        let dst = &mut dop.power[j * nb..(j + 1) * nb];
+        shift_row(src, dst, -shift_m[j] / res);
     }
     let t_ref = opts
         .reference_time_us
@@ -175,7 +210,7 @@ pub fn undistort(
         let (px, py) = (r * ci, r * si);
         let mut dt = t_i;
         let (mut qx, mut qy) = (px, py);
-        for _ in 0..3 {
+        for _ in 0..2 {
             qx = px - vx_mps * dt;
             qy = py - vy_mps * dt;
             dt = time_at(frac_row(qy.atan2(qx)));
@@ -189,16 +224,16 @@ pub fn undistort(
         let (si, ci) = a.sin_cos();
         let t_i = t_s[i];
         let mut k = 0usize;
-        while k < nb {
-            if k < near_bins {
-                fr[k] = map(ci, si, t_i, scan.range_m(k));
-                k += 1;
-                continue;
-            }
-            let k1 = (k + MOTION_GRID_BINS).min(nb - 1);
-            let a0 = map(ci, si, t_i, scan.range_m(k));
+        let mut a0 = map(ci, si, t_i, scan.range_m(0));
+        fr[0] = a0;
+        while k + 1 < nb {
+            let g = if k < near_bins {
+                MOTION_GRID_NEAR_BINS
+            } else {
+                MOTION_GRID_BINS
+            };
+            let k1 = (k + g).min(nb - 1);
             let a1 = map(ci, si, t_i, scan.range_m(k1));
-            fr[k] = a0;
             fr[k1] = a1;
             let seam = (a1.0 - a0.0).abs() > 1.0;
             for kk in k + 1..k1 {
@@ -209,26 +244,52 @@ pub fn undistort(
                     (a0.0 + (a1.0 - a0.0) * w, a0.1 + (a1.1 - a0.1) * w)
                 };
             }
-            if k1 == k {
-                break;
-            }
+            a0 = a1;
             k = k1;
-            if k == nb - 1 {
-                break;
-            }
         }
         let dst = &mut out.power[i * nb..(i + 1) * nb];
         for (k, d) in dst.iter_mut().enumerate() {
             let (f, r) = fr[k];
-            let j0 = (f.floor() as usize).min(m - 1);
-            let j1 = (j0 + 1) % m;
-            let w = f - f.floor();
-            let b0 = (r - shift_m[j0] - scan.range_offset_m) / res;
-            let b1 = (r - shift_m[j1] - scan.range_offset_m) / res;
-            let v = sample_row(scan.row_power(j0), b0) * (1.0 - w)
-                + sample_row(scan.row_power(j1), b1) * w;
-            *d = v.round().clamp(0.0, 255.0) as u8;
+            // Bilinear in (source row, range) on the Doppler-corrected rows.
+            let b = (r - scan.range_offset_m) / res;
+            let v = if b >= 0.0 && b < (nb - 1) as f64 {
+                let k0 = b as usize;
+                let wb = b - k0 as f64;
+                let fl = f.floor();
+                let wr = f - fl;
+                let j0 = (fl as usize) % m;
+                let j1 = (j0 + 1) % m;
+                let s0 = &dop.power[j0 * nb + k0..j0 * nb + k0 + 2];
+                let s1 = &dop.power[j1 * nb + k0..j1 * nb + k0 + 2];
+                let v0 = f64::from(s0[0]) * (1.0 - wb) + f64::from(s0[1]) * wb;
+                let v1 = f64::from(s1[0]) * (1.0 - wb) + f64::from(s1[1]) * wb;
+                v0 * (1.0 - wr) + v1 * wr
+            } else {
+                0.0
+            };
+            *d = (v + 0.5) as u8;
         }
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fixed_point_shift_matches_linear_interpolation() {
+        let src: Vec<u8> = (0..200u32).map(|k| ((k * 37 + 11) % 251) as u8).collect();
+        let mut dst = vec![0u8; src.len()];
+        for &db in &[0.0, 0.25, -0.5, 3.7, -12.3, 150.2, -199.9, 250.0, 1.999] {
+            shift_row(&src, &mut dst, db);
+            for (k, &d) in dst.iter().enumerate() {
+                let want = sample_row(&src, k as f64 + db);
+                assert!(
+                    (f64::from(d) - want).abs() <= 1.0,
+                    "db {db} k {k}: {d} vs {want}"
+                );
+            }
+        }
+    }
 }
