@@ -6,6 +6,8 @@
 //! Figures are printed (`cargo test -p radlab-core --test doppler --release
 //! -- --nocapture`).
 
+#![allow(clippy::needless_range_loop)]
+
 use std::path::PathBuf;
 
 use nalgebra::{Point3, Vector2};
@@ -573,85 +575,4 @@ fn sector_covers_the_box_with_a_one_metre_buffer() {
     inside.x = 0.5;
     inside.y = 0.0;
     assert!(sector_of_box(&inside, 1.0).is_none());
-}
-
-#[test]
-#[ignore]
-fn debug_highway_ego() {
-    let d = drive(Scenario::Highway, 2.0, 3);
-    let s0 = &d.scans[0];
-    let mut est = EgoVelocityEstimator::new(
-        EgoParams::published(BETA_DEFAULT_S),
-        s0.num_bins,
-        s0.resolution_m,
-    )
-    .unwrap();
-    for (scan, t) in d.scans.iter().zip(&d.truth.scans).take(3) {
-        let g = t.ego.unwrap();
-        let e = est.estimate(scan, None).unwrap();
-        eprintln!(
-            "truth ({:.3},{:.3}) est ({:.3},{:.3}) n {} in {}",
-            g.vx, g.vy, e.vx_mps, e.vy_mps, e.num_measurements, e.num_inliers
-        );
-        for m in est.measurements().iter().step_by(20) {
-            let pred = g.vx * m.azimuth_rad.cos() + g.vy * m.azimuth_rad.sin();
-            eprintln!(
-                "  row {} az {:.2} lag {} u {:.2} pred {:.2}",
-                m.row, m.azimuth_rad, m.lag_bins, m.u_mps, pred
-            );
-        }
-    }
-}
-
-#[test]
-#[ignore]
-fn debug_highway_vehicle() {
-    let d = drive(Scenario::Highway, 1.5, 3);
-    let s0 = &d.scans[0];
-    let mut veh = VehicleDopplerEstimator::new(
-        VehicleParams::paper(BETA_DEFAULT_S),
-        s0.num_bins,
-        s0.resolution_m,
-    )
-    .unwrap();
-    for (scan, t) in d.scans.iter().zip(&d.truth.scans).take(2) {
-        let g = t.ego.unwrap();
-        let corr = doppler::undistort(
-            scan,
-            g.vx,
-            g.vy,
-            &UndistortOptions::doppler_only(BETA_DEFAULT_S),
-        )
-        .unwrap();
-        let res = veh.estimate_scan(&corr, &t.boxes).unwrap();
-        for (b, r) in t.boxes.iter().zip(&res) {
-            let v_true = b.vx.unwrap() * b.yaw.cos() + b.vy.unwrap() * b.yaw.sin();
-            let az = b.y.atan2(b.x);
-            let pred: Vec<String> = r
-                .measurements
-                .iter()
-                .take(6)
-                .map(|(a, dd)| {
-                    format!(
-                        "{:.1}/{:.1}",
-                        dd,
-                        -(b.vx.unwrap() * a.cos() + b.vy.unwrap() * a.sin())
-                    )
-                })
-                .collect();
-            eprintln!(
-                "box r {:.1} az {:.2} yaw {:.2} vtrue {:.1} est {:?} raw {:?} {}/{} {:?} meas(d/pred) {:?}",
-                b.x.hypot(b.y),
-                az,
-                b.yaw,
-                v_true,
-                r.v_long_mps,
-                r.v_long_raw_mps,
-                r.pairs_used,
-                r.pairs_total,
-                r.rejection,
-                pred
-            );
-        }
-    }
 }

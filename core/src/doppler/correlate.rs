@@ -7,6 +7,8 @@
 //! prime factors; the correlation is linear (no wrap-around) over the lags
 //! −pad..=pad because both rows are zero-padded to `L`.
 
+#![allow(clippy::needless_range_loop)] // index-parallel numeric loops
+
 use std::sync::Arc;
 
 use realfft::num_complex::Complex;

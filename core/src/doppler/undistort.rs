@@ -23,6 +23,8 @@
 //! (rows keep their azimuth and chirp; with `motion`, their content refers to
 //! the reference time). Pixels outside the source are 0.
 
+#![allow(clippy::needless_range_loop)] // index-parallel numeric loops
+
 use crate::boreas::radar::{Chirp, RadarScan};
 use crate::{Error, Result};
 
@@ -67,7 +69,7 @@ impl UndistortOptions {
 #[inline]
 #[cfg(test)]
 fn sample_row(row: &[u8], fbin: f64) -> f64 {
-    if !(fbin >= 0.0) {
+    if fbin.is_nan() || fbin < 0.0 {
         return 0.0;
     }
     let k0 = fbin.floor() as usize;
