@@ -70,12 +70,11 @@ fn per_scan(label: &str, bytes: &[u8], beta_s: f64, average: bool) -> RadarScan 
         black_box(undistort(&scan, v.0, v.1, &UndistortOptions::full(beta_s)).unwrap());
     });
     println!(
-        "{label}: PNG decode {:.2} ms | ego velocity {:.2} ms (v = ({:.2}, {:.2}) m/s, fft len {}) | undistort doppler {:.2} ms, doppler+motion {:.2} ms | ego + full undistort {:.2} ms = {:.2}x decode",
+        "{label}: PNG decode {:.2} ms | ego velocity {:.2} ms (v = ({:.2}, {:.2}) m/s) | undistort doppler {:.2} ms, doppler+motion {:.2} ms | ego + full undistort {:.2} ms = {:.2}x decode",
         ms(decode),
         ms(ego),
         v.0,
         v.1,
-        est.params().preprocess.pad_bins,
         ms(dop),
         ms(full),
         ms(ego + full),
