@@ -21,6 +21,8 @@ pub enum ObstacleKind {
     Sign,
     Wall,
     Building,
+    /// A tree (trunk and canopy as one box): weak, partly transparent clutter.
+    Tree,
 }
 
 /// A static oriented box standing on the ground (ENU).
@@ -47,6 +49,7 @@ impl Obstacle {
             ObstacleKind::Sign => 3.0,
             ObstacleKind::Wall => 0.8,
             ObstacleKind::Building => 1.5,
+            ObstacleKind::Tree => 0.5,
         }
     }
 
@@ -65,6 +68,7 @@ impl Obstacle {
             ObstacleKind::Sign => 200.0,
             ObstacleKind::Wall => 20.0,
             ObstacleKind::Building => 30.0,
+            ObstacleKind::Tree => 35.0,
         }
     }
 }
@@ -161,7 +165,7 @@ fn params(s: Scenario) -> RoadParams {
             ego_speed_mps: (25.0, 30.0),
             ego_stops: false,
             traffic_speed_mps: (20.0, 35.0),
-            traffic_gap_m: (45.0, 140.0),
+            traffic_gap_m: (30.0, 90.0),
             truck_fraction: 0.2,
             lane_changes: true,
             cross_speed_mps: (0.0, 0.0),
@@ -474,19 +478,42 @@ impl World {
                 range,
                 &mut obstacles,
             );
-            // Noise walls on stretches, further out.
+            // Noise walls on some 300 m stretches, further out; elsewhere
+            // open land with trees (diffuse static clutter out to 200 m).
             for side in [-1.0, 1.0] {
                 let d = side * (road_edge + rng.random_range(8.0..20.0));
-                lay(
-                    ObstacleKind::Wall,
-                    d,
-                    12.0,
-                    0.3,
-                    (0.0, 4.0),
-                    0.0,
-                    range,
-                    &mut obstacles,
-                );
+                let mut s0 = range.0.max(-300.0);
+                while s0 < range.1.min(length + 300.0) {
+                    let s1 = (s0 + 300.0).min(range.1);
+                    if rng.random_bool(0.4) {
+                        lay(
+                            ObstacleKind::Wall,
+                            d,
+                            12.0,
+                            0.3,
+                            (0.0, 4.0),
+                            0.0,
+                            (s0, s1),
+                            &mut obstacles,
+                        );
+                    } else {
+                        let n_trees = rng.random_range(30..70);
+                        for _ in 0..n_trees {
+                            let s_t = rng.random_range(s0..s1);
+                            let d_t = side * (road_edge + rng.random_range(12.0..200.0));
+                            obstacles.push(Obstacle {
+                                kind: ObstacleKind::Tree,
+                                center_xy_m: path.point(s_t, d_t),
+                                yaw_rad: rng.random_range(0.0..std::f64::consts::PI),
+                                length_m: rng.random_range(1.5..4.0),
+                                width_m: rng.random_range(1.5..4.0),
+                                z_min_m: 0.0,
+                                z_max_m: rng.random_range(4.0..12.0),
+                            });
+                        }
+                    }
+                    s0 = s1;
+                }
             }
         }
         if let Some(range) = urban_range {
@@ -636,7 +663,7 @@ impl World {
                 width_m: wd,
                 height_m: h,
                 trajectory,
-                radar_gain: rng.random_range(0.6..1.6) * if truck { 2.5 } else { 1.0 },
+                radar_gain: rng.random_range(1.5..4.0) * if truck { 2.5 } else { 1.0 },
                 lidar_intensity: rng.random_range(10.0..90.0),
             }
         };
@@ -650,14 +677,45 @@ impl World {
                 lo + (hi - lo) * (0.15 + 0.7 * frac) + rng.random_range(-1.5..1.5)
             })
             .collect();
+        if scenario == Scenario::Highway {
+            // Followers of the ego's own lane at a steady gap (same speed
+            // profile, like adaptive cruise): one ahead (seen across the
+            // scan's azimuth-0 seam) and one behind.
+            for gap in [rng.random_range(35.0..60.0), -rng.random_range(30.0..50.0)] {
+                let tr = Trajectory {
+                    path: path.clone(),
+                    s0_m: s_ego0 + gap,
+                    speed: ego.speed.clone(),
+                    lateral: SmoothProfile::constant(lane_d(ego_lane), 0.0),
+                    reverse: false,
+                };
+                candidates.push(new_vehicle(&mut rng, false, tr));
+            }
+        }
         for dir in 0..2 {
             let reverse = dir == 1;
             for lane in 0..p.lanes_per_dir {
                 let v_lane = lane_speed[dir * p.lanes_per_dir + lane];
                 let d_mag = p.median_half_m + w * (lane as f64 + 0.5);
                 let d = if reverse { d_mag } else { -d_mag };
-                let mut s = -400.0 + rng.random_range(0.0..p.traffic_gap_m.1);
-                while s < length + 400.0 {
+                // Spawn the stream wherever a vehicle could meet the ego
+                // during the drive (the path continues straight beyond its
+                // ends): ahead for oncoming traffic, behind for faster traffic.
+                let (v_lo, v_hi) = p.traffic_speed_mps;
+                let (s_lo, s_hi) = if reverse {
+                    (
+                        s_ego0 - 600.0,
+                        s_ego0 + (ego_v_max + v_hi + 2.0) * t_end + 600.0,
+                    )
+                } else {
+                    let e_lo = if p.ego_stops { 0.0 } else { p.ego_speed_mps.0 };
+                    (
+                        s_ego0 - (v_hi + 2.0 - e_lo).max(0.0) * t_end - 600.0,
+                        s_ego0 + (ego_v_max - v_lo + 2.0).max(0.0) * t_end + 600.0,
+                    )
+                };
+                let mut s = s_lo + rng.random_range(0.0..p.traffic_gap_m.1);
+                while s < s_hi {
                     let truck = rng.random_bool(
                         p.truck_fraction
                             * if lane + 2 >= p.lanes_per_dir {
