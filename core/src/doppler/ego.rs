@@ -50,6 +50,11 @@ pub struct EgoParams {
     pub ransac_iters: usize,
     /// RANSAC inlier threshold, m/s (6).
     pub ransac_threshold_mps: f64,
+    /// srd `prior_threshold` (6 m/s in `config/doppler_config.yaml`): when a
+    /// prior velocity is passed to [`solve_ego`], RANSAC hypotheses farther
+    /// than this from it (Euclidean, m/s) are discarded. `None` disables the
+    /// gate. Without a prior nothing is gated.
+    pub prior_threshold_mps: Option<f64>,
     /// Fewest RANSAC inliers for an accepted estimate (10).
     pub min_inliers: usize,
     /// RANSAC seed (srd seeds its mt19937 with 99; here a ChaCha8 stream).
@@ -80,6 +85,7 @@ impl EgoParams {
             max_vel_mps: 30.0,
             ransac_iters: 100,
             ransac_threshold_mps: 6.0,
+            prior_threshold_mps: Some(6.0),
             min_inliers: 10,
             ransac_seed: 99,
             irls_max_iter: 100,
@@ -281,6 +287,11 @@ pub fn solve_ego(
             continue;
         }
         let v = ((u1 * s2 - s1 * u2) / det, (c1 * u2 - u1 * c2) / det);
+        if let (Some(p), Some(gate)) = (prior, params.prior_threshold_mps)
+            && (v.0 - p.0).hypot(v.1 - p.1) > gate
+        {
+            continue;
+        }
         let k = count(v);
         if best.is_none_or(|(_, b)| k > b) {
             best = Some((v, k));
