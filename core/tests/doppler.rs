@@ -629,3 +629,52 @@ fn sector_covers_the_box_with_a_one_metre_buffer() {
     inside.y = 0.0;
     assert!(sector_of_box(&inside, 1.0).is_none());
 }
+
+/// The srd prior gate on synthetic pairs: 150 static pairs on the sides
+/// (true v = (26, −1) m/s) against 200 pairs at u ≈ 0 (traffic moving with
+/// the ego) spread over the front and rear. Without a prior RANSAC picks the
+/// zero hypothesis; with a prior within 6 m/s of the truth it recovers the
+/// truth; with the gate disabled the prior changes nothing.
+#[test]
+fn prior_gate_rejects_the_moving_with_ego_population() {
+    let truth = (26.0, -1.0);
+    let mut meas = Vec::new();
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let mut push = |az_deg: f64, u: f64| {
+        meas.push(doppler::PairMeasurement {
+            row: meas.len(),
+            azimuth_rad: az_deg.to_radians(),
+            t_us: 0,
+            lag_bins: 0,
+            u_mps: u,
+        })
+    };
+    for k in 0..150 {
+        // 30°–90° and 270°–330°.
+        let az = if k % 2 == 0 { 30.0 } else { 270.0 } + rng.random_range(0.0..60.0);
+        let a = f64::to_radians(az);
+        let u = truth.0 * a.cos() + truth.1 * a.sin() + rng.random_range(-0.4..0.4);
+        push(az, u);
+    }
+    for k in 0..200 {
+        // 90°–210° and 330°–30°.
+        let az = if k % 3 == 0 {
+            330.0 + rng.random_range(0.0..60.0)
+        } else {
+            90.0 + rng.random_range(0.0..120.0)
+        };
+        push(az, rng.random_range(-2.0..2.0));
+    }
+    let p = EgoParams::published(BETA_DEFAULT_S);
+    let err = |e: &doppler::EgoEstimate| (e.vx_mps - truth.0).hypot(e.vy_mps - truth.1);
+    let free = doppler::ego::solve_ego(&p, &meas, None);
+    assert!(free.accepted);
+    assert!(free.vx_mps.hypot(free.vy_mps) < 3.0, "{free:?}");
+    let gated = doppler::ego::solve_ego(&p, &meas, Some((24.0, 0.0)));
+    assert!(gated.accepted);
+    assert!(err(&gated) < 0.3, "{gated:?}");
+    let mut off = p;
+    off.prior_threshold_mps = None;
+    let ungated = doppler::ego::solve_ego(&off, &meas, Some((24.0, 0.0)));
+    assert_eq!(ungated, free);
+}
