@@ -9,6 +9,8 @@
 //!   polar-to-Cartesian rendering.
 //! - [`geometry`]: rigid transforms, boxes, rotated bird's-eye-view IoU.
 //! - [`metrics`]: detection AP and tracking metrics (HOTA, CLEAR, Identity).
+//! - [`doppler`]: radar Doppler: ego velocity, undistortion, per-vehicle
+//!   velocity prior.
 //! - [`sim`]: the Boreas-RT drive simulator with ground truth.
 //! - [`labels`]: radlab-json, the canonical label file.
 //! - [`trajectory`]: GP trajectory refinement of lidar tracks.
@@ -19,6 +21,7 @@
 //! - [`lidar_ops`]: lidar scan deskewing and multi-sweep accumulation.
 
 pub mod boreas;
+pub mod doppler;
 pub mod error;
 pub mod fusion;
 pub mod geometry;
