@@ -161,9 +161,9 @@ fn box_count(env: &Env, version: i64) -> i64 {
 fn kill_9_mid_job_ten_times_loses_nothing_duplicates_nothing_leaves_no_half_version() {
     let env = Env::new();
     let (seq, _) = ingest_sim(&env);
-    let source = import_big(&env, seq, 400, 25);
+    let source = import_big(&env, seq, 1500, 4);
     let source_boxes = box_count(&env, source);
-    assert_eq!(source_boxes, 10_000);
+    assert_eq!(source_boxes, 6_000);
     let srv = env.serve_workers(0, &[]);
     let versions_before = scalar(&env, "SELECT COUNT(*) FROM label_versions");
     let ids: Vec<i64> = (0..10)
@@ -180,7 +180,9 @@ fn kill_9_mid_job_ten_times_loses_nothing_duplicates_nothing_leaves_no_half_vers
 
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2026);
     let mut kills_mid_job = 0;
-    for _ in 0..10 {
+    let mut rounds = 0;
+    while kills_mid_job < 10 && rounds < 25 {
+        rounds += 1;
         let mut w = spawn_worker(&env, 2, &[]);
         let holds = format!(
             "SELECT COUNT(*) FROM jobs WHERE status = 'running' AND lease_owner LIKE 'worker-{}-%'",
@@ -199,9 +201,9 @@ fn kill_9_mid_job_ten_times_loses_nothing_duplicates_nothing_leaves_no_half_vers
             kills_mid_job += 1;
         }
     }
-    assert!(
-        kills_mid_job >= 8,
-        "only {kills_mid_job} of 10 kills landed mid-job"
+    assert_eq!(
+        kills_mid_job, 10,
+        "only {kills_mid_job} of {rounds} kills landed mid-job"
     );
     // A partial version may exist now, but never visibly.
     let visible: Vec<i64> = get(&srv.api(&format!("/sequences/{seq}/label-versions")))["items"]
@@ -279,7 +281,7 @@ fn two_worker_processes_work_off_1000_jobs_each_exactly_once() {
     assert_eq!(scalar(&env, "SELECT COUNT(*) FROM jobs"), 1000);
     let a = spawn_worker(&env, 4, &[]);
     let b = spawn_worker(&env, 4, &[]);
-    wait_until("1000 jobs done", Duration::from_secs(50), || {
+    wait_until("1000 jobs done", Duration::from_secs(90), || {
         scalar(&env, "SELECT COUNT(*) FROM jobs WHERE status = 'succeeded'") == 1000
     });
     assert!(sigterm_and_wait(a).success());

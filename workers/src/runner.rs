@@ -276,8 +276,11 @@ pub async fn run_worker(
 async fn run_one(cfg: &WorkerConfig, job: jobs::Job, ctx: JobContext) {
     let store = &ctx.store;
     let lease_us = ctx.lease_us;
-    // A previous attempt's half-written output goes first.
-    if let Err(e) = labels::discard_building_versions(&store.pool, job.id).await {
+    // A previous attempt's half-written output goes first (a first attempt
+    // has none: skip the write).
+    if job.attempts > 1
+        && let Err(e) = labels::discard_building_versions(&store.pool, job.id).await
+    {
         tracing::warn!("job {}: cannot discard earlier partial output: {e}", job.id);
     }
     let beat = {
@@ -324,6 +327,14 @@ async fn run_one(cfg: &WorkerConfig, job: jobs::Job, ctx: JobContext) {
         match outcome {
             Ok(Ok(result)) => {
                 let mut tx = store.pool.begin().await?;
+                // Write first: the transaction takes the write lock now, so
+                // it cannot fail later on a stale read snapshot (SQLITE_BUSY).
+                sqlx::query("UPDATE jobs SET heartbeat_us = ? WHERE id = ?")
+                    .bind(radlab_store::now_us())
+                    .bind(job.id)
+                    .execute(&mut *tx)
+                    .await
+                    .map_err(radlab_store::Error::from)?;
                 let published = labels::publish_job_versions(&mut tx, job.id).await?;
                 let mut result = result;
                 if let serde_json::Value::Object(m) = &mut result
