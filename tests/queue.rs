@@ -161,7 +161,7 @@ fn box_count(env: &Env, version: i64) -> i64 {
 fn kill_9_mid_job_ten_times_loses_nothing_duplicates_nothing_leaves_no_half_version() {
     let env = Env::new();
     let (seq, _) = ingest_sim(&env);
-    let source = import_big(&env, seq, 1500, 4);
+    let source = import_big(&env, seq, 3000, 2);
     let source_boxes = box_count(&env, source);
     assert_eq!(source_boxes, 6_000);
     let srv = env.serve_workers(0, &[]);
@@ -171,7 +171,7 @@ fn kill_9_mid_job_ten_times_loses_nothing_duplicates_nothing_leaves_no_half_vers
             let (st, j) = post(
                 &srv.api("/jobs"),
                 &json!({"kind": "clone-version", "sequence_id": seq, "max_attempts": 100,
-                        "params": {"version": source, "chunk_scans": 1}}),
+                        "params": {"version": source, "chunk_scans": 4}}),
             );
             assert_eq!(st, 202, "{j}");
             j["id"].as_i64().unwrap()
@@ -193,7 +193,7 @@ fn kill_9_mid_job_ten_times_loses_nothing_duplicates_nothing_leaves_no_half_vers
         while scalar(&env, &holds) == 0 && started.elapsed() < Duration::from_secs(8) {
             std::thread::sleep(Duration::from_millis(10));
         }
-        std::thread::sleep(Duration::from_millis(rng.random_range(20..600)));
+        std::thread::sleep(Duration::from_millis(rng.random_range(5..200)));
         let mid_job = scalar(&env, &holds) > 0;
         w.kill().expect("kill -9");
         w.wait().expect("reap");
@@ -222,7 +222,15 @@ fn kill_9_mid_job_ten_times_loses_nothing_duplicates_nothing_leaves_no_half_vers
 
     let w = spawn_worker(&env, 2, &[]);
     wait_until("all ten jobs to succeed", Duration::from_secs(50), || {
-        ids.iter().all(|&id| job(&srv, id)["status"] == "succeeded")
+        let states: Vec<Value> = ids.iter().map(|&id| job(&srv, id)).collect();
+        if let Some(f) = states
+            .iter()
+            .find(|j| j["status"] == "failed" || j["status"] == "cancelled")
+        {
+            panic!("a job ended without success: {f}");
+        }
+        let done = states.iter().all(|j| j["status"] == "succeeded");
+        done
     });
     let st = sigterm_and_wait(w);
     assert!(st.success(), "worker exit {st:?}");
@@ -383,12 +391,12 @@ fn a_label_run_posted_twice_with_one_key_is_created_once() {
 fn a_cancelled_running_job_stops_within_one_step_and_its_output_never_shows() {
     let env = Env::new();
     let (seq, _) = ingest_sim(&env);
-    let source = import_big(&env, seq, 2000, 5);
+    let source = import_big(&env, seq, 12000, 1);
     let srv = env.serve_workers(1, &[("RADLAB_POLL_MS", "20")]);
     let boxes_before = scalar(&env, "SELECT COUNT(*) FROM label_boxes");
     let (st, j) = post(
         &srv.api("/jobs"),
-        &json!({"kind": "clone-version", "sequence_id": seq, "params": {"version": source, "chunk_scans": 1}}),
+        &json!({"kind": "clone-version", "sequence_id": seq, "params": {"version": source, "chunk_scans": 4}}),
     );
     assert_eq!(st, 202, "{j}");
     let id = j["id"].as_i64().unwrap();

@@ -111,7 +111,7 @@ pub fn run<'a>(ctx: &'a JobContext, job: &'a radlab_store::jobs::Job) -> StageFu
             let (first, last) = (c[0], c[c.len() - 1]);
             let mut tx = ctx
                 .pool()
-                .begin()
+                .begin_with("BEGIN IMMEDIATE")
                 .await
                 .map_err(radlab_store::Error::from)?;
             boxes += labels::copy_scans(&mut tx, source_id, new_id, first, last).await?;
