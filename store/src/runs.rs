@@ -122,9 +122,12 @@ async fn find_by_key(pool: &SqlitePool, key: &str) -> Result<Option<i64>> {
     )
 }
 
+/// (sequence_id, stages_json, idempotency_key, schedule_id, created_us)
+type RunRow = (i64, String, Option<String>, Option<i64>, i64);
+
 /// A run with its jobs in plan order.
 pub async fn get_run(pool: &SqlitePool, id: i64) -> Result<Run> {
-    let row: Option<(i64, String, Option<String>, Option<i64>, i64)> = sqlx::query_as(
+    let row: Option<RunRow> = sqlx::query_as(
         "SELECT sequence_id, stages_json, idempotency_key, schedule_id, created_us FROM label_runs WHERE id = ?",
     )
     .bind(id)
