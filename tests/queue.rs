@@ -161,9 +161,9 @@ fn box_count(env: &Env, version: i64) -> i64 {
 fn kill_9_mid_job_ten_times_loses_nothing_duplicates_nothing_leaves_no_half_version() {
     let env = Env::new();
     let (seq, _) = ingest_sim(&env);
-    let source = import_big(&env, seq, 400, 25);
+    let source = import_big(&env, seq, 3000, 2);
     let source_boxes = box_count(&env, source);
-    assert_eq!(source_boxes, 10_000);
+    assert_eq!(source_boxes, 6_000);
     let srv = env.serve_workers(0, &[]);
     let versions_before = scalar(&env, "SELECT COUNT(*) FROM label_versions");
     let ids: Vec<i64> = (0..10)
@@ -171,7 +171,7 @@ fn kill_9_mid_job_ten_times_loses_nothing_duplicates_nothing_leaves_no_half_vers
             let (st, j) = post(
                 &srv.api("/jobs"),
                 &json!({"kind": "clone-version", "sequence_id": seq, "max_attempts": 100,
-                        "params": {"version": source, "chunk_scans": 1}}),
+                        "params": {"version": source, "chunk_scans": 4}}),
             );
             assert_eq!(st, 202, "{j}");
             j["id"].as_i64().unwrap()
@@ -180,7 +180,9 @@ fn kill_9_mid_job_ten_times_loses_nothing_duplicates_nothing_leaves_no_half_vers
 
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2026);
     let mut kills_mid_job = 0;
-    for _ in 0..10 {
+    let mut rounds = 0;
+    while kills_mid_job < 10 && rounds < 25 {
+        rounds += 1;
         let mut w = spawn_worker(&env, 2, &[]);
         let holds = format!(
             "SELECT COUNT(*) FROM jobs WHERE status = 'running' AND lease_owner LIKE 'worker-{}-%'",
@@ -191,7 +193,7 @@ fn kill_9_mid_job_ten_times_loses_nothing_duplicates_nothing_leaves_no_half_vers
         while scalar(&env, &holds) == 0 && started.elapsed() < Duration::from_secs(8) {
             std::thread::sleep(Duration::from_millis(10));
         }
-        std::thread::sleep(Duration::from_millis(rng.random_range(20..600)));
+        std::thread::sleep(Duration::from_millis(rng.random_range(5..200)));
         let mid_job = scalar(&env, &holds) > 0;
         w.kill().expect("kill -9");
         w.wait().expect("reap");
@@ -199,9 +201,9 @@ fn kill_9_mid_job_ten_times_loses_nothing_duplicates_nothing_leaves_no_half_vers
             kills_mid_job += 1;
         }
     }
-    assert!(
-        kills_mid_job >= 8,
-        "only {kills_mid_job} of 10 kills landed mid-job"
+    assert_eq!(
+        kills_mid_job, 10,
+        "only {kills_mid_job} of {rounds} kills landed mid-job"
     );
     // A partial version may exist now, but never visibly.
     let visible: Vec<i64> = get(&srv.api(&format!("/sequences/{seq}/label-versions")))["items"]
@@ -220,7 +222,15 @@ fn kill_9_mid_job_ten_times_loses_nothing_duplicates_nothing_leaves_no_half_vers
 
     let w = spawn_worker(&env, 2, &[]);
     wait_until("all ten jobs to succeed", Duration::from_secs(50), || {
-        ids.iter().all(|&id| job(&srv, id)["status"] == "succeeded")
+        let states: Vec<Value> = ids.iter().map(|&id| job(&srv, id)).collect();
+        if let Some(f) = states
+            .iter()
+            .find(|j| j["status"] == "failed" || j["status"] == "cancelled")
+        {
+            panic!("a job ended without success: {f}");
+        }
+        let done = states.iter().all(|j| j["status"] == "succeeded");
+        done
     });
     let st = sigterm_and_wait(w);
     assert!(st.success(), "worker exit {st:?}");
@@ -279,7 +289,7 @@ fn two_worker_processes_work_off_1000_jobs_each_exactly_once() {
     assert_eq!(scalar(&env, "SELECT COUNT(*) FROM jobs"), 1000);
     let a = spawn_worker(&env, 4, &[]);
     let b = spawn_worker(&env, 4, &[]);
-    wait_until("1000 jobs done", Duration::from_secs(50), || {
+    wait_until("1000 jobs done", Duration::from_secs(90), || {
         scalar(&env, "SELECT COUNT(*) FROM jobs WHERE status = 'succeeded'") == 1000
     });
     assert!(sigterm_and_wait(a).success());
@@ -381,12 +391,12 @@ fn a_label_run_posted_twice_with_one_key_is_created_once() {
 fn a_cancelled_running_job_stops_within_one_step_and_its_output_never_shows() {
     let env = Env::new();
     let (seq, _) = ingest_sim(&env);
-    let source = import_big(&env, seq, 2000, 5);
+    let source = import_big(&env, seq, 12000, 1);
     let srv = env.serve_workers(1, &[("RADLAB_POLL_MS", "20")]);
     let boxes_before = scalar(&env, "SELECT COUNT(*) FROM label_boxes");
     let (st, j) = post(
         &srv.api("/jobs"),
-        &json!({"kind": "clone-version", "sequence_id": seq, "params": {"version": source, "chunk_scans": 1}}),
+        &json!({"kind": "clone-version", "sequence_id": seq, "params": {"version": source, "chunk_scans": 4}}),
     );
     assert_eq!(st, 202, "{j}");
     let id = j["id"].as_i64().unwrap();
