@@ -111,7 +111,20 @@ fn demo_prepares_a_reviewable_drive_and_is_repeatable() {
                 .to_string()
         })
         .collect();
-    assert_eq!(kinds, ["lidar-reference", "radar", "predictions"]);
+    assert_eq!(
+        kinds,
+        [
+            "lidar-reference",
+            "lidar-fused",
+            "lidar-tracks",
+            "lidar-refined",
+            "radar",
+            "radar",
+            "predictions"
+        ]
+    );
+    // The evaluation of the pipeline's radar labels ran and scored them.
+    assert!(stderr_of(&out).contains("MOTA"), "{}", stderr_of(&out));
     // A second demo reuses the drive and the sequence.
     let again = env.run(&["demo", "--no-serve", "--seconds", "2"]);
     assert!(again.status.success(), "{}", stderr_of(&again));

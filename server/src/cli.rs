@@ -533,10 +533,34 @@ async fn demo(
         false,
     )
     .await?;
-    // The simulator's truth at the azimuth-crossing time, and the
-    // nearest-lidar-frame transfer scored against it.
+    // Label the drive with every pipeline stage this build has (an embedded
+    // worker runs them now), then score the result and the nearest-lidar-frame
+    // baseline against the simulator's truth at the azimuth-crossing time.
     let mut evaluation = None;
     if out.created {
+        let (stop_tx, stop_rx) = watch::channel(false);
+        let worker = tokio::spawn(run_worker(
+            store.clone(),
+            WorkerConfig::new(worker_id("demo"), 1),
+            stop_rx,
+        ));
+        let plan = radlab_workers::stages::plan_run(
+            out.sequence_id,
+            None,
+            &serde_json::Value::Null,
+            None,
+            None,
+        )?;
+        let (run, _) = radlab_store::runs::create_run(&store.pool, &plan).await?;
+        eprintln!("labelling: {}", run.stages.join(" -> "));
+        let result = wait_for_run(&store, run.run_id).await?;
+        if result["failed"].as_array().is_some_and(|f| !f.is_empty()) {
+            bail!(
+                "demo label run {} did not succeed: {}",
+                run.run_id,
+                result["failed"]
+            );
+        }
         let gt = root.join("groundtruth");
         let truth = import_file(
             &store,
@@ -554,21 +578,49 @@ async fn demo(
             "simulator",
         )
         .await?;
-        let (job, _) = radlab_store::jobs::enqueue(
-            &store.pool,
-            &radlab_store::jobs::NewJob {
-                kind: "evaluate".into(),
-                sequence_id: Some(out.sequence_id),
-                params: serde_json::json!({"reference_version": truth, "predictions_version": baseline, "kind": "both"}),
-                priority: 5,
-                max_attempts: 3,
-                idempotency_key: Some(format!("demo-evaluation-{}", out.sequence_id)),
-                depends_on: Vec::new(),
-                run_id: None,
-            },
-        )
-        .await?;
-        evaluation = Some(job.id);
+        let mut ids = Vec::new();
+        for (name, predictions) in [
+            ("pipeline", result["versions"]["radar"].as_i64()),
+            ("baseline", Some(baseline)),
+        ] {
+            let Some(predictions) = predictions else {
+                continue;
+            };
+            let (job, _) = radlab_store::jobs::enqueue(
+                &store.pool,
+                &radlab_store::jobs::NewJob {
+                    kind: "evaluate".into(),
+                    sequence_id: Some(out.sequence_id),
+                    params: serde_json::json!({"reference_version": truth, "predictions_version": predictions, "kind": "both"}),
+                    priority: 5,
+                    max_attempts: 3,
+                    idempotency_key: Some(format!("demo-evaluation-{name}-{}", out.sequence_id)),
+                    depends_on: Vec::new(),
+                    run_id: None,
+                },
+            )
+            .await?;
+            ids.push(job.id);
+        }
+        // Let the evaluations finish before the worker stops.
+        for id in &ids {
+            loop {
+                let j = radlab_store::jobs::get_job(&store.pool, *id).await?;
+                if matches!(j.status.as_str(), "succeeded" | "failed" | "cancelled") {
+                    if let Some(m) = j.result_value().and_then(|r| r.get("metrics").cloned()) {
+                        eprintln!(
+                            "evaluation {id}: MOTA {} HOTA {} against the truth at t*",
+                            m["tracking"]["MOTA"], m["tracking"]["HOTA"]
+                        );
+                    }
+                    break;
+                }
+                tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+            }
+        }
+        stop_tx.send(true).ok();
+        worker.await??;
+        evaluation = ids.first().copied();
     }
     let url = format!("http://{addr}/#/sequences/{}/scans/0", out.sequence_id);
     let eval_url = evaluation.map(|id| format!("http://{addr}/#/evaluations/{id}"));
@@ -580,7 +632,7 @@ async fn demo(
     }
     eprintln!("review the demo drive at {url}");
     if let Some(u) = &eval_url {
-        eprintln!("nearest-lidar-frame transfer scored against the truth at t*: {u}");
+        eprintln!("the pipeline's radar labels scored against the truth at t*: {u}");
     }
     serve(store, addr, 1, Some("demo")).await
 }

@@ -15,6 +15,7 @@ pub mod diff;
 pub mod error;
 pub mod evaluate;
 pub mod ingest;
+pub mod label_stages;
 pub mod pipeline;
 pub mod runner;
 pub mod scheduler;

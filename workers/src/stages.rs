@@ -71,6 +71,30 @@ pub static JOB_KINDS: &[JobKind] = &[
         run: crate::clone::run,
     },
     JobKind {
+        name: "fuse",
+        description: "kernel box fusion of the sequence's detector views, then temporal refinement: writes lidar-fused",
+        validate: crate::label_stages::validate,
+        run: crate::label_stages::run_fuse,
+    },
+    JobKind {
+        name: "track",
+        description: "offline tracking of a lidar-fused version: writes lidar-tracks",
+        validate: crate::label_stages::validate,
+        run: crate::label_stages::run_track,
+    },
+    JobKind {
+        name: "refine",
+        description: "continuous-time GP trajectory per track: writes lidar-refined",
+        validate: crate::label_stages::validate,
+        run: crate::label_stages::run_refine,
+    },
+    JobKind {
+        name: "transfer",
+        description: "refined trajectories to every radar scan at the azimuth-crossing time t*: writes radar",
+        validate: crate::label_stages::validate,
+        run: crate::label_stages::run_transfer,
+    },
+    JobKind {
         name: "evaluate",
         description: "score a predictions label version against a reference version (AP, HOTA, CLEAR, Identity, \
                       speed bins) and store the metrics object with both: params {reference_version, \
@@ -89,12 +113,38 @@ pub static JOB_KINDS: &[JobKind] = &[
 /// Every stage a label run may contain, in pipeline order. The pipeline
 /// stages (fuse, track, refine, transfer, doppler) plug in here as they are
 /// written.
-pub static STAGES: &[Stage] = &[Stage {
-    name: "review-copy",
-    job_kind: "clone-version",
-    inputs: &[],
-    output_kind: "manual",
-}];
+pub static STAGES: &[Stage] = &[
+    Stage {
+        name: "fuse",
+        job_kind: "fuse",
+        inputs: &[],
+        output_kind: "lidar-fused",
+    },
+    Stage {
+        name: "track",
+        job_kind: "track",
+        inputs: &["fuse"],
+        output_kind: "lidar-tracks",
+    },
+    Stage {
+        name: "refine",
+        job_kind: "refine",
+        inputs: &["track"],
+        output_kind: "lidar-refined",
+    },
+    Stage {
+        name: "transfer",
+        job_kind: "transfer",
+        inputs: &["refine"],
+        output_kind: "radar",
+    },
+    Stage {
+        name: "review-copy",
+        job_kind: "clone-version",
+        inputs: &[],
+        output_kind: "manual",
+    },
+];
 
 pub fn job_kind(name: &str) -> Option<&'static JobKind> {
     JOB_KINDS.iter().find(|k| k.name == name)
