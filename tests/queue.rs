@@ -323,11 +323,14 @@ fn a_label_run_posted_twice_with_one_key_is_created_once() {
     let (seq, reference) = ingest_sim(&env);
     let srv = env.serve_workers(1, &[("RADLAB_POLL_MS", "20")]);
     let url = srv.api(&format!("/sequences/{seq}/label-runs"));
-    // No pipeline stage exists in this build yet: a clear 400.
-    let (st, e) = post(&url, &json!({}));
+    // An unknown stage: a clear 400 naming it.
+    let (st, e) = post(&url, &json!({"stages": ["frobnicate"]}));
     assert_eq!(st, 400, "{e}");
     assert!(
-        e["error"]["message"].as_str().unwrap().contains("stages"),
+        e["error"]["message"]
+            .as_str()
+            .unwrap()
+            .contains("stages[0]"),
         "{e}"
     );
     let (st, e) = post(&url, &json!({"stages": ["review-copy", "frobnicate"]}));
