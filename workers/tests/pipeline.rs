@@ -4,11 +4,13 @@
 
 use std::collections::BTreeMap;
 
-use radlab_core::boreas::{PoseTrack, RadarDecodeOptions, decode_radar_png, parse_pose_csv};
+use radlab_core::boreas::{
+    PoseTrack, RadarDecodeOptions, decode_radar_png, parse_label_file, parse_pose_csv,
+};
 use radlab_core::fusion::{
     KbfConfig, parse_detection_file, refine::RefineConfig as TemporalConfig,
 };
-use radlab_core::labels::{LabelDocument, LabelFrame};
+use radlab_core::labels::{LabelBox, LabelDocument, LabelFrame, LabelScan};
 use radlab_core::metrics::{EvalKind, evaluate, frames_from_documents};
 use radlab_core::sim::{MemorySink, Scenario, SimConfig, simulate};
 use radlab_core::tracking::TrackerConfig;
@@ -80,6 +82,79 @@ fn pipeline_labels_a_simulated_highway_drive() {
     let (refined, refined_scans) = pipeline::refine(&tracks, &poses, &RefineConfig::default());
     assert!(!refined.is_empty());
     assert_eq!(refined_scans.len(), poses.len());
+
+    // Raw against refined lidar tracks, both scored against labels_detection
+    // (lidar frame, the simulator's visible boxes) inside the 75 m label square.
+    let mut lidar_truth = LabelDocument::new(LabelFrame::Lidar);
+    for t in poses.keys() {
+        let boxes = match sink.files.get(&format!("labels_detection/{t}.txt")) {
+            Some(b) => {
+                parse_label_file(std::str::from_utf8(b).unwrap(), "labels_detection").unwrap()
+            }
+            None => Vec::new(),
+        };
+        lidar_truth.scans.push(LabelScan {
+            timestamp_us: *t,
+            ego: None,
+            boxes: boxes
+                .into_iter()
+                .map(|l| LabelBox {
+                    track_id: Some(l.uuid),
+                    class: l.class,
+                    x: l.x,
+                    y: l.y,
+                    z: Some(l.z),
+                    yaw: l.rotation_z,
+                    l: l.l,
+                    w: l.w,
+                    h: Some(l.h),
+                    vx: None,
+                    vy: None,
+                    score: None,
+                    t_us: None,
+                    doppler: None,
+                    source: None,
+                })
+                .collect(),
+        });
+    }
+    let in_square = |scans: &[LabelScan]| {
+        let mut d = LabelDocument::new(LabelFrame::Lidar);
+        d.scans = scans.to_vec();
+        for s in &mut d.scans {
+            s.boxes.retain(|b| b.x.abs() < 75.0 && b.y.abs() < 75.0);
+        }
+        d
+    };
+    let score = |doc: &LabelDocument| {
+        evaluate(
+            &frames_from_documents(&lidar_truth, doc, "labels_detection", "tracks").unwrap(),
+            EvalKind::Tracking,
+        )
+    };
+    let raw = score(&in_square(&tracks));
+    let smooth = score(&in_square(&refined_scans));
+    let (r, f) = (
+        raw.tracking.as_ref().unwrap(),
+        smooth.tracking.as_ref().unwrap(),
+    );
+    println!(
+        "lidar tracks vs labels_detection: raw MOTA {:.3} HOTA {:.3} Frag {} IDSW {}; refined MOTA {:.3} HOTA {:.3} Frag {} IDSW {}",
+        r.MOTA, r.HOTA, r.Frag, r.IDSW, f.MOTA, f.HOTA, f.Frag, f.IDSW
+    );
+    assert!(
+        f.MOTA > 0.5 && r.MOTA > 0.5,
+        "raw {} refined {}",
+        r.MOTA,
+        f.MOTA
+    );
+    // Measured: HOTA 0.725 -> 0.764 (better localisation), MOTA and Frag unchanged.
+    assert!(
+        f.HOTA >= r.HOTA,
+        "refinement made HOTA worse: {} -> {}",
+        r.HOTA,
+        f.HOTA
+    );
 
     let mut radar_doc = LabelDocument::new(LabelFrame::Radar);
     for (path, bytes) in &sink.files {
