@@ -22,11 +22,21 @@ use crate::runner::JobContext;
 use crate::stages::{StageFuture, input_version, params_object};
 use crate::{Error, Result};
 
-const KNOWN: [&str; 1] = ["stage"];
+const KNOWN: [&str; 2] = ["stage", "method"];
 
-/// Stage jobs take no parameters of their own yet (the paper's defaults).
+/// Stage jobs run with the paper's defaults; `transfer` also takes
+/// `method`: `t-star` (default, the azimuth-crossing time) or
+/// `nearest-frame` (the baseline: boxes of the nearest lidar frame).
 pub fn validate(params: &Value) -> Result<()> {
-    params_object(params, &KNOWN).map(|_| ())
+    let obj = params_object(params, &KNOWN)?;
+    match obj.get("method") {
+        None | Some(Value::Null) => Ok(()),
+        Some(Value::String(m)) if m == "t-star" || m == "nearest-frame" => Ok(()),
+        Some(other) => Err(Error::params(
+            "params.method",
+            format!("must be \"t-star\" or \"nearest-frame\", got {other}"),
+        )),
+    }
 }
 
 fn sequence_of(job: &jobs::Job) -> Result<i64> {
@@ -73,7 +83,7 @@ async fn write_version(
             frame,
             parents,
             job_id: Some(job.id),
-            params: json!({"stage": job.params_value().get("stage"), "defaults": "paper"}),
+            params: json!({"job_params": job.params_value(), "defaults": "paper"}),
             creator: &creator,
             created_us: now_us(),
         })
@@ -224,7 +234,9 @@ pub fn run_transfer<'a>(ctx: &'a JobContext, job: &'a jobs::Job) -> StageFuture<
             )
         })?;
         ctx.step(0.0, "refitting trajectories").await?;
-        let (_, poses) = lidar_poses(ctx, seq).await?;
+        let (lidar_track, poses) = lidar_poses(ctx, seq).await?;
+        let nearest_frame =
+            job.params_value().get("method").and_then(Value::as_str) == Some("nearest-frame");
         let tracks = labels::load_document(ctx.pool(), tracks_id, None).await?;
         let trajectories = ctx
             .blocking(move || {
@@ -247,6 +259,42 @@ pub fn run_transfer<'a>(ctx: &'a JobContext, job: &'a jobs::Job) -> StageFuture<
         let offset = row.calibration()?.radar_offset_m;
         let (scan_rows, total) = sequences::list_radar_scans(ctx.pool(), seq, 0, i64::MAX).await?;
         let mut out = Vec::with_capacity(scan_rows.len());
+        if nearest_frame {
+            // The baseline: each scan gets the boxes of the nearest lidar
+            // frame, through the calibration (no per-azimuth timing).
+            let m = nalgebra::Matrix4::from_row_slice(&row.calibration()?.T_radar_lidar);
+            let rot = nalgebra::Rotation3::from_matrix(&m.fixed_view::<3, 3>(0, 0).into_owned());
+            #[allow(non_snake_case)]
+            let T_radar_lidar = nalgebra::Isometry3::from_parts(
+                nalgebra::Translation3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]),
+                nalgebra::UnitQuaternion::from_rotation_matrix(&rot),
+            );
+            for s in &scan_rows {
+                let t = radlab_core::transfer::transfer_scan_nearest_frame(
+                    s.timestamp_us,
+                    &lidar_track,
+                    &T_radar_lidar,
+                    &trajectories,
+                    &TransferConfig::default(),
+                );
+                out.push(LabelScan {
+                    timestamp_us: s.timestamp_us,
+                    ego: None,
+                    boxes: t.boxes,
+                });
+            }
+            return write_version(
+                ctx,
+                job,
+                seq,
+                "radar",
+                LabelFrame::Radar,
+                &[refined_id],
+                &out,
+                0.8,
+            )
+            .await;
+        }
         for (i, s) in scan_rows.into_iter().enumerate() {
             if i % 16 == 0 {
                 ctx.step(
