@@ -169,54 +169,59 @@ pub fn run_fuse<'a>(ctx: &'a JobContext, job: &'a jobs::Job) -> StageFuture<'a> 
     })
 }
 
+/// A lidar-frame stage: read the input stage's version and the lidar poses,
+/// run `f` on the blocking pool, write the output version.
+async fn lidar_stage<F>(
+    ctx: &JobContext,
+    job: &jobs::Job,
+    input_stage: &str,
+    output_kind: &str,
+    f: F,
+) -> Result<Value>
+where
+    F: FnOnce(Vec<LabelScan>, FramePoses) -> Result<Vec<LabelScan>> + Send + 'static,
+{
+    let seq = sequence_of(job)?;
+    let input = input_version(ctx, job, input_stage).await?;
+    ctx.step(
+        0.0,
+        &format!("loading the {input_stage} output (version {input})"),
+    )
+    .await?;
+    let (_, poses) = lidar_poses(ctx, seq).await?;
+    let doc = labels::load_document(ctx.pool(), input, None).await?;
+    let scans = ctx.blocking(move || f(doc.scans, poses)).await?;
+    write_version(
+        ctx,
+        job,
+        seq,
+        output_kind,
+        LabelFrame::Lidar,
+        &[input],
+        &scans,
+        0.8,
+    )
+    .await
+}
+
 pub fn run_track<'a>(ctx: &'a JobContext, job: &'a jobs::Job) -> StageFuture<'a> {
-    Box::pin(async move {
-        let seq = sequence_of(job)?;
-        let input = input_version(ctx, job, "fuse").await?;
-        ctx.step(0.0, "loading fused boxes").await?;
-        let (_, poses) = lidar_poses(ctx, seq).await?;
-        let fused = labels::load_document(ctx.pool(), input, None).await?;
-        let scans = ctx
-            .blocking(move || pipeline::track(&fused.scans, &poses, &TrackerConfig::default()))
-            .await?;
-        write_version(
-            ctx,
-            job,
-            seq,
-            "lidar-tracks",
-            LabelFrame::Lidar,
-            &[input],
-            &scans,
-            0.8,
-        )
-        .await
-    })
+    Box::pin(lidar_stage(
+        ctx,
+        job,
+        "fuse",
+        "lidar-tracks",
+        |fused, poses| pipeline::track(&fused, &poses, &TrackerConfig::default()),
+    ))
 }
 
 pub fn run_refine<'a>(ctx: &'a JobContext, job: &'a jobs::Job) -> StageFuture<'a> {
-    Box::pin(async move {
-        let seq = sequence_of(job)?;
-        let input = input_version(ctx, job, "track").await?;
-        ctx.step(0.0, "loading lidar tracks").await?;
-        let (_, poses) = lidar_poses(ctx, seq).await?;
-        let tracks = labels::load_document(ctx.pool(), input, None).await?;
-        let scans = ctx
-            .blocking(move || {
-                Ok(pipeline::refine(&tracks.scans, &poses, &RefineConfig::default()).1)
-            })
-            .await?;
-        write_version(
-            ctx,
-            job,
-            seq,
-            "lidar-refined",
-            LabelFrame::Lidar,
-            &[input],
-            &scans,
-            0.8,
-        )
-        .await
-    })
+    Box::pin(lidar_stage(
+        ctx,
+        job,
+        "track",
+        "lidar-refined",
+        |tracks, poses| Ok(pipeline::refine(&tracks, &poses, &RefineConfig::default()).1),
+    ))
 }
 
 pub fn run_transfer<'a>(ctx: &'a JobContext, job: &'a jobs::Job) -> StageFuture<'a> {
