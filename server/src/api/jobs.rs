@@ -7,7 +7,7 @@ use axum::Json;
 use axum::extract::{Path, Query, State};
 use axum::http::StatusCode;
 use axum::response::sse::{Event, KeepAlive, Sse};
-use futures::Stream;
+use futures::{Stream, StreamExt as _};
 use radlab_store::jobs::{self, NewJob};
 use serde::Deserialize;
 use serde_json::{Value, json};
@@ -174,6 +174,7 @@ pub async fn events(
                 tokio::time::sleep(Duration::from_millis(250)).await;
             }
         },
-    );
+    )
+    .fuse();
     Ok(Sse::new(stream).keep_alive(KeepAlive::default()))
 }

@@ -2,6 +2,7 @@
 //! for the viewer.
 
 use axum::Json;
+use futures::StreamExt as _;
 use axum::body::Bytes;
 use axum::extract::{Path, Query, State};
 use axum::http::{HeaderValue, StatusCode, header};
@@ -59,6 +60,8 @@ pub async fn export(
     let seq = seqs::get_sequence(&state.store.pool, v.sequence_id).await?;
     // Scan by scan: only one page of scans is in memory at a time.
     let export = labels::ExportStream::open(&state.store.pool, id, Some(&seq.name), 256).await?;
+    // `fuse`: a body may be polled again after it ended (the compression
+    // layer does), and a bare `unfold` panics when polled after `None`.
     let stream = futures::stream::unfold(Some(export), |st| async move {
         let mut st = st?;
         match st.next_chunk().await {
@@ -69,7 +72,8 @@ pub async fn export(
                 Some((Err(std::io::Error::other(e.to_string())), None))
             }
         }
-    });
+    })
+    .fuse();
     let mut r = axum::body::Body::from_stream(stream).into_response();
     r.headers_mut().insert(
         header::CONTENT_TYPE,
