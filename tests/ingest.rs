@@ -7,14 +7,14 @@ mod common;
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
 
-use common::{Env, db_counts, shared_dir, sim_copy, stderr_of, stdout_json};
+use common::{Env, db_counts, fixtures, sim_copy, stderr_of, stdout_json};
 use radlab_core::boreas::{LidarPoint, encode_lidar_bin};
 
 /// A sequence directory made of the real boreas-objects-v1 calibration,
 /// lidar poses and 100 label files, with a tiny lidar file per labelled
 /// frame (the public demo has no real point files).
 fn objects_v1_sequence(dst: &Path) -> std::path::PathBuf {
-    let real = shared_dir().join("data/real/boreas-objects-v1");
+    let real = fixtures().join("data/real/boreas-objects-v1");
     let root = dst.join("boreas-objects-v1");
     common::copy_dir(&real.join("calib"), &root.join("calib"));
     common::copy_dir(&real.join("applanix"), &root.join("applanix"));

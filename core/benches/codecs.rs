@@ -1,7 +1,7 @@
 //! Throughput of the Boreas codecs (plain `main`, std::time::Instant).
 //!
 //! `cargo bench -p radlab-core --bench codecs`. Reads the real RAS6 scan from
-//! shared/data/real (see `shared_dir`).
+//! tests/data/real (see `tests/support/paths.rs`).
 
 use std::hint::black_box;
 use std::path::PathBuf;
@@ -12,16 +12,8 @@ use radlab_core::boreas::{
     decode_radar_png, encode_lidar_bin, encode_radar_png, render_cartesian,
 };
 
-fn shared_dir() -> PathBuf {
-    if let Ok(dir) = std::env::var("RADLAB_SHARED_DIR") {
-        return PathBuf::from(dir);
-    }
-    let beside = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared"));
-    if beside.is_dir() {
-        return beside;
-    }
-    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared"))
-}
+#[path = "../../tests/support/paths.rs"]
+mod paths;
 
 /// Runs `f` repeatedly for at least `min_time` (after one warm-up call) and
 /// returns the best-of-batches mean time per call.
@@ -50,7 +42,7 @@ fn bare_png_decode(bytes: &[u8]) -> Vec<u8> {
 }
 
 fn main() {
-    let path = shared_dir().join("data/real/ras6_polar_stationary.png");
+    let path = paths::fixtures().join("data/real/ras6_polar_stationary.png");
     let bytes = std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     let opts = RadarDecodeOptions::default();
     let budget = Duration::from_secs(3);

@@ -1,7 +1,7 @@
 //! Throughput of the Doppler stages (plain `main`, std::time::Instant).
 //!
 //! `cargo bench -p radlab-core --bench doppler`. Per scan on the real RAS6
-//! frame (shared/data/real) and on a simulated highway scan: PNG decode vs
+//! frame (tests/data/real) and on a simulated highway scan: PNG decode vs
 //! ego velocity, undistortion (Doppler only, Doppler + motion); per-vehicle
 //! estimates per second on simulated truth boxes.
 
@@ -19,16 +19,8 @@ use radlab_core::doppler::{
 use radlab_core::labels::LabelDocument;
 use radlab_core::sim::{MemorySink, Scenario, SimConfig, simulate};
 
-fn shared_dir() -> PathBuf {
-    if let Ok(dir) = std::env::var("RADLAB_SHARED_DIR") {
-        return PathBuf::from(dir);
-    }
-    let beside = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared"));
-    if beside.is_dir() {
-        return beside;
-    }
-    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared"))
-}
+#[path = "../../tests/support/paths.rs"]
+mod paths;
 
 /// Best wall time of a single call over at least `min_time` (and 5
 /// calls): the machine is shared, and the minimum is the figure least
@@ -141,7 +133,7 @@ fn per_scan(label: &str, bytes: &[u8], beta_s: f64, average: bool) -> RadarScan 
 }
 
 fn main() {
-    let path = shared_dir().join("data/real/ras6_polar_stationary.png");
+    let path = paths::fixtures().join("data/real/ras6_polar_stationary.png");
     let bytes = std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     per_scan("real ras6_polar_stationary", &bytes, BETA_SRD_S, false);
 

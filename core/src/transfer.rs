@@ -41,7 +41,8 @@ use crate::trajectory::RefinedTrack;
 use crate::{Error, Result};
 
 /// Tuning of the transfer.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct TransferConfig {
     /// Only transfer tracks with `keep` (refined score >= threshold).
     pub only_kept: bool,

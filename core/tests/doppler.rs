@@ -22,18 +22,8 @@ use radlab_core::sim::{MemorySink, Scenario, SimConfig, cast, frames::Rig, simul
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-fn shared_dir() -> PathBuf {
-    if let Ok(dir) = std::env::var("RADLAB_SHARED_DIR") {
-        return PathBuf::from(dir);
-    }
-    for rel in ["/../../shared", "/../../../shared"] {
-        let p = PathBuf::from(format!("{}{rel}", env!("CARGO_MANIFEST_DIR")));
-        if p.join("data/real").is_dir() {
-            return p;
-        }
-    }
-    panic!("shared data not found: set RADLAB_SHARED_DIR");
-}
+#[path = "../../tests/support/paths.rs"]
+mod paths;
 
 fn quantile(v: &[f64], q: f64) -> f64 {
     let mut s = v.to_vec();
@@ -137,7 +127,8 @@ fn fft_correlation_matches_direct_correlation() {
 
 #[test]
 fn real_stationary_scan_gives_near_zero_velocity() {
-    let bytes = std::fs::read(shared_dir().join("data/real/ras6_polar_stationary.png")).unwrap();
+    let bytes =
+        std::fs::read(paths::fixtures().join("data/real/ras6_polar_stationary.png")).unwrap();
     let scan =
         radar::decode_radar_png(&bytes, "ras6_polar_stationary.png", &Default::default()).unwrap();
     for (name, beta, bias) in [
@@ -174,7 +165,8 @@ fn real_stationary_scan_gives_near_zero_velocity() {
 #[test]
 fn too_few_measurements_are_rejected() {
     // A scan of pure zeros has no pair measurement: rejected, prior returned.
-    let bytes = std::fs::read(shared_dir().join("data/real/ras6_polar_stationary.png")).unwrap();
+    let bytes =
+        std::fs::read(paths::fixtures().join("data/real/ras6_polar_stationary.png")).unwrap();
     let mut scan =
         radar::decode_radar_png(&bytes, "ras6_polar_stationary.png", &Default::default()).unwrap();
     scan.power.iter_mut().for_each(|b| *b = 0);
@@ -829,7 +821,8 @@ fn prior_gate_rejects_the_moving_with_ego_population() {
 fn fast_paths_equal_the_reference_computations() {
     use radlab_core::doppler::ego::{PairMeasurement, solve_ego};
     use radlab_core::doppler::undistort::undistort_reference;
-    let real = std::fs::read(shared_dir().join("data/real/ras6_polar_stationary.png")).unwrap();
+    let real =
+        std::fs::read(paths::fixtures().join("data/real/ras6_polar_stationary.png")).unwrap();
     let real =
         radar::decode_radar_png(&real, "ras6_polar_stationary.png", &Default::default()).unwrap();
     let d = drive(Scenario::Highway, 1.5, 3);

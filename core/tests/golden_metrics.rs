@@ -1,4 +1,4 @@
-//! Reproduce every golden metric file in `shared/data/golden/metrics`:
+//! Reproduce every golden metric file in `tests/data/golden/metrics`:
 //! TrackEval's HOTA / CLEAR / Identity blocks of `*.metrics.json` (1e-9,
 //! counts exact, CLEAR matches), the greedy AP of `*.map_greedy.json` and
 //! the VOC-rule AP of `*.map_voc.json` (a comparison variant).
@@ -13,26 +13,11 @@ use radlab_core::metrics::{
 };
 use serde_json::Value;
 
-/// `RADLAB_SHARED_DIR`, else `<manifest>/../../shared` (the layout of the
-/// main checkout), else the nearest ancestor of the manifest directory that
-/// has a `shared/` folder (git worktrees live one level deeper).
-fn shared_dir() -> PathBuf {
-    if let Some(d) = std::env::var_os("RADLAB_SHARED_DIR") {
-        return PathBuf::from(d);
-    }
-    let default = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared"));
-    if default.is_dir() {
-        return default;
-    }
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .ancestors()
-        .map(|a| a.join("shared"))
-        .find(|d| d.join("data").is_dir())
-        .unwrap_or(default)
-}
+#[path = "../../tests/support/paths.rs"]
+mod paths;
 
 fn golden_dir() -> PathBuf {
-    shared_dir().join("data/golden/metrics")
+    paths::fixtures().join("data/golden/metrics")
 }
 
 /// Every fixture input (not an expected-output file), recursively.
@@ -397,13 +382,11 @@ fn golden_metrics_reproduce_trackeval_and_ap() {
         failures.extend(c.failures);
     }
     eprintln!("{n_tracking} tracking goldens, {n_ap} AP goldens, {checked} values");
-    if std::env::var_os("RADLAB_SHARED_DIR").is_none() {
-        assert!(
-            n_tracking >= 7 && n_ap >= 1,
-            "expected goldens missing under {}",
-            dir.display()
-        );
-    }
+    assert!(
+        n_tracking >= 7 && n_ap >= 1,
+        "expected goldens missing under {}",
+        dir.display()
+    );
     assert!(
         n_tracking + n_ap > 0,
         "no expected-output files under {}",

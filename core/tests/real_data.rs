@@ -1,4 +1,4 @@
-//! The Boreas codecs on real Boreas / Boreas-RT files (shared/data/real) and
+//! The Boreas codecs on real Boreas / Boreas-RT files (tests/data/real) and
 //! on broken copies of them.
 
 #![allow(non_snake_case)]
@@ -14,29 +14,11 @@ use radlab_core::boreas::{
     parse_pose_csv, parse_transform_txt, render_cartesian, so3, write_label_file, write_pose_csv,
 };
 
-/// The shared data folder: `RADLAB_SHARED_DIR`, else `shared/` beside the
-/// repository (CI layout), else one level further up (git worktrees under
-/// a sub-folder).
-fn shared_dir() -> PathBuf {
-    if let Ok(dir) = std::env::var("RADLAB_SHARED_DIR") {
-        return PathBuf::from(dir);
-    }
-    let beside = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared"));
-    if beside.is_dir() {
-        return beside;
-    }
-    let above = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared"));
-    if above.join("data/real").is_dir() {
-        return above;
-    }
-    panic!(
-        "shared data not found: set RADLAB_SHARED_DIR or place shared/ beside the repository ({})",
-        beside.display()
-    );
-}
+#[path = "../../tests/support/paths.rs"]
+mod paths;
 
 fn real(rel: &str) -> PathBuf {
-    shared_dir().join("data/real").join(rel)
+    paths::fixtures().join("data/real").join(rel)
 }
 
 fn read_bytes(rel: &str) -> Vec<u8> {

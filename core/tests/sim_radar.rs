@@ -10,18 +10,8 @@ use radlab_core::boreas::radar::{self, RadarDecodeOptions, RadarScan};
 use radlab_core::labels::{LabelBox, LabelDocument};
 use radlab_core::sim::{MemorySink, Scenario, SimConfig, simulate};
 
-fn shared_dir() -> PathBuf {
-    if let Ok(dir) = std::env::var("RADLAB_SHARED_DIR") {
-        return PathBuf::from(dir);
-    }
-    for rel in ["/../../shared", "/../../../shared"] {
-        let p = PathBuf::from(format!("{}{rel}", env!("CARGO_MANIFEST_DIR")));
-        if p.join("data/real").is_dir() {
-            return p;
-        }
-    }
-    panic!("shared data not found: set RADLAB_SHARED_DIR");
-}
+#[path = "../../tests/support/paths.rs"]
+mod paths;
 
 fn sim(scenario: Scenario, seconds: f64, seed: u64) -> MemorySink {
     let cfg = SimConfig {
@@ -60,7 +50,7 @@ fn segment_medians(scan: &RadarScan) -> Vec<u8> {
 #[test]
 fn simulated_png_follows_the_real_ras6_layout() {
     let real_bytes =
-        std::fs::read(shared_dir().join("data/real/ras6_polar_stationary.png")).unwrap();
+        std::fs::read(paths::fixtures().join("data/real/ras6_polar_stationary.png")).unwrap();
     let real = radar::decode_radar_png(
         &real_bytes,
         "ras6_polar_stationary.png",

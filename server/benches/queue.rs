@@ -133,7 +133,7 @@ async fn export_throughput(scans: usize, per_scan: usize) {
         &mut tx,
         &labels::NewLabelVersion {
             sequence_id: 1,
-            kind: "radar",
+            kind: radlab_store::labels::VersionKind::Radar,
             frame: LabelFrame::Radar,
             parents: &[],
             job_id: None,

@@ -9,7 +9,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use radlab_core::labels::LabelDocument;
 use radlab_core::metrics::{EvalKind, evaluate, frames_from_documents};
 use radlab_core::sim::{Scenario, SimConfig, SimSink, simulate};
-use radlab_store::{Store, labels, now_us, sequences};
+use radlab_store::{Store, jobs, labels, now_us, sequences};
 use radlab_workers::ingest::{IngestOptions, ingest_sequence};
 use radlab_workers::runner::{WorkerConfig, run_worker};
 use tokio::sync::watch;
@@ -76,6 +76,11 @@ pub enum Command {
         wait: bool,
         #[arg(long)]
         idempotency_key: Option<String>,
+        /// A stage parameter, `STAGE.KEY=VALUE` (repeatable): e.g.
+        /// `--set transfer.method=nearest-frame`, `--set refine.config.max_iterations=20`,
+        /// `--set fuse.kbf.radius_m=0.7`. VALUE is JSON when it parses as JSON, else a string.
+        #[arg(long = "set", value_name = "STAGE.KEY=VALUE")]
+        set: Vec<String>,
     },
     /// Write an export of a label version.
     Export {
@@ -342,17 +347,19 @@ pub async fn run(cli: Cli) -> Result<()> {
             stages,
             wait,
             idempotency_key,
+            set,
         } => {
+            let stage_params = stage_params_from_sets(&set)?;
             let store = Store::open(&cli.db, &cli.data_dir).await?;
             let s = sequences::resolve_sequence(&store.pool, &seq).await?;
             let plan = radlab_workers::stages::plan_run(
                 s.id,
                 stages.as_deref(),
-                &serde_json::Value::Null,
+                &stage_params,
                 idempotency_key,
                 None,
             )
-            .map_err(|e| anyhow::anyhow!("--stages: {e}"))?;
+            .map_err(|e| anyhow::anyhow!("label run (--stages, --set): {e}"))?;
             let (run, created) = radlab_store::runs::create_run(&store.pool, &plan).await?;
             eprintln!(
                 "{} label run {} on sequence {} ({}): stages {}",
@@ -526,13 +533,16 @@ async fn import_file(
 ) -> Result<i64> {
     let bytes = std::fs::read(file).with_context(|| format!("cannot read {}", file.display()))?;
     let doc = LabelDocument::from_json_slice(&bytes, &file.display().to_string())?;
-    let kind = kind
+    let kind_name = kind
         .or(doc.kind.clone())
         .unwrap_or_else(|| "predictions".into());
+    let kind: labels::VersionKind = kind_name
+        .parse()
+        .map_err(|e: String| anyhow::anyhow!("--kind: {e}"))?;
     let mut tx = store.pool.begin().await?;
     let new = labels::NewLabelVersion {
         sequence_id,
-        kind: &kind,
+        kind,
         frame: doc.frame,
         parents: &[],
         job_id: None,
@@ -719,7 +729,7 @@ async fn demo(
         for id in &ids {
             loop {
                 let j = radlab_store::jobs::get_job(&store.pool, *id).await?;
-                if matches!(j.status.as_str(), "succeeded" | "failed" | "cancelled") {
+                if j.status.is_final() {
                     if let Some(m) = j.result_value().and_then(|r| r.get("metrics").cloned()) {
                         eprintln!(
                             "evaluation {id}: MOTA {} HOTA {} against the truth at t*",
@@ -827,7 +837,7 @@ async fn job_cli(store: &Store, job: radlab_store::jobs::NewJob, wait: bool) -> 
         return Ok(());
     }
     let done = with_embedded_worker(store, "cli", wait_for_job(store, j.id)).await?;
-    if done.status != "succeeded" {
+    if done.status != jobs::JobStatus::Succeeded {
         bail!(
             "{} job {} {}: {}",
             done.kind,
@@ -869,7 +879,7 @@ pub async fn wait_for_job(store: &Store, id: i64) -> Result<radlab_store::jobs::
         let j = radlab_store::jobs::get_job(&store.pool, id).await?;
         bar.set_position((j.progress * 1000.0) as u64);
         bar.set_message(format!("{}: {}", j.kind, j.message));
-        if matches!(j.status.as_str(), "succeeded" | "failed" | "cancelled") {
+        if j.status.is_final() {
             bar.finish_and_clear();
             return Ok(j);
         }
@@ -888,7 +898,7 @@ pub async fn wait_for_run(store: &Store, run_id: i64) -> Result<serde_json::Valu
             .jobs
             .iter()
             .map(|j| {
-                if j.status == "succeeded" {
+                if j.status == jobs::JobStatus::Succeeded {
                     1.0
                 } else {
                     j.progress
@@ -896,13 +906,14 @@ pub async fn wait_for_run(store: &Store, run_id: i64) -> Result<serde_json::Valu
             })
             .sum();
         bar.set_position((total / n * 1000.0) as u64);
-        if let Some(j) = run.jobs.iter().find(|j| j.status == "running") {
-            bar.set_message(format!("{}: {}", j.kind, j.message));
-        }
-        let finished = run
+        if let Some(j) = run
             .jobs
             .iter()
-            .all(|j| matches!(j.status.as_str(), "succeeded" | "failed" | "cancelled"));
+            .find(|j| j.status == jobs::JobStatus::Running)
+        {
+            bar.set_message(format!("{}: {}", j.kind, j.message));
+        }
+        let finished = run.jobs.iter().all(|j| j.status.is_final());
         if finished {
             bar.finish_and_clear();
             let mut versions = serde_json::Map::new();
@@ -914,7 +925,7 @@ pub async fn wait_for_run(store: &Store, run_id: i64) -> Result<serde_json::Valu
                     .unwrap_or(&j.kind)
                     .to_string();
                 statuses.insert(stage.clone(), serde_json::json!(j.status));
-                if j.status != "succeeded" {
+                if j.status != jobs::JobStatus::Succeeded {
                     failed.push(serde_json::json!({"job_id": j.id, "stage": stage, "status": j.status, "error": j.error}));
                 }
                 if let Some(vid) = j
@@ -922,7 +933,7 @@ pub async fn wait_for_run(store: &Store, run_id: i64) -> Result<serde_json::Valu
                     .and_then(|r| r["label_version_id"].as_i64())
                     && let Ok(v) = labels::get_label_version(&store.pool, vid).await
                 {
-                    versions.insert(v.kind, serde_json::json!(vid));
+                    versions.insert(v.kind.as_str().to_string(), serde_json::json!(vid));
                 }
             }
             return Ok(
@@ -931,4 +942,36 @@ pub async fn wait_for_run(store: &Store, run_id: i64) -> Result<serde_json::Valu
         }
         tokio::time::sleep(std::time::Duration::from_millis(200)).await;
     }
+}
+
+/// The label run's params object of `--set STAGE.KEY=VALUE` options: keys
+/// are dotted paths below the stage (`refine.config.max_iterations=20`);
+/// a VALUE that parses as JSON is taken as JSON, else as a string.
+fn stage_params_from_sets(sets: &[String]) -> anyhow::Result<serde_json::Value> {
+    let mut root = serde_json::Map::new();
+    for (i, s) in sets.iter().enumerate() {
+        let (path, value) = s
+            .split_once('=')
+            .ok_or_else(|| anyhow::anyhow!("--set #{} {s:?}: expected STAGE.KEY=VALUE", i + 1))?;
+        let keys: Vec<&str> = path.split('.').collect();
+        if keys.len() < 2 || keys.iter().any(|k| k.is_empty()) {
+            anyhow::bail!(
+                "--set #{} {s:?}: the key must be STAGE.KEY (e.g. transfer.method), got {path:?}",
+                i + 1
+            );
+        }
+        let v: serde_json::Value = serde_json::from_str(value)
+            .unwrap_or_else(|_| serde_json::Value::String(value.to_string()));
+        let mut node = &mut root;
+        for k in &keys[..keys.len() - 1] {
+            let entry = node
+                .entry(k.to_string())
+                .or_insert_with(|| serde_json::Value::Object(Default::default()));
+            node = entry.as_object_mut().ok_or_else(|| {
+                anyhow::anyhow!("--set #{} {s:?}: {k} is already set to a value", i + 1)
+            })?;
+        }
+        node.insert(keys[keys.len() - 1].to_string(), v);
+    }
+    Ok(serde_json::Value::Object(root))
 }

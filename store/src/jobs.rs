@@ -12,8 +12,62 @@ use sqlx::{FromRow, SqliteConnection, SqlitePool};
 
 use crate::{Error, Result, now_us};
 
-/// The statuses of a job.
-pub const STATUSES: [&str; 5] = ["queued", "running", "succeeded", "failed", "cancelled"];
+/// The status of a job: the one list of statuses. The schema's CHECK on
+/// `jobs.status` is tested equal to [`JobStatus::ALL`]
+/// (`store/tests/schema.rs`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, serde::Deserialize, sqlx::Type)]
+#[serde(rename_all = "lowercase")]
+#[sqlx(rename_all = "lowercase")]
+pub enum JobStatus {
+    Queued,
+    Running,
+    Succeeded,
+    Failed,
+    Cancelled,
+}
+
+impl JobStatus {
+    pub const ALL: [JobStatus; 5] = [
+        JobStatus::Queued,
+        JobStatus::Running,
+        JobStatus::Succeeded,
+        JobStatus::Failed,
+        JobStatus::Cancelled,
+    ];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            JobStatus::Queued => "queued",
+            JobStatus::Running => "running",
+            JobStatus::Succeeded => "succeeded",
+            JobStatus::Failed => "failed",
+            JobStatus::Cancelled => "cancelled",
+        }
+    }
+
+    pub fn parse(s: &str) -> Option<JobStatus> {
+        JobStatus::ALL.into_iter().find(|k| k.as_str() == s)
+    }
+
+    /// The statuses, comma separated (for error messages).
+    pub fn names() -> String {
+        JobStatus::ALL.map(JobStatus::as_str).join(", ")
+    }
+
+    /// Succeeded, failed or cancelled: the job will not run again.
+    pub fn is_final(self) -> bool {
+        matches!(
+            self,
+            JobStatus::Succeeded | JobStatus::Failed | JobStatus::Cancelled
+        )
+    }
+}
+
+impl std::fmt::Display for JobStatus {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
 
 /// A job as the API shows it.
 #[derive(Debug, Clone, Serialize, FromRow)]
@@ -24,7 +78,7 @@ pub struct Job {
     #[sqlx(rename = "params_json")]
     #[serde(serialize_with = "as_json")]
     pub params: String,
-    pub status: String,
+    pub status: JobStatus,
     pub priority: i64,
     pub progress: f64,
     pub message: String,
@@ -262,10 +316,11 @@ pub async fn get_job(pool: &SqlitePool, id: i64) -> Result<Job> {
 
 pub async fn list_jobs(
     pool: &SqlitePool,
-    status: Option<&str>,
+    status: Option<JobStatus>,
     offset: i64,
     limit: i64,
 ) -> Result<(Vec<Job>, i64)> {
+    let status = status.map(JobStatus::as_str);
     let rows = sqlx::query_as(sqlx::AssertSqlSafe(format!(
         "SELECT {JOB_COLS} FROM jobs WHERE (?1 IS NULL OR status = ?1) ORDER BY id DESC LIMIT ?2 OFFSET ?3"
     )))
@@ -505,4 +560,17 @@ pub async fn request_cancel(pool: &SqlitePool, id: i64) -> Result<Job> {
     let job = get_job_in(&mut tx, id).await?;
     tx.commit().await?;
     Ok(job)
+}
+
+/// Write the job's heartbeat time: the first statement of the transaction
+/// that records a job's success, so that transaction takes SQLite's write
+/// lock at once and cannot fail later on a stale read snapshot
+/// (SQLITE_BUSY).
+pub async fn touch_heartbeat(conn: &mut SqliteConnection, id: i64) -> Result<()> {
+    sqlx::query("UPDATE jobs SET heartbeat_us = ? WHERE id = ?")
+        .bind(now_us())
+        .bind(id)
+        .execute(&mut *conn)
+        .await?;
+    Ok(())
 }

@@ -13,23 +13,90 @@ use sqlx::{FromRow, SqliteConnection, SqlitePool};
 
 use crate::{CODE_VERSION, Error, Result};
 
-/// The kinds of label version the schema allows.
-pub const KINDS: [&str; 8] = [
-    "lidar-reference",
-    "lidar-fused",
-    "lidar-tracks",
-    "lidar-refined",
-    "radar",
-    "radar-tracks",
-    "manual",
-    "predictions",
-];
+/// The kind of a label version: the one list of kinds. The schema's CHECK
+/// on `label_versions.kind` is tested equal to [`VersionKind::ALL`]
+/// (`store/tests/schema.rs`).
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum VersionKind {
+    /// Reference lidar boxes imported with a sequence (`labels_detection/`).
+    LidarReference,
+    /// Fused detector views (stage `fuse`).
+    LidarFused,
+    /// Offline lidar tracks (stage `track`).
+    LidarTracks,
+    /// GP-refined lidar tracks (stage `refine`).
+    LidarRefined,
+    /// Radar-frame boxes (stages `transfer` and `doppler`, imports).
+    Radar,
+    /// Online radar tracks (stage `track-radar`).
+    RadarTracks,
+    /// A person's copy or edit of a version.
+    Manual,
+    /// A detector's or tracker's output, imported for evaluation.
+    Predictions,
+}
+
+impl VersionKind {
+    pub const ALL: [VersionKind; 8] = [
+        VersionKind::LidarReference,
+        VersionKind::LidarFused,
+        VersionKind::LidarTracks,
+        VersionKind::LidarRefined,
+        VersionKind::Radar,
+        VersionKind::RadarTracks,
+        VersionKind::Manual,
+        VersionKind::Predictions,
+    ];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            VersionKind::LidarReference => "lidar-reference",
+            VersionKind::LidarFused => "lidar-fused",
+            VersionKind::LidarTracks => "lidar-tracks",
+            VersionKind::LidarRefined => "lidar-refined",
+            VersionKind::Radar => "radar",
+            VersionKind::RadarTracks => "radar-tracks",
+            VersionKind::Manual => "manual",
+            VersionKind::Predictions => "predictions",
+        }
+    }
+
+    pub fn parse(s: &str) -> Option<VersionKind> {
+        VersionKind::ALL.into_iter().find(|k| k.as_str() == s)
+    }
+
+    /// The kinds, comma separated (for error messages).
+    pub fn names() -> String {
+        VersionKind::ALL.map(VersionKind::as_str).join(", ")
+    }
+}
+
+impl std::fmt::Display for VersionKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl std::str::FromStr for VersionKind {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        VersionKind::parse(s).ok_or_else(|| {
+            format!(
+                "{s:?} is not a label version kind (known: {})",
+                VersionKind::names()
+            )
+        })
+    }
+}
 
 /// What a new version is, where it came from and who made it.
 #[derive(Debug, Clone)]
 pub struct NewLabelVersion<'a> {
     pub sequence_id: i64,
-    pub kind: &'a str,
+    pub kind: VersionKind,
     pub frame: LabelFrame,
     pub parents: &'a [i64],
     pub job_id: Option<i64>,
@@ -42,7 +109,7 @@ pub struct NewLabelVersion<'a> {
 #[derive(Debug, Clone, Serialize)]
 pub struct LabelVersion {
     pub id: i64,
-    pub kind: String,
+    pub kind: VersionKind,
     pub sequence_id: i64,
     pub frame: LabelFrame,
     pub parents: Vec<i64>,
@@ -79,7 +146,11 @@ impl TryFrom<VersionDbRow> for LabelVersion {
         };
         Ok(LabelVersion {
             id: r.id,
-            kind: r.kind,
+            kind: VersionKind::parse(&r.kind).ok_or_else(|| Error::Corrupt {
+                table: "label_versions",
+                column: "kind",
+                message: format!("unknown kind {:?}", r.kind),
+            })?,
             sequence_id: r.sequence_id,
             frame: if r.frame == "radar" {
                 LabelFrame::Radar
@@ -134,20 +205,13 @@ pub async fn insert_label_version(
     v: &NewLabelVersion<'_>,
     scans: &[LabelScan],
 ) -> Result<i64> {
-    if !KINDS.contains(&v.kind) {
-        return Err(Error::Conflict(format!(
-            "unknown label version kind {:?} (known: {})",
-            v.kind,
-            KINDS.join(", ")
-        )));
-    }
     let stats = summarise(scans);
     let id: i64 = sqlx::query_scalar(
         "INSERT INTO label_versions (sequence_id, kind, frame, parents_json, job_id, params_json, code_version, \
          creator, created_us, stats_json) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?) RETURNING id",
     )
     .bind(v.sequence_id)
-    .bind(v.kind)
+    .bind(v.kind.as_str())
     .bind(frame_str(v.frame))
     .bind(serde_json::to_string(v.parents).expect("ids serialise"))
     .bind(v.job_id)
@@ -342,7 +406,7 @@ pub async fn load_document(
     let mut doc = LabelDocument::new(info.frame);
     doc.sequence = sequence_name.map(str::to_string);
     doc.label_version_id = Some(version);
-    doc.kind = Some(info.kind.clone());
+    doc.kind = Some(info.kind.as_str().to_string());
     doc.scans = scan_rows
         .into_iter()
         .map(|(ts, vx, vy)| LabelScan {
@@ -414,19 +478,12 @@ pub async fn nearest_label_frame(
 /// Start a `building` version; add scans with [`append_scans`] or
 /// [`copy_scans`], then publish it with [`publish_version`].
 pub async fn begin_version(conn: &mut SqliteConnection, v: &NewLabelVersion<'_>) -> Result<i64> {
-    if !KINDS.contains(&v.kind) {
-        return Err(Error::Conflict(format!(
-            "unknown label version kind {:?} (known: {})",
-            v.kind,
-            KINDS.join(", ")
-        )));
-    }
     Ok(sqlx::query_scalar(
         "INSERT INTO label_versions (sequence_id, kind, frame, parents_json, job_id, params_json, code_version, \
          creator, created_us, stats_json, state) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, '{}', 'building') RETURNING id",
     )
     .bind(v.sequence_id)
-    .bind(v.kind)
+    .bind(v.kind.as_str())
     .bind(frame_str(v.frame))
     .bind(serde_json::to_string(v.parents).expect("ids serialise"))
     .bind(v.job_id)
@@ -693,7 +750,7 @@ impl ExportStream {
         let mut doc = LabelDocument::new(info.frame);
         doc.sequence = sequence_name.map(str::to_string);
         doc.label_version_id = Some(version);
-        doc.kind = Some(info.kind.clone());
+        doc.kind = Some(info.kind.as_str().to_string());
         let mut header = serde_json::to_vec(&doc).map_err(|e| Error::Corrupt {
             table: "label_versions",
             column: "kind",
@@ -751,13 +808,6 @@ pub async fn begin_version_for_job(
     v: &NewLabelVersion<'_>,
     worker: &str,
 ) -> Result<Option<i64>> {
-    if !KINDS.contains(&v.kind) {
-        return Err(Error::Conflict(format!(
-            "unknown label version kind {:?} (known: {})",
-            v.kind,
-            KINDS.join(", ")
-        )));
-    }
     Ok(sqlx::query_scalar(
         "INSERT INTO label_versions (sequence_id, kind, frame, parents_json, job_id, params_json, code_version, \
          creator, created_us, stats_json, state) \
@@ -765,7 +815,7 @@ pub async fn begin_version_for_job(
          WHERE EXISTS (SELECT 1 FROM jobs WHERE id = ?5 AND status = 'running' AND lease_owner = ?10) RETURNING id",
     )
     .bind(v.sequence_id)
-    .bind(v.kind)
+    .bind(v.kind.as_str())
     .bind(frame_str(v.frame))
     .bind(serde_json::to_string(v.parents).expect("ids serialise"))
     .bind(v.job_id)
@@ -791,4 +841,45 @@ pub async fn publish_job_versions(conn: &mut SqliteConnection, job_id: i64) -> R
         publish_version(conn, *id).await?;
     }
     Ok(ids)
+}
+
+/// Record the fingerprint of a stage's output version (see
+/// `migrations/sqlite/0030_fingerprints.sql`).
+pub async fn set_fingerprint(
+    conn: &mut SqliteConnection,
+    id: i64,
+    fingerprint: &str,
+) -> Result<()> {
+    sqlx::query("UPDATE label_versions SET fingerprint = ? WHERE id = ?")
+        .bind(fingerprint)
+        .bind(id)
+        .execute(&mut *conn)
+        .await?;
+    Ok(())
+}
+
+/// The oldest ready version of `sequence_id` with `fingerprint`, if any.
+pub async fn find_by_fingerprint(
+    conn: &mut SqliteConnection,
+    sequence_id: i64,
+    fingerprint: &str,
+) -> Result<Option<i64>> {
+    Ok(sqlx::query_scalar(
+        "SELECT id FROM label_versions WHERE sequence_id = ? AND fingerprint = ? AND state = 'ready' \
+         ORDER BY id LIMIT 1",
+    )
+    .bind(sequence_id)
+    .bind(fingerprint)
+    .fetch_optional(&mut *conn)
+    .await?)
+}
+
+/// The scan (frame) timestamps of a version, in time order.
+pub async fn scan_timestamps(conn: &mut SqliteConnection, version_id: i64) -> Result<Vec<i64>> {
+    Ok(sqlx::query_scalar(
+        "SELECT frame_timestamp_us FROM label_scans WHERE label_version_id = ? ORDER BY frame_timestamp_us",
+    )
+    .bind(version_id)
+    .fetch_all(&mut *conn)
+    .await?)
 }

@@ -226,3 +226,13 @@ pub async fn detection_events_after(
     .fetch_all(pool)
     .await?)
 }
+
+/// Move a schedule's new-detections cursor forward to `event` (never back).
+pub async fn advance_detections_cursor(pool: &SqlitePool, id: i64, event: i64) -> Result<()> {
+    sqlx::query("UPDATE schedules SET detections_cursor = MAX(detections_cursor, ?) WHERE id = ?")
+        .bind(event)
+        .bind(id)
+        .execute(pool)
+        .await?;
+    Ok(())
+}

@@ -22,6 +22,24 @@ pub struct CalibrationRecord {
     pub wheel_radius_m: f64,
 }
 
+impl CalibrationRecord {
+    /// `T_radar_lidar` as a rigid transform (rotation from the 3x3 block).
+    #[allow(non_snake_case)]
+    pub fn T_radar_lidar_isometry(&self) -> Isometry3<f64> {
+        rows_to_isometry(&self.T_radar_lidar)
+    }
+}
+
+/// The rigid transform of a row-major 4x4 (rotation from its 3x3 block).
+pub fn rows_to_isometry(rows: &[f64; 16]) -> Isometry3<f64> {
+    let m = nalgebra::Matrix4::from_row_slice(rows);
+    let rot = nalgebra::Rotation3::from_matrix(&m.fixed_view::<3, 3>(0, 0).into_owned());
+    Isometry3::from_parts(
+        nalgebra::Translation3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]),
+        nalgebra::UnitQuaternion::from_rotation_matrix(&rot),
+    )
+}
+
 /// Row-major 4x4 of a rigid transform.
 pub fn isometry_to_rows(t: &Isometry3<f64>) -> [f64; 16] {
     let m = t.to_homogeneous();

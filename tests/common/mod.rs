@@ -1,5 +1,5 @@
 //! Shared helpers of the end-to-end tests: the real `radlab` binary, a
-//! simulated drive, the real Boreas files in `../shared`, and row counts of
+//! simulated drive, the real Boreas files in `tests/data`, and row counts of
 //! a database file.
 #![allow(dead_code)]
 
@@ -11,19 +11,10 @@ use std::sync::OnceLock;
 
 use radlab_core::sim::{Scenario, SimConfig, SimSink, simulate};
 
-/// The real Boreas files: `RADLAB_SHARED_DIR`, else `shared/` beside the repo.
-pub fn shared_dir() -> PathBuf {
-    if let Ok(d) = std::env::var("RADLAB_SHARED_DIR") {
-        return PathBuf::from(d);
-    }
-    let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    for candidate in [repo.join("../shared"), repo.join("../../shared")] {
-        if candidate.join("data").is_dir() {
-            return candidate;
-        }
-    }
-    panic!("cannot find shared/ beside the repository; set RADLAB_SHARED_DIR");
-}
+#[path = "../support/paths.rs"]
+mod paths;
+#[allow(unused_imports)]
+pub use paths::{data_file, fixtures};
 
 pub fn radlab_bin() -> &'static str {
     env!("CARGO_BIN_EXE_radlab")

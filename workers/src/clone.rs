@@ -8,41 +8,18 @@
 //! of a label run (no `version` given) it copies the sequence's newest
 //! non-manual version.
 
-use radlab_store::{labels, now_us};
+use radlab_store::labels::{self, VersionKind};
+use radlab_store::now_us;
 use serde_json::{Value, json};
 
-use crate::runner::JobContext;
-use crate::stages::{StageFuture, opt_int, params_object};
+use crate::context::JobContext;
+use crate::params::{CloneParams, JobSpec as _};
 use crate::{Error, Result};
 
-const KNOWN: [&str; 3] = ["version", "chunk_scans", "stage"];
-const DEFAULT_CHUNK_SCANS: i64 = 64;
-
-pub fn validate(params: &Value) -> Result<()> {
-    let obj = params_object(params, &KNOWN)?;
-    let in_run = obj.get("stage").is_some();
-    match opt_int(obj, "version", 1..=i64::MAX)? {
-        Some(_) => {}
-        None if in_run => {}
-        None => {
-            return Err(Error::params(
-                "params.version",
-                "missing (the label version id to copy)",
-            ));
-        }
-    }
-    opt_int(obj, "chunk_scans", 1..=100_000)?;
-    Ok(())
-}
-
-pub fn run<'a>(ctx: &'a JobContext, job: &'a radlab_store::jobs::Job) -> StageFuture<'a> {
-    Box::pin(async move {
-        let params = job.params_value();
-        validate(&params)?;
-        let obj = params_object(&params, &KNOWN)?;
-        let chunk =
-            opt_int(obj, "chunk_scans", 1..=100_000)?.unwrap_or(DEFAULT_CHUNK_SCANS) as usize;
-        let source_id = match opt_int(obj, "version", 1..=i64::MAX)? {
+pub async fn run(ctx: &JobContext, job: &radlab_store::jobs::Job, p: CloneParams) -> Result<Value> {
+    {
+        let chunk = p.chunk_scans as usize;
+        let source_id = match p.version {
             Some(v) => v,
             None => {
                 let seq = job.sequence_id.ok_or_else(|| {
@@ -52,7 +29,7 @@ pub fn run<'a>(ctx: &'a JobContext, job: &'a radlab_store::jobs::Job) -> StageFu
                 versions
                     .iter()
                     .rev()
-                    .find(|v| v.kind != "manual")
+                    .find(|v| v.kind != VersionKind::Manual)
                     .or(versions.last())
                     .map(|v| v.id)
                     .ok_or_else(|| {
@@ -80,22 +57,23 @@ pub fn run<'a>(ctx: &'a JobContext, job: &'a radlab_store::jobs::Job) -> StageFu
                 ),
             ));
         }
-        let scans: Vec<i64> = sqlx::query_scalar(
-            "SELECT frame_timestamp_us FROM label_scans WHERE label_version_id = ? ORDER BY frame_timestamp_us",
-        )
-        .bind(source_id)
-        .fetch_all(ctx.pool())
-        .await
-        .map_err(radlab_store::Error::from)?;
+        let scans = {
+            let mut conn = ctx
+                .pool()
+                .acquire()
+                .await
+                .map_err(radlab_store::Error::from)?;
+            labels::scan_timestamps(&mut conn, source_id).await?
+        };
         let creator = format!("job {}", job.id);
         let new_id = ctx
             .begin_version(&labels::NewLabelVersion {
                 sequence_id: source.sequence_id,
-                kind: "manual",
+                kind: VersionKind::Manual,
                 frame: source.frame,
                 parents: &[source_id],
                 job_id: Some(job.id),
-                params: json!({"cloned_from": source_id}),
+                params: json!({"cloned_from": source_id, "job_kind": CloneParams::KIND, "config": {"chunk_scans": p.chunk_scans}}),
                 creator: &creator,
                 created_us: now_us(),
             })
@@ -124,5 +102,5 @@ pub fn run<'a>(ctx: &'a JobContext, job: &'a radlab_store::jobs::Job) -> StageFu
             "num_scans": scans.len(),
             "num_boxes": boxes,
         }))
-    })
+    }
 }

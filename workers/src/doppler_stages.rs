@@ -15,21 +15,22 @@
 use std::collections::HashMap;
 use std::sync::Arc;
 
-use radlab_core::boreas::{PoseTrack, RadarDecodeOptions, RadarScan, decode_radar_png};
+use radlab_core::boreas::RadarScan;
 use radlab_core::doppler::{
-    BETA_DEFAULT_S, EgoParams, EgoVelocityEstimator, PairMeasurement, UndistortOptions,
-    VehicleDopplerEstimator, VehicleParams, ego::solve_ego, undistort,
+    EgoParams, EgoVelocityEstimator, PairMeasurement, UndistortOptions, VehicleDopplerEstimator,
+    VehicleParams, ego::solve_ego, undistort,
 };
 use radlab_core::labels::{DopplerEstimate, EgoVelocity, LabelFrame, LabelScan};
 use radlab_core::tracking::radar::{BirthPrior, radar_tracker_config, track_radar};
 use radlab_store::ego::{self, EgoVelocityRow};
-use radlab_store::sequences::{self, RadarScanRow};
+use radlab_store::sequences::RadarScanRow;
 use radlab_store::{Store, jobs, labels, now_us};
 use serde_json::{Value, json};
 
-use crate::label_stages::{sequence_of, write_version};
-use crate::runner::{JobContext, run_blocking};
-use crate::stages::{StageFuture, input_version, params_object};
+use crate::context::{JobContext, Output, Provenance, run_blocking, sequence_of};
+use crate::inputs::{self, process_chunk, read_chunk, seq_radar};
+pub use crate::params::EgoMethod;
+use crate::params::{DopplerParams, EgoDopplerParams, StageName, TrackRadarParams};
 use crate::{Error, Result};
 
 /// Scans read and processed per chunk (bounded memory: one chunk of PNGs).
@@ -37,213 +38,11 @@ pub const CHUNK_SCANS: usize = 16;
 /// Blocking threads per chunk.
 pub const THREADS: usize = 2;
 
-/// How the per-pair measurements are formed (see `EgoParams`).
-///
-/// The default is [`EgoMethod::AveragedPairs`]: srd's preprocessing,
-/// correlation, RANSAC and IRLS, with consecutive pair measurements
-/// averaged, which cancels the geometric lag of extended targets at grazing
-/// incidence. On a simulated 8 s highway drive (seed 3) it gave a median
-/// error of 0.095 m/s against 0.98 m/s for srd as published (README,
-/// "Doppler").
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum EgoMethod {
-    /// srd as published.
-    Published,
-    /// srd with consecutive pairs averaged (not in srd; the default).
-    AveragedPairs,
-}
-
-impl EgoMethod {
-    pub fn parse(s: &str) -> Option<EgoMethod> {
-        match s {
-            "published" => Some(EgoMethod::Published),
-            "averaged-pairs" => Some(EgoMethod::AveragedPairs),
-            _ => None,
-        }
-    }
-    pub fn as_str(self) -> &'static str {
-        match self {
-            EgoMethod::Published => "published",
-            EgoMethod::AveragedPairs => "averaged-pairs",
-        }
-    }
-    fn params(self, beta_s: f64) -> EgoParams {
-        let mut p = EgoParams::published(beta_s);
-        p.average_adjacent_pairs = self == EgoMethod::AveragedPairs;
-        p
-    }
-}
-
-/// An optional string parameter `params.<key>` parsed by `parse` (`None`
-/// when absent or null); `choices` is named in the error.
-fn choice_param<T>(
-    params: &Value,
-    key: &str,
-    choices: &str,
-    parse: impl Fn(&str) -> Option<T>,
-) -> Result<Option<T>> {
-    match params.get(key) {
-        None | Some(Value::Null) => Ok(None),
-        Some(Value::String(s)) => parse(s).map(Some).ok_or_else(|| {
-            Error::params(
-                format!("params.{key}"),
-                format!("must be {choices}, got {s:?}"),
-            )
-        }),
-        Some(other) => Err(Error::params(
-            format!("params.{key}"),
-            format!("must be a string, got {other}"),
-        )),
-    }
-}
-
-fn method_param(params: &Value) -> Result<EgoMethod> {
-    Ok(choice_param(
-        params,
-        "method",
-        "\"published\" or \"averaged-pairs\"",
-        EgoMethod::parse,
-    )?
-    .unwrap_or(EgoMethod::AveragedPairs))
-}
-
-pub fn validate_ego(params: &Value) -> Result<()> {
-    params_object(params, &["stage", "method"])?;
-    method_param(params).map(|_| ())
-}
-
-/// `params.buffer_m`: the sector buffer of the per-vehicle estimator, m
-/// (the paper's 1 m by default; 0..=5).
-fn buffer_param(params: &Value) -> Result<f64> {
-    match params.get("buffer_m") {
-        None | Some(Value::Null) => Ok(VehicleParams::paper(BETA_DEFAULT_S).buffer_m),
-        Some(v) => match v.as_f64() {
-            Some(b) if b.is_finite() && (0.0..=5.0).contains(&b) => Ok(b),
-            _ => Err(Error::params(
-                "params.buffer_m",
-                format!("must be a number of metres in [0, 5], got {v}"),
-            )),
-        },
-    }
-}
-
-pub fn validate_doppler(params: &Value) -> Result<()> {
-    let obj = params_object(params, &["stage", "version", "method", "buffer_m"])?;
-    buffer_param(params)?;
-    if let Some(v) = obj.get("version").filter(|v| !v.is_null())
-        && v.as_i64().is_none()
-    {
-        return Err(Error::params(
-            "params.version",
-            format!("must be a label version id, got {v}"),
-        ));
-    }
-    method_param(params).map(|_| ())
-}
-
-struct SeqRadar {
-    scans: Vec<RadarScanRow>,
-    beta_s: f64,
-    offset_m: f64,
-}
-
-async fn seq_radar(store: &Store, seq: i64) -> Result<SeqRadar> {
-    let row = sequences::get_sequence(&store.pool, seq).await?;
-    let calib = row.calibration()?;
-    let (scans, _) = sequences::list_radar_scans(&store.pool, seq, 0, i64::MAX).await?;
-    if scans.is_empty() {
-        return Err(Error::input(
-            format!("sequence {seq}"),
-            "has no radar scans",
-        ));
-    }
-    Ok(SeqRadar {
-        scans,
-        beta_s: calib.radar_doppler_beta_s,
-        offset_m: calib.radar_offset_m,
-    })
-}
-
-/// One scan of a chunk: its row, its file's path and bytes, and the
-/// stage's per-scan input.
-struct Item<X> {
-    row: RadarScanRow,
-    rel_path: String,
-    bytes: Vec<u8>,
-    extra: X,
-}
-
-/// Read the files of `rows` (each checked against its ingest hash).
-async fn read_chunk<X>(store: &Store, rows: Vec<(RadarScanRow, X)>) -> Result<Vec<Item<X>>> {
-    let mut out = Vec::with_capacity(rows.len());
-    for (row, extra) in rows {
-        let file = sequences::get_file(&store.pool, row.file_id).await?;
-        let bytes = store.read_file(&file).await?;
-        out.push(Item {
-            row,
-            rel_path: file.rel_path,
-            bytes,
-            extra,
-        });
-    }
-    Ok(out)
-}
-
-/// Decode every item and run `f` on it, item k on thread k mod
-/// `states.len()`, each thread with its own state; results in item order.
-fn process_chunk<S, X, T, F>(
-    items: Vec<Item<X>>,
-    offset_m: f64,
-    states: &mut [S],
-    f: &F,
-) -> Result<Vec<T>>
-where
-    S: Send,
-    X: Send,
-    T: Send,
-    F: Fn(&mut S, &RadarScanRow, RadarScan, X) -> Result<T> + Sync,
-{
-    let n = items.len();
-    let threads = states.len().max(1);
-    let mut buckets: Vec<Vec<(usize, Item<X>)>> = (0..threads).map(|_| Vec::new()).collect();
-    for (k, it) in items.into_iter().enumerate() {
-        buckets[k % threads].push((k, it));
-    }
-    let results: Vec<Result<Vec<(usize, T)>>> = std::thread::scope(|sc| {
-        let handles: Vec<_> = states
-            .iter_mut()
-            .zip(buckets)
-            .map(|(st, bucket)| {
-                sc.spawn(move || -> Result<Vec<(usize, T)>> {
-                    let mut out = Vec::with_capacity(bucket.len());
-                    for (k, it) in bucket {
-                        let opts = RadarDecodeOptions {
-                            resolution_m: Some(it.row.resolution_m),
-                            range_offset_m: offset_m,
-                        };
-                        let scan = decode_radar_png(&it.bytes, &it.rel_path, &opts)?;
-                        drop(it.bytes);
-                        out.push((k, f(st, &it.row, scan, it.extra)?));
-                    }
-                    Ok(out)
-                })
-            })
-            .collect();
-        handles
-            .into_iter()
-            .map(|h| h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)))
-            .collect()
-    });
-    let mut slots: Vec<Option<T>> = (0..n).map(|_| None).collect();
-    for r in results {
-        for (k, t) in r? {
-            slots[k] = Some(t);
-        }
-    }
-    Ok(slots
-        .into_iter()
-        .map(|t| t.expect("every item processed"))
-        .collect())
+/// The ego-velocity parameters of `method` for Doppler coefficient `beta_s`.
+fn ego_params(method: EgoMethod, beta_s: f64) -> EgoParams {
+    let mut p = EgoParams::published(beta_s);
+    p.average_adjacent_pairs = method == EgoMethod::AveragedPairs;
+    p
 }
 
 /// A per-thread estimator with the scan geometry (bins, resolution) its
@@ -283,7 +82,7 @@ pub async fn estimate_sequence_ego(
     on_progress: &(dyn Fn(usize, usize) + Send + Sync),
 ) -> Result<Vec<EgoVelocityRow>> {
     let radar = seq_radar(store, seq).await?;
-    let params = method.params(radar.beta_s);
+    let params = ego_params(method, radar.beta_s);
     let total = radar.scans.len();
     let job_id = ctx.map(|c| c.job_id);
     let created_us = now_us();
@@ -369,16 +168,14 @@ fn ego_summary(rows: &[EgoVelocityRow]) -> Value {
     json!({"scans": rows.len(), "accepted": accepted, "rejected": rows.len() - accepted})
 }
 
-pub fn run_ego<'a>(ctx: &'a JobContext, job: &'a jobs::Job) -> StageFuture<'a> {
-    Box::pin(async move {
-        let seq = sequence_of(job)?;
-        let method = method_param(&job.params_value())?;
-        let rows = compute_and_store_ego(&ctx.store, Some(ctx), seq, method, &|_, _| {}).await?;
-        let mut out = ego_summary(&rows);
-        out["method"] = json!(method.as_str());
-        out["sequence_id"] = json!(seq);
-        Ok(out)
-    })
+pub async fn run_ego(ctx: &JobContext, job: &jobs::Job, p: EgoDopplerParams) -> Result<Value> {
+    let seq = sequence_of(job)?;
+    let method = p.method;
+    let rows = compute_and_store_ego(&ctx.store, Some(ctx), seq, method, &|_, _| {}).await?;
+    let mut out = ego_summary(&rows);
+    out["method"] = json!(method.as_str());
+    out["sequence_id"] = json!(seq);
+    Ok(out)
 }
 
 /// The ego velocity to use for each scan (by timestamp): its own accepted
@@ -410,15 +207,15 @@ fn ego_by_scan(rows: &[EgoVelocityRow]) -> HashMap<i64, (f64, f64)> {
 async fn radar_input(
     ctx: &JobContext,
     job: &jobs::Job,
-    params: &Value,
+    given: Option<i64>,
     key: &str,
-    input_stage: &str,
+    input_stage: StageName,
     what: &str,
 ) -> Result<(i64, i64)> {
     let field = format!("params.{key}");
-    let version = match params.get(key).and_then(Value::as_i64) {
+    let version = match given {
         Some(v) => v,
-        None => input_version(ctx, job, input_stage).await?,
+        None => ctx.input_version(job, input_stage).await?,
     };
     let info = labels::get_label_version(ctx.pool(), version).await?;
     if info.frame != LabelFrame::Radar {
@@ -450,33 +247,46 @@ type ScanWork = (usize, LabelScan, Option<(f64, f64)>);
 /// box gets `doppler` (v_long or null with the pair counts), every scan its
 /// `ego`. Ego velocities come from the store (computed first when the
 /// sequence has none).
-pub fn run_doppler<'a>(ctx: &'a JobContext, job: &'a jobs::Job) -> StageFuture<'a> {
-    Box::pin(async move {
-        let params = job.params_value();
+pub async fn run_doppler(ctx: &JobContext, job: &jobs::Job, p: DopplerParams) -> Result<Value> {
+    {
         let (version, seq) = radar_input(
             ctx,
             job,
-            &params,
+            p.version,
             "version",
-            "transfer",
+            StageName::Transfer,
             "the doppler stage",
         )
         .await?;
-        let method = method_param(&params)?;
-        ctx.step(0.0, &format!("loading label version {version}"))
-            .await?;
-        let doc = labels::load_document(ctx.pool(), version, None).await?;
+        let method = p.method;
         let (mut stored, _) = ego::list_ego_velocities(ctx.pool(), seq, 0, i64::MAX).await?;
         if stored.is_empty() {
             stored = compute_and_store_ego(&ctx.store, Some(ctx), seq, method, &|_, _| {}).await?;
         }
+        // The stored ego estimates are an input too: a recomputation makes
+        // the stage run again.
+        let ego_digest = blake3::hash(
+            serde_json::to_string(&stored)
+                .map_err(|e| Error::Internal(e.to_string()))?
+                .as_bytes(),
+        )
+        .to_hex()
+        .to_string();
+        let provenance =
+            Provenance::of(&p, vec![version]).with_other_inputs(json!({"ego": ego_digest}));
+        if let Some(done) = ctx.reusable(seq, &provenance).await? {
+            return Ok(done);
+        }
+        ctx.step(0.0, &format!("loading label version {version}"))
+            .await?;
+        let doc = labels::load_document(ctx.pool(), version, None).await?;
         let ego_of = ego_by_scan(&stored);
         let radar = seq_radar(&ctx.store, seq).await?;
         let by_ts: HashMap<i64, &RadarScanRow> =
             radar.scans.iter().map(|r| (r.timestamp_us, r)).collect();
         let beta_s = radar.beta_s;
         let vparams = VehicleParams {
-            buffer_m: buffer_param(&params)?,
+            buffer_m: p.buffer_m,
             ..VehicleParams::paper(beta_s)
         };
         let mut work: Vec<(RadarScanRow, ScanWork)> = Vec::new();
@@ -565,57 +375,43 @@ pub fn run_doppler<'a>(ctx: &'a JobContext, job: &'a jobs::Job) -> StageFuture<'
                 estimated += 1;
             }
         }
-        let mut result = write_version(
-            ctx,
-            job,
-            seq,
-            "radar",
-            LabelFrame::Radar,
-            &[version],
-            &scans,
-            0.8,
-        )
-        .await?;
+        let out = Output {
+            sequence_id: seq,
+            frame: LabelFrame::Radar,
+            provenance: &provenance,
+        };
+        let mut result = ctx.write_version(job, out, &scans, 0.8).await?;
         result["doppler_estimated"] = json!(estimated);
         result["doppler_rejected"] = json!(boxes - estimated);
         result["input_version"] = json!(version);
         result["buffer_m"] = json!(vparams.buffer_m);
         Ok(result)
-    })
-}
-
-fn prior_param(params: &Value) -> Result<BirthPrior> {
-    Ok(choice_param(
-        params,
-        "prior",
-        "\"zero\", \"doppler\" or \"groundtruth\"",
-        BirthPrior::parse,
-    )?
-    .unwrap_or(BirthPrior::Doppler))
-}
-
-pub fn validate_track_radar(params: &Value) -> Result<()> {
-    let obj = params_object(params, &["stage", "boxes", "prior"])?;
-    if let Some(v) = obj.get("boxes").filter(|v| !v.is_null())
-        && v.as_i64().is_none()
-    {
-        return Err(Error::params(
-            "params.boxes",
-            format!("must be a label version id, got {v}"),
-        ));
     }
-    prior_param(params).map(|_| ())
 }
 
 /// Radar tracking of a radar box version (params.boxes, else the run's
 /// doppler output) with the birth-velocity prior params.prior (default
 /// `doppler`): writes a `radar-tracks` version.
-pub fn run_track_radar<'a>(ctx: &'a JobContext, job: &'a jobs::Job) -> StageFuture<'a> {
-    Box::pin(async move {
-        let params = job.params_value();
-        let prior = prior_param(&params)?;
-        let (version, seq) =
-            radar_input(ctx, job, &params, "boxes", "doppler", "radar tracking").await?;
+pub async fn run_track_radar(
+    ctx: &JobContext,
+    job: &jobs::Job,
+    p: TrackRadarParams,
+) -> Result<Value> {
+    {
+        let prior = p.prior.0;
+        let (version, seq) = radar_input(
+            ctx,
+            job,
+            p.boxes,
+            "boxes",
+            StageName::Doppler,
+            "radar tracking",
+        )
+        .await?;
+        let provenance = Provenance::of(&p, vec![version]);
+        if let Some(done) = ctx.reusable(seq, &provenance).await? {
+            return Ok(done);
+        }
         ctx.step(0.0, &format!("loading label version {version}"))
             .await?;
         let doc = labels::load_document(ctx.pool(), version, None).await?;
@@ -640,14 +436,7 @@ pub fn run_track_radar<'a>(ctx: &'a JobContext, job: &'a jobs::Job) -> StageFutu
             }
             _ => {}
         }
-        let samples = sequences::load_poses(ctx.pool(), seq, "radar").await?;
-        if samples.is_empty() {
-            return Err(Error::input(
-                format!("sequence {seq}"),
-                "has no radar poses",
-            ));
-        }
-        let poses = PoseTrack::new(samples, &format!("sequence {seq} radar poses"))?;
+        let poses = inputs::pose_track(ctx.pool(), seq, "radar").await?;
         ctx.step(
             0.1,
             &format!("tracking {} scans, prior {}", doc.scans.len(), prior),
@@ -669,20 +458,15 @@ pub fn run_track_radar<'a>(ctx: &'a JobContext, job: &'a jobs::Job) -> StageFutu
             .filter_map(|b| b.track_id.as_deref())
             .collect();
         let num_tracks = tracks.len();
-        let mut result = write_version(
-            ctx,
-            job,
-            seq,
-            "radar-tracks",
-            LabelFrame::Radar,
-            &[version],
-            &scans,
-            0.8,
-        )
-        .await?;
+        let out = Output {
+            sequence_id: seq,
+            frame: LabelFrame::Radar,
+            provenance: &provenance,
+        };
+        let mut result = ctx.write_version(job, out, &scans, 0.8).await?;
         result["prior"] = json!(prior.as_str());
         result["tracks"] = json!(num_tracks);
         result["input_version"] = json!(version);
         Ok(result)
-    })
+    }
 }

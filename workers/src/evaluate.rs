@@ -3,23 +3,10 @@
 
 use radlab_core::metrics::{EvalKind, MetricsReport, evaluate, frames_from_documents};
 use radlab_store::{Store, evaluations, labels, now_us};
-use serde::Deserialize;
 
 use crate::{Error, Result};
 
-/// Parameters of an `evaluate` job.
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct EvaluateParams {
-    pub reference_version: i64,
-    pub predictions_version: i64,
-    #[serde(default = "default_kind")]
-    pub kind: EvalKind,
-}
-
-fn default_kind() -> EvalKind {
-    EvalKind::Both
-}
+pub use crate::params::EvaluateParams;
 
 pub fn kind_str(k: EvalKind) -> &'static str {
     match k {
@@ -64,12 +51,11 @@ pub async fn compute(store: &Store, p: &EvaluateParams) -> Result<MetricsReport>
         format!("label version {}", p.reference_version),
         format!("label version {}", p.predictions_version),
     );
-    tokio::task::spawn_blocking(move || -> Result<MetricsReport> {
+    crate::context::run_blocking(move || -> Result<MetricsReport> {
         let frames = frames_from_documents(&reference, &predictions, &rn, &pn)?;
         Ok(evaluate(&frames, kind))
     })
     .await
-    .map_err(|e| Error::Internal(format!("evaluation task failed: {e}")))?
 }
 
 /// Run evaluation job `job_id`: compute and store; returns the job result.

@@ -295,7 +295,7 @@ pub async fn ingest_sequence(
             lidar_frames: counts.lidar_frames as usize,
             label_versions: versions
                 .iter()
-                .filter(|v| v.kind == "lidar-reference")
+                .filter(|v| v.kind == labels::VersionKind::LidarReference)
                 .map(|v| v.id)
                 .collect(),
             detection_sets: counts.detection_sets as usize,
@@ -573,7 +573,7 @@ pub async fn ingest_sequence(
         let scans = label_scans(frames);
         let v = labels::NewLabelVersion {
             sequence_id,
-            kind: "lidar-reference",
+            kind: labels::VersionKind::LidarReference,
             frame: LabelFrame::Lidar,
             parents: &[],
             job_id: None,
@@ -601,4 +601,18 @@ pub async fn ingest_sequence(
         label_versions,
         detection_sets,
     })
+}
+
+/// The `ingest` job: ingest `p.path` with progress through the job.
+pub async fn run_job(
+    ctx: &crate::context::JobContext,
+    p: crate::params::IngestParams,
+) -> Result<serde_json::Value> {
+    let opts = IngestOptions {
+        name: p.name,
+        copy: p.copy,
+    };
+    let progress = |f: f64, m: &str| ctx.progress(f, m);
+    let out = ingest_sequence(&ctx.store, &p.path, &opts, &progress).await?;
+    serde_json::to_value(&out).map_err(|e| Error::Internal(e.to_string()))
 }

@@ -1,349 +1,263 @@
 //! The labelling stages as jobs: `fuse`, `track`, `refine`, `transfer`.
 //!
-//! Each loads its inputs from the store (detection sets, poses, the input
-//! stage's label version, radar scans), runs [`crate::pipeline`] off the
-//! async runtime, and writes its output version in chunks while the version
-//! is `building`; the runner publishes it with the job's success.
+//! Each takes its typed params (the core stage config, defaults = the
+//! paper's), loads its inputs from the store (detection sets, poses, the
+//! input stage's label version, radar scans), answers an existing version
+//! when one with the same fingerprint (kind, config, inputs, code version)
+//! is ready, else runs [`crate::pipeline`] off the async runtime and writes
+//! its output version in chunks while the version is `building`; the runner
+//! publishes it with the job's success. The version records the exact
+//! config used.
 
 use std::collections::BTreeMap;
+use std::sync::Arc;
 
-use radlab_core::boreas::{PoseTrack, RadarDecodeOptions, decode_radar_png};
-use radlab_core::fusion::refine::RefineConfig as TemporalConfig;
-use radlab_core::fusion::{BoxClass, DetBox, KbfConfig};
+use radlab_core::fusion::{BoxClass, DetBox};
 use radlab_core::labels::{LabelFrame, LabelScan};
-use radlab_core::tracking::TrackerConfig;
-use radlab_core::trajectory::RefineConfig;
-use radlab_core::transfer::TransferConfig;
-use radlab_store::{jobs, labels, now_us, sequences};
+use radlab_core::transfer::transfer_scan_nearest_frame;
+use radlab_store::labels::{self, LabelVersion};
+use radlab_store::{jobs, sequences};
 use serde_json::{Value, json};
 
+use crate::context::{JobContext, Output, Provenance, sequence_of};
+use crate::inputs::{self, Item};
+use crate::params::{
+    FuseParams, JobSpec, RefineParams, StageName, TrackParams, TransferMethod, TransferParams,
+    parse_checked,
+};
 use crate::pipeline::{self, FramePoses};
-use crate::runner::JobContext;
-use crate::stages::{StageFuture, input_version, params_object};
 use crate::{Error, Result};
 
-const KNOWN: [&str; 2] = ["stage", "method"];
+/// Scans of the transfer stage read and decoded per chunk.
+const TRANSFER_CHUNK_SCANS: usize = 16;
 
-/// Stage jobs run with the paper's defaults; `transfer` also takes
-/// `method`: `t-star` (default, the azimuth-crossing time) or
-/// `nearest-frame` (the baseline: boxes of the nearest lidar frame).
-pub fn validate(params: &Value) -> Result<()> {
-    let obj = params_object(params, &KNOWN)?;
-    match obj.get("method") {
-        None | Some(Value::Null) => Ok(()),
-        Some(Value::String(m)) if m == "t-star" || m == "nearest-frame" => Ok(()),
-        Some(other) => Err(Error::params(
-            "params.method",
-            format!("must be \"t-star\" or \"nearest-frame\", got {other}"),
-        )),
+pub async fn run_fuse(ctx: &JobContext, job: &jobs::Job, p: FuseParams) -> Result<Value> {
+    let seq = sequence_of(job)?;
+    let sets: Vec<i64> = sequences::list_detection_sets(ctx.pool(), seq)
+        .await?
+        .iter()
+        .map(|s| s.id)
+        .collect();
+    let provenance = Provenance::of(&p, vec![]).with_other_inputs(json!({"detection_sets": sets}));
+    if let Some(done) = ctx.reusable(seq, &provenance).await? {
+        return Ok(done);
     }
-}
-
-pub(crate) fn sequence_of(job: &jobs::Job) -> Result<i64> {
-    job.sequence_id
-        .ok_or_else(|| Error::params("sequence_id", "a stage job needs its sequence"))
-}
-
-async fn lidar_poses(ctx: &JobContext, seq: i64) -> Result<(PoseTrack, FramePoses)> {
-    let samples = sequences::load_poses(ctx.pool(), seq, "lidar").await?;
-    if samples.is_empty() {
+    ctx.step(0.0, "loading detections").await?;
+    let (_, poses) = inputs::lidar_poses(ctx.pool(), seq).await?;
+    let mut views: BTreeMap<String, BTreeMap<i64, Vec<DetBox>>> = BTreeMap::new();
+    for r in sequences::load_detections(ctx.pool(), seq).await? {
+        let Some(class) = BoxClass::parse(&r.class) else {
+            continue;
+        };
+        let b = DetBox {
+            class,
+            x: r.x,
+            y: r.y,
+            z: r.z,
+            l: r.l,
+            w: r.w,
+            h: r.h,
+            yaw: r.yaw,
+            score: r.score,
+        };
+        views
+            .entry(r.view)
+            .or_default()
+            .entry(r.frame_timestamp_us)
+            .or_default()
+            .push(b);
+    }
+    if views.is_empty() {
         return Err(Error::input(
             format!("sequence {seq}"),
-            "has no lidar poses",
+            "has no detection sets to fuse",
         ));
     }
-    let track = PoseTrack::new(samples, &format!("sequence {seq} lidar poses"))?;
-    let mut conn = ctx
-        .pool()
-        .acquire()
-        .await
-        .map_err(radlab_store::Error::from)?;
-    let times = sequences::lidar_frame_timestamps(&mut conn, seq).await?;
-    let poses = pipeline::frame_poses(&track, times)?;
-    Ok((track, poses))
-}
-
-/// Write `scans` as the job's output version in chunks, with a progress
-/// step (cancel / lease check) before each chunk.
-#[allow(clippy::too_many_arguments)]
-pub(crate) async fn write_version(
-    ctx: &JobContext,
-    job: &jobs::Job,
-    seq: i64,
-    kind: &str,
-    frame: LabelFrame,
-    parents: &[i64],
-    scans: &[LabelScan],
-    from: f64,
-) -> Result<Value> {
-    let creator = format!("job {}", job.id);
-    let id = ctx
-        .begin_version(&labels::NewLabelVersion {
-            sequence_id: seq,
-            kind,
-            frame,
-            parents,
-            job_id: Some(job.id),
-            params: json!({"job_params": job.params_value(), "defaults": "paper"}),
-            creator: &creator,
-            created_us: now_us(),
-        })
+    ctx.step(
+        0.1,
+        &format!("fusing {} views over {} frames", views.len(), poses.len()),
+    )
+    .await?;
+    let scans = ctx
+        .blocking(move || pipeline::fuse(&views, &poses, &p.kbf, &p.temporal))
         .await?;
-    let chunks = scans.chunks(256).collect::<Vec<_>>();
-    for (i, c) in chunks.iter().enumerate() {
-        ctx.step(
-            from + (1.0 - from) * i as f64 / chunks.len().max(1) as f64,
-            &format!("writing {kind} chunk {} of {}", i + 1, chunks.len()),
-        )
-        .await?;
-        let mut conn = ctx
-            .pool()
-            .acquire()
-            .await
-            .map_err(radlab_store::Error::from)?;
-        labels::append_scans(&mut conn, id, c).await?;
-    }
-    let boxes: usize = scans.iter().map(|s| s.boxes.len()).sum();
-    Ok(json!({"label_version_id": id, "kind": kind, "scans": scans.len(), "boxes": boxes}))
-}
-
-pub fn run_fuse<'a>(ctx: &'a JobContext, job: &'a jobs::Job) -> StageFuture<'a> {
-    Box::pin(async move {
-        let seq = sequence_of(job)?;
-        ctx.step(0.0, "loading detections").await?;
-        let (_, poses) = lidar_poses(ctx, seq).await?;
-        let mut views: BTreeMap<String, BTreeMap<i64, Vec<DetBox>>> = BTreeMap::new();
-        for r in sequences::load_detections(ctx.pool(), seq).await? {
-            let Some(class) = BoxClass::parse(&r.class) else {
-                continue;
-            };
-            let b = DetBox {
-                class,
-                x: r.x,
-                y: r.y,
-                z: r.z,
-                l: r.l,
-                w: r.w,
-                h: r.h,
-                yaw: r.yaw,
-                score: r.score,
-            };
-            views
-                .entry(r.view)
-                .or_default()
-                .entry(r.frame_timestamp_us)
-                .or_default()
-                .push(b);
-        }
-        if views.is_empty() {
-            return Err(Error::input(
-                format!("sequence {seq}"),
-                "has no detection sets to fuse",
-            ));
-        }
-        ctx.step(
-            0.1,
-            &format!("fusing {} views over {} frames", views.len(), poses.len()),
-        )
-        .await?;
-        let scans = ctx
-            .blocking(move || {
-                pipeline::fuse(
-                    &views,
-                    &poses,
-                    &KbfConfig::default(),
-                    &TemporalConfig::default(),
-                )
-            })
-            .await?;
-        write_version(
-            ctx,
-            job,
-            seq,
-            "lidar-fused",
-            LabelFrame::Lidar,
-            &[],
-            &scans,
-            0.8,
-        )
-        .await
-    })
+    let out = Output {
+        sequence_id: seq,
+        frame: LabelFrame::Lidar,
+        provenance: &provenance,
+    };
+    ctx.write_version(job, out, &scans, 0.8).await
 }
 
 /// A lidar-frame stage: read the input stage's version and the lidar poses,
 /// run `f` on the blocking pool, write the output version.
-async fn lidar_stage<F>(
+async fn lidar_stage<P, F>(
     ctx: &JobContext,
     job: &jobs::Job,
-    input_stage: &str,
-    output_kind: &str,
+    input_stage: StageName,
+    params: &P,
     f: F,
 ) -> Result<Value>
 where
+    P: JobSpec,
     F: FnOnce(Vec<LabelScan>, FramePoses) -> Result<Vec<LabelScan>> + Send + 'static,
 {
     let seq = sequence_of(job)?;
-    let input = input_version(ctx, job, input_stage).await?;
+    let input = ctx.input_version(job, input_stage).await?;
+    let provenance = Provenance::of(params, vec![input]);
+    if let Some(done) = ctx.reusable(seq, &provenance).await? {
+        return Ok(done);
+    }
     ctx.step(
         0.0,
-        &format!("loading the {input_stage} output (version {input})"),
+        &format!(
+            "loading the {} output (version {input})",
+            input_stage.as_str()
+        ),
     )
     .await?;
-    let (_, poses) = lidar_poses(ctx, seq).await?;
+    let (_, poses) = inputs::lidar_poses(ctx.pool(), seq).await?;
     let doc = labels::load_document(ctx.pool(), input, None).await?;
     let scans = ctx.blocking(move || f(doc.scans, poses)).await?;
-    write_version(
-        ctx,
-        job,
-        seq,
-        output_kind,
-        LabelFrame::Lidar,
-        &[input],
-        &scans,
-        0.8,
-    )
+    let out = Output {
+        sequence_id: seq,
+        frame: LabelFrame::Lidar,
+        provenance: &provenance,
+    };
+    ctx.write_version(job, out, &scans, 0.8).await
+}
+
+pub async fn run_track(ctx: &JobContext, job: &jobs::Job, p: TrackParams) -> Result<Value> {
+    let cfg = p.config.clone();
+    lidar_stage(ctx, job, StageName::Fuse, &p, move |fused, poses| {
+        pipeline::track(&fused, &poses, &cfg)
+    })
     .await
 }
 
-pub fn run_track<'a>(ctx: &'a JobContext, job: &'a jobs::Job) -> StageFuture<'a> {
-    Box::pin(lidar_stage(
-        ctx,
-        job,
-        "fuse",
-        "lidar-tracks",
-        |fused, poses| pipeline::track(&fused, &poses, &TrackerConfig::default()),
-    ))
+pub async fn run_refine(ctx: &JobContext, job: &jobs::Job, p: RefineParams) -> Result<Value> {
+    let cfg = p.config.clone();
+    lidar_stage(ctx, job, StageName::Track, &p, move |tracks, poses| {
+        Ok(pipeline::refine(&tracks, &poses, &cfg).1)
+    })
+    .await
 }
 
-pub fn run_refine<'a>(ctx: &'a JobContext, job: &'a jobs::Job) -> StageFuture<'a> {
-    Box::pin(lidar_stage(
-        ctx,
-        job,
-        "track",
-        "lidar-refined",
-        |tracks, poses| Ok(pipeline::refine(&tracks, &poses, &RefineConfig::default()).1),
-    ))
-}
-
-pub fn run_transfer<'a>(ctx: &'a JobContext, job: &'a jobs::Job) -> StageFuture<'a> {
-    Box::pin(async move {
-        let seq = sequence_of(job)?;
-        let refined_id = input_version(ctx, job, "refine").await?;
-        // The trajectories are re-derived from the refined version's parent
-        // tracks with the same (default) parameters: deterministic, so they
-        // are the trajectories the refine job sampled.
-        let refined = labels::get_label_version(ctx.pool(), refined_id).await?;
-        let tracks_id = *refined.parents.first().ok_or_else(|| {
+/// The refine config a `lidar-refined` version was made with, from its
+/// provenance. Versions written before configs were recorded say
+/// `"defaults": "paper"`: the defaults then.
+pub fn recorded_refine_params(v: &LabelVersion) -> Result<RefineParams> {
+    if v.params.get("job_kind").and_then(Value::as_str) == Some(RefineParams::KIND) {
+        return parse_checked(&v.params["config"]).map_err(|e| {
             Error::input(
-                format!("label version {refined_id}"),
-                "a lidar-refined version without its parent tracks",
+                format!("label version {}", v.id),
+                format!("its recorded refine config does not parse: {e}"),
             )
-        })?;
-        ctx.step(0.0, "refitting trajectories").await?;
-        let (lidar_track, poses) = lidar_poses(ctx, seq).await?;
-        let nearest_frame =
-            job.params_value().get("method").and_then(Value::as_str) == Some("nearest-frame");
-        let tracks = labels::load_document(ctx.pool(), tracks_id, None).await?;
-        let trajectories = ctx
-            .blocking(move || {
-                Ok(pipeline::refine(&tracks.scans, &poses, &RefineConfig::default()).0)
-            })
-            .await?;
-        let radar_samples = sequences::load_poses(ctx.pool(), seq, "radar").await?;
-        if radar_samples.is_empty() {
-            return Err(Error::input(
-                format!("sequence {seq}"),
-                "has no radar poses",
-            ));
-        }
-        let radar = std::sync::Arc::new(PoseTrack::new(
-            radar_samples,
-            &format!("sequence {seq} radar poses"),
-        )?);
-        let trajectories = std::sync::Arc::new(trajectories);
-        let row = sequences::get_sequence(ctx.pool(), seq).await?;
-        let offset = row.calibration()?.radar_offset_m;
-        let (scan_rows, total) = sequences::list_radar_scans(ctx.pool(), seq, 0, i64::MAX).await?;
-        let mut out = Vec::with_capacity(scan_rows.len());
-        if nearest_frame {
-            // The baseline: each scan gets the boxes of the nearest lidar
-            // frame, through the calibration (no per-azimuth timing).
-            let m = nalgebra::Matrix4::from_row_slice(&row.calibration()?.T_radar_lidar);
-            let rot = nalgebra::Rotation3::from_matrix(&m.fixed_view::<3, 3>(0, 0).into_owned());
-            #[allow(non_snake_case)]
-            let T_radar_lidar = nalgebra::Isometry3::from_parts(
-                nalgebra::Translation3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]),
-                nalgebra::UnitQuaternion::from_rotation_matrix(&rot),
-            );
-            for s in &scan_rows {
-                let t = radlab_core::transfer::transfer_scan_nearest_frame(
+        });
+    }
+    if v.params.get("defaults").and_then(Value::as_str) == Some("paper") {
+        return Ok(RefineParams::default());
+    }
+    Err(Error::input(
+        format!("label version {}", v.id),
+        format!(
+            "a {} version without a recorded refine config: transfer needs a version made by the refine stage",
+            v.kind
+        ),
+    ))
+}
+
+pub async fn run_transfer(ctx: &JobContext, job: &jobs::Job, p: TransferParams) -> Result<Value> {
+    let seq = sequence_of(job)?;
+    let refined_id = ctx.input_version(job, StageName::Refine).await?;
+    let provenance = Provenance::of(&p, vec![refined_id]);
+    if let Some(done) = ctx.reusable(seq, &provenance).await? {
+        return Ok(done);
+    }
+    // The trajectories are the refine stage's: its GP fitted again from its
+    // recorded input tracks with its recorded config (deterministic), so a
+    // changed refine parameter changes the transfer's output with it.
+    let refined = labels::get_label_version(ctx.pool(), refined_id).await?;
+    let refine_params = recorded_refine_params(&refined)?;
+    let tracks_id = *refined.parents.first().ok_or_else(|| {
+        Error::input(
+            format!("label version {refined_id}"),
+            "a lidar-refined version without its parent tracks",
+        )
+    })?;
+    ctx.step(0.0, "refitting trajectories").await?;
+    let (lidar_track, poses) = inputs::lidar_poses(ctx.pool(), seq).await?;
+    let tracks = labels::load_document(ctx.pool(), tracks_id, None).await?;
+    let refine_cfg = refine_params.config;
+    let trajectories = ctx
+        .blocking(move || Ok(pipeline::refine(&tracks.scans, &poses, &refine_cfg).0))
+        .await?;
+    let radar = inputs::radar_poses(ctx.pool(), seq).await?;
+    let trajectories = Arc::new(trajectories);
+    let out_meta = Output {
+        sequence_id: seq,
+        frame: LabelFrame::Radar,
+        provenance: &provenance,
+    };
+    let row = sequences::get_sequence(ctx.pool(), seq).await?;
+    let calibration = row.calibration()?;
+    if p.method == TransferMethod::NearestFrame {
+        // The baseline: each scan gets the trajectories at its timestamp,
+        // through the lidar pose then and the calibration (no per-azimuth
+        // timing).
+        #[allow(non_snake_case)]
+        let T_radar_lidar = calibration.T_radar_lidar_isometry();
+        let (scan_rows, _) = sequences::list_radar_scans(ctx.pool(), seq, 0, i64::MAX).await?;
+        let out: Vec<LabelScan> = scan_rows
+            .iter()
+            .map(|s| LabelScan {
+                timestamp_us: s.timestamp_us,
+                ego: None,
+                boxes: transfer_scan_nearest_frame(
                     s.timestamp_us,
                     &lidar_track,
                     &T_radar_lidar,
                     &trajectories,
-                    &TransferConfig::default(),
-                );
-                out.push(LabelScan {
-                    timestamp_us: s.timestamp_us,
-                    ego: None,
-                    boxes: t.boxes,
-                });
-            }
-            return write_version(
-                ctx,
-                job,
-                seq,
-                "radar",
-                LabelFrame::Radar,
-                &[refined_id],
-                &out,
-                0.8,
-            )
-            .await;
-        }
-        for (i, s) in scan_rows.into_iter().enumerate() {
-            if i % 16 == 0 {
-                ctx.step(
-                    0.1 + 0.7 * i as f64 / total.max(1) as f64,
-                    &format!("scan {i} of {total}"),
+                    &p.config,
                 )
-                .await?;
-            }
-            let file = sequences::get_file(ctx.pool(), s.file_id).await?;
-            let bytes = ctx.store.read_file(&file).await?;
-            let (radar, trajectories) = (radar.clone(), trajectories.clone());
-            let scan = ctx
-                .blocking(move || {
-                    let opts = RadarDecodeOptions {
-                        resolution_m: Some(s.resolution_m),
-                        range_offset_m: offset,
-                    };
-                    let scan = decode_radar_png(&bytes, &file.rel_path, &opts)?;
+                .boxes,
+            })
+            .collect();
+        return ctx.write_version(job, out_meta, &out, 0.8).await;
+    }
+    let seq_radar = inputs::seq_radar(&ctx.store, seq).await?;
+    let total = seq_radar.scans.len();
+    let mut out = Vec::with_capacity(total);
+    let cfg = Arc::new(p.config.clone());
+    for (c, chunk) in seq_radar.scans.chunks(TRANSFER_CHUNK_SCANS).enumerate() {
+        ctx.step(
+            0.1 + 0.7 * (c * TRANSFER_CHUNK_SCANS) as f64 / total.max(1) as f64,
+            &format!("scan {} of {total}", c * TRANSFER_CHUNK_SCANS),
+        )
+        .await?;
+        let items: Vec<Item<()>> =
+            inputs::read_chunk(&ctx.store, chunk.iter().map(|r| (r.clone(), ())).collect()).await?;
+        let (radar, trajectories, cfg) = (radar.clone(), trajectories.clone(), cfg.clone());
+        let offset_m = seq_radar.offset_m;
+        let scans = ctx
+            .blocking(move || {
+                let mut states = [(), ()];
+                inputs::process_chunk(items, offset_m, &mut states, &|_, row, scan, ()| {
                     let az: Vec<f64> = (0..scan.num_azimuths())
                         .map(|r| scan.azimuth_rad(r))
                         .collect();
                     pipeline::transfer(
                         &trajectories,
                         &radar,
-                        s.timestamp_us,
+                        row.timestamp_us,
                         &scan.timestamps_us,
                         &az,
-                        &TransferConfig::default(),
+                        &cfg,
                     )
                 })
-                .await?;
-            out.push(scan);
-        }
-        write_version(
-            ctx,
-            job,
-            seq,
-            "radar",
-            LabelFrame::Radar,
-            &[refined_id],
-            &out,
-            0.8,
-        )
-        .await
-    })
+            })
+            .await?;
+        out.extend(scans);
+    }
+    ctx.write_version(job, out_meta, &out, 0.8).await
 }

@@ -12,12 +12,15 @@
 //! - [`diff`]: the difference between two label versions.
 
 pub mod clone;
+pub mod context;
 pub mod diff;
 pub mod doppler_stages;
 pub mod error;
 pub mod evaluate;
 pub mod ingest;
+pub mod inputs;
 pub mod label_stages;
+pub mod params;
 pub mod pipeline;
 pub mod runner;
 pub mod scheduler;

@@ -17,19 +17,18 @@
 //! the jobs in hand finish for `shutdown_grace`, then asks them to stop at
 //! their next step and gives them back to the queue (attempt not counted).
 
-use std::sync::atomic::{AtomicU8, Ordering};
+use std::sync::atomic::Ordering;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use futures_lite::FutureExt as _;
-use radlab_store::{SqlitePool, Store, jobs, labels};
+use radlab_store::{Store, jobs, labels};
 use tokio::sync::{Semaphore, watch};
 
-use crate::stages::{self, job_kind};
+use crate::stages;
 use crate::{Error, Result};
 
-/// Progress is written to the database at most this often per job.
-pub const PROGRESS_WRITE_EVERY: Duration = Duration::from_millis(250);
+pub use crate::context::PROGRESS_WRITE_EVERY;
 
 /// How a worker runs.
 #[derive(Debug, Clone)]
@@ -59,145 +58,9 @@ impl WorkerConfig {
     }
 }
 
-/// Parameters of an `ingest` job.
-pub use crate::stages::IngestParams;
-pub use crate::stages::{JOB_KINDS, validate_job};
-
-const GO: u8 = 0;
-const CANCEL: u8 = 1;
-const LEASE_LOST: u8 = 2;
-const RELEASE: u8 = 3;
-
-/// The running job's view of the queue: progress, the stop reason and the
-/// database.
-#[derive(Debug, Clone)]
-pub struct JobContext {
-    pub store: Store,
-    pub job_id: i64,
-    pub worker: String,
-    stop: Arc<AtomicU8>,
-    progress: Arc<Mutex<(f64, String)>>,
-    last_write: Arc<Mutex<Option<Instant>>>,
-    lease_us: i64,
-}
-
-impl JobContext {
-    fn new(store: Store, job_id: i64, worker: String, lease_us: i64) -> Self {
-        JobContext {
-            store,
-            job_id,
-            worker,
-            stop: Arc::new(AtomicU8::new(GO)),
-            progress: Arc::new(Mutex::new((0.0, String::new()))),
-            last_write: Arc::new(Mutex::new(None)),
-            lease_us,
-        }
-    }
-
-    pub fn pool(&self) -> &SqlitePool {
-        &self.store.pool
-    }
-
-    fn stop_error(&self) -> Option<Error> {
-        match self.stop.load(Ordering::SeqCst) {
-            CANCEL => Some(Error::Cancelled),
-            LEASE_LOST => Some(Error::LeaseLost),
-            RELEASE => Some(Error::Released),
-            _ => None,
-        }
-    }
-
-    /// Record progress without touching the database (the heartbeat writes
-    /// it); `false` when the job must stop.
-    pub fn progress(&self, fraction: f64, message: &str) -> bool {
-        if let Ok(mut p) = self.progress.lock() {
-            *p = (fraction, message.to_string());
-        }
-        self.stop.load(Ordering::SeqCst) == GO
-    }
-
-    /// A progress step between chunks of work: records progress (written
-    /// at most every [`PROGRESS_WRITE_EVERY`]) and checks the job's row, so
-    /// a cancel request or a lost lease stops the stage here.
-    pub async fn step(&self, fraction: f64, message: &str) -> Result<()> {
-        self.progress(fraction, message);
-        if let Some(e) = self.stop_error() {
-            return Err(e);
-        }
-        let due = {
-            let mut last = self.last_write.lock().unwrap_or_else(|p| p.into_inner());
-            let due = last.is_none_or(|t| t.elapsed() >= PROGRESS_WRITE_EVERY);
-            if due {
-                *last = Some(Instant::now());
-            }
-            due
-        };
-        if due
-            && jobs::heartbeat(
-                self.pool(),
-                self.job_id,
-                &self.worker,
-                self.lease_us,
-                Some((fraction, message)),
-            )
-            .await?
-        {
-            return Ok(());
-        }
-        match jobs::step_state(self.pool(), self.job_id, &self.worker).await? {
-            jobs::StepState::Continue => Ok(()),
-            jobs::StepState::Cancel => {
-                self.stop.store(CANCEL, Ordering::SeqCst);
-                Err(Error::Cancelled)
-            }
-            jobs::StepState::LeaseLost => {
-                self.stop.store(LEASE_LOST, Ordering::SeqCst);
-                Err(Error::LeaseLost)
-            }
-        }
-    }
-
-    /// Run CPU-heavy stage code on the blocking pool, off the async runtime.
-    pub async fn blocking<T, F>(&self, f: F) -> Result<T>
-    where
-        F: FnOnce() -> Result<T> + Send + 'static,
-        T: Send + 'static,
-    {
-        run_blocking(f).await
-    }
-
-    /// Start this job's output version (`building`, invisible until the job
-    /// succeeds). Fails with [`Error::LeaseLost`] when the job is no longer
-    /// this worker's.
-    pub async fn begin_version(&self, v: &labels::NewLabelVersion<'_>) -> Result<i64> {
-        let mut conn = self
-            .pool()
-            .acquire()
-            .await
-            .map_err(radlab_store::Error::from)?;
-        let v = labels::NewLabelVersion {
-            job_id: Some(self.job_id),
-            ..v.clone()
-        };
-        labels::begin_version_for_job(&mut conn, &v, &self.worker)
-            .await?
-            .ok_or(Error::LeaseLost)
-    }
-}
-
-/// Run CPU-heavy code on the blocking pool, off the async runtime; a panic
-/// in `f` propagates (the runner turns it into a failed job).
-pub async fn run_blocking<T, F>(f: F) -> Result<T>
-where
-    F: FnOnce() -> Result<T> + Send + 'static,
-    T: Send + 'static,
-{
-    match tokio::task::spawn_blocking(f).await {
-        Ok(r) => r,
-        Err(e) if e.is_panic() => std::panic::resume_unwind(e.into_panic()),
-        Err(e) => Err(Error::Internal(format!("blocking task: {e}"))),
-    }
-}
+use crate::context::{CANCEL, GO, LEASE_LOST, RELEASE};
+pub use crate::context::{JobContext, run_blocking};
+pub use crate::stages::validate_job;
 
 /// Run jobs until `shutdown` turns true; then give the jobs in hand
 /// `shutdown_grace` to finish, release the rest, and return.
@@ -322,7 +185,7 @@ async fn run_one(cfg: &WorkerConfig, job: jobs::Job, ctx: JobContext) {
             }
         })
     };
-    let outcome = std::panic::AssertUnwindSafe(execute(&ctx, &job))
+    let outcome = std::panic::AssertUnwindSafe(stages::execute(&ctx, &job))
         .catch_unwind()
         .await;
     beat.abort();
@@ -339,12 +202,7 @@ async fn run_one(cfg: &WorkerConfig, job: jobs::Job, ctx: JobContext) {
                 let mut tx = store.pool.begin().await?;
                 // Write first: the transaction takes the write lock now, so
                 // it cannot fail later on a stale read snapshot (SQLITE_BUSY).
-                sqlx::query("UPDATE jobs SET heartbeat_us = ? WHERE id = ?")
-                    .bind(radlab_store::now_us())
-                    .bind(job.id)
-                    .execute(&mut *tx)
-                    .await
-                    .map_err(radlab_store::Error::from)?;
+                jobs::touch_heartbeat(&mut tx, job.id).await?;
                 let published = labels::publish_job_versions(&mut tx, job.id).await?;
                 let mut result = result;
                 if let serde_json::Value::Object(m) = &mut result
@@ -412,22 +270,4 @@ async fn run_one(cfg: &WorkerConfig, job: jobs::Job, ctx: JobContext) {
     if let Err(e) = record.await {
         tracing::error!("could not record the outcome of job {}: {e}", job.id);
     }
-}
-
-/// Run one job's stage and return its result object.
-pub async fn execute(ctx: &JobContext, job: &jobs::Job) -> Result<serde_json::Value> {
-    if let Some(e) = ctx.stop_error() {
-        return Err(e);
-    }
-    let kind = job_kind(&job.kind).ok_or_else(|| {
-        Error::params(
-            "kind",
-            format!(
-                "unknown job kind {:?} (known: {})",
-                job.kind,
-                stages::kind_names()
-            ),
-        )
-    })?;
-    (kind.run)(ctx, job).await
 }

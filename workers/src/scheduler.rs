@@ -105,18 +105,7 @@ pub async fn tick_once(store: &Store, worker: &str) -> Result<usize> {
                 schedules::detection_events_after(&store.pool, s.detections_cursor).await?
             {
                 if !s.sequences.is_empty() && !s.sequences.contains(&seq) {
-                    let mut tx = store
-                        .pool
-                        .begin()
-                        .await
-                        .map_err(radlab_store::Error::from)?;
-                    sqlx::query("UPDATE schedules SET detections_cursor = MAX(detections_cursor, ?) WHERE id = ?")
-                        .bind(event)
-                        .bind(s.id)
-                        .execute(&mut *tx)
-                        .await
-                        .map_err(radlab_store::Error::from)?;
-                    tx.commit().await.map_err(radlab_store::Error::from)?;
+                    schedules::advance_detections_cursor(&store.pool, s.id, event).await?;
                     continue;
                 }
                 let key = format!("detections:{event}");

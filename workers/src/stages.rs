@@ -1,369 +1,340 @@
-//! The registries: job kinds (what a worker can run) and labelling stages
-//! (what a label run can contain).
+//! The registry: the one list of job kinds (what a worker can run) and of
+//! labelling stages (what a label run can contain), and the planning of
+//! label runs.
 //!
-//! A **job kind** is a name, a parameter check and an async function over a
-//! [`JobContext`]. A **stage** is a step of the labelling pipeline: a name,
-//! the job kind that runs it, the stages whose output versions it reads,
-//! and the kind of label version it writes. A label run is planned from
-//! the stages: each stage's job depends on the jobs of its input stages
-//! that are in the same run (a stage whose input stage is not in the run
-//! reads the sequence's newest version of that stage's output kind).
+//! A **job kind** is a variant of [`JobKind`]: its params type (in
+//! [`crate::params`], deserialised with `deny_unknown_fields` and checked
+//! when the job is posted), the kind of version it writes, and its run
+//! function (the `match` in [`execute`]). A **stage** is a step of the
+//! labelling pipeline: its name, the job kind that runs it and the stages
+//! whose output versions it reads. A label run is planned from the stages:
+//! each stage's job depends on the jobs of its input stages that are in the
+//! same run (a stage whose input stage is not in the run reads the
+//! sequence's newest version of that stage's output kind).
 //!
-//! To plug in a stage: add its job kind to [`JOB_KINDS`] and its entry to
-//! [`STAGES`] (in pipeline order). The paper's pipeline is
-//! [`PIPELINE`]; a label run with no stages named runs those of them that
-//! are registered.
+//! To plug in a job kind: a params type with a [`JobSpec`] in
+//! `params.rs`, a variant here and its arm in each `match` (the compiler
+//! lists what is missing). To plug in a stage: its entry in [`STAGES`].
+//!
+//! This module sits at the top of the crate with [`crate::runner`] and
+//! [`crate::scheduler`]: it imports the stage modules, none imports it.
 
-use std::future::Future;
-use std::path::PathBuf;
-use std::pin::Pin;
-
-use radlab_store::{jobs, labels, runs};
-use serde::Deserialize;
+use radlab_store::jobs;
+use radlab_store::labels::VersionKind;
+use radlab_store::runs;
 use serde_json::{Map, Value, json};
 
-use crate::ingest::{IngestOptions, ingest_sequence};
-use crate::runner::JobContext;
+use crate::context::JobContext;
+use crate::params::{
+    CloneParams, DopplerParams, EgoDopplerParams, EvaluateParams, FuseParams, IngestParams,
+    JobSpec, NoopParams, RefineParams, StageName, TrackParams, TrackRadarParams, TransferParams,
+    parse_checked,
+};
 use crate::{Error, Result};
 
-/// What a job kind's function returns.
-pub type StageFuture<'a> = Pin<Box<dyn Future<Output = Result<Value>> + Send + 'a>>;
-/// A job kind's function: run the job, return its result object.
-pub type RunFn = for<'a> fn(&'a JobContext, &'a jobs::Job) -> StageFuture<'a>;
-
 /// A kind of job the worker can run.
-#[derive(Debug, Clone, Copy)]
-pub struct JobKind {
-    pub name: &'static str,
-    pub description: &'static str,
-    /// Check params before enqueueing; the error names the field.
-    pub validate: fn(&Value) -> Result<()>,
-    pub run: RunFn,
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum JobKind {
+    Ingest,
+    CloneVersion,
+    Fuse,
+    Track,
+    Refine,
+    Transfer,
+    EgoDoppler,
+    Doppler,
+    TrackRadar,
+    Evaluate,
+    Noop,
+}
+
+impl JobKind {
+    pub const ALL: [JobKind; 11] = [
+        JobKind::Ingest,
+        JobKind::CloneVersion,
+        JobKind::Fuse,
+        JobKind::Track,
+        JobKind::Refine,
+        JobKind::Transfer,
+        JobKind::EgoDoppler,
+        JobKind::Doppler,
+        JobKind::TrackRadar,
+        JobKind::Evaluate,
+        JobKind::Noop,
+    ];
+
+    /// The kind's name (`kind` of the job), from its params type.
+    pub fn name(self) -> &'static str {
+        match self {
+            JobKind::Ingest => IngestParams::KIND,
+            JobKind::CloneVersion => CloneParams::KIND,
+            JobKind::Fuse => FuseParams::KIND,
+            JobKind::Track => TrackParams::KIND,
+            JobKind::Refine => RefineParams::KIND,
+            JobKind::Transfer => TransferParams::KIND,
+            JobKind::EgoDoppler => EgoDopplerParams::KIND,
+            JobKind::Doppler => DopplerParams::KIND,
+            JobKind::TrackRadar => TrackRadarParams::KIND,
+            JobKind::Evaluate => EvaluateParams::KIND,
+            JobKind::Noop => NoopParams::KIND,
+        }
+    }
+
+    /// The kind of label version its jobs write, if any.
+    pub fn output_kind(self) -> Option<VersionKind> {
+        match self {
+            JobKind::Ingest => IngestParams::OUTPUT,
+            JobKind::CloneVersion => CloneParams::OUTPUT,
+            JobKind::Fuse => FuseParams::OUTPUT,
+            JobKind::Track => TrackParams::OUTPUT,
+            JobKind::Refine => RefineParams::OUTPUT,
+            JobKind::Transfer => TransferParams::OUTPUT,
+            JobKind::EgoDoppler => EgoDopplerParams::OUTPUT,
+            JobKind::Doppler => DopplerParams::OUTPUT,
+            JobKind::TrackRadar => TrackRadarParams::OUTPUT,
+            JobKind::Evaluate => EvaluateParams::OUTPUT,
+            JobKind::Noop => NoopParams::OUTPUT,
+        }
+    }
+
+    pub fn description(self) -> &'static str {
+        match self {
+            JobKind::Ingest => "ingest a Boreas / Boreas-RT directory: params {path, name?, copy?}",
+            JobKind::CloneVersion => {
+                "copy a label version into a new `manual` child version for review / editing, in chunks \
+                 of scans: params {version, chunk_scans?}"
+            }
+            JobKind::Fuse => {
+                "kernel box fusion of the sequence's detector views, then temporal refinement: writes \
+                 lidar-fused; params {kbf?: KbfConfig, temporal?: temporal RefineConfig}"
+            }
+            JobKind::Track => {
+                "offline tracking of a lidar-fused version: writes lidar-tracks; params {config?: TrackerConfig}"
+            }
+            JobKind::Refine => {
+                "continuous-time GP trajectory per track: writes lidar-refined; params {config?: RefineConfig}"
+            }
+            JobKind::Transfer => {
+                "refined trajectories to every radar scan at the azimuth-crossing time t* (method t-star) or \
+                 at the scan time (method nearest-frame): writes radar; params {method?, config?: TransferConfig}"
+            }
+            JobKind::EgoDoppler => {
+                "radar ego velocity of every scan of the sequence from its Doppler (RANSAC + IRLS), stored per \
+                 scan: params {method?: averaged-pairs (default) | published}"
+            }
+            JobKind::Doppler => {
+                "per-vehicle Doppler longitudinal speed of every box of a radar box version (the input of the \
+                 run's transfer stage, or params.version; params.buffer_m: the sector buffer, default the \
+                 paper's 1 m): writes a radar child version whose boxes carry doppler"
+            }
+            JobKind::TrackRadar => {
+                "online radar tracking of a radar box version (params.boxes, else the run's doppler output) \
+                 with the birth-velocity prior params.prior (default doppler): writes radar-tracks"
+            }
+            JobKind::Evaluate => {
+                "score a predictions label version against a reference version (AP, HOTA, CLEAR, Identity, \
+                 speed bins) and store the metrics object with both: params {reference_version, \
+                 predictions_version, kind?}"
+            }
+            JobKind::Noop => {
+                "does nothing (queue throughput benchmarks and tests): params {sleep_ms?}"
+            }
+        }
+    }
+
+    pub fn parse(name: &str) -> Option<JobKind> {
+        JobKind::ALL.into_iter().find(|k| k.name() == name)
+    }
+
+    /// Whether a job of this kind runs over a sequence (`sequence_id`).
+    pub fn needs_sequence(self) -> bool {
+        matches!(
+            self,
+            JobKind::Fuse
+                | JobKind::Track
+                | JobKind::Refine
+                | JobKind::Transfer
+                | JobKind::EgoDoppler
+        )
+    }
+
+    /// Parse and check `params` as this kind's params type.
+    pub fn validate(self, params: &Value) -> Result<()> {
+        match self {
+            JobKind::Ingest => parse_checked::<IngestParams>(params).map(drop),
+            JobKind::CloneVersion => parse_checked::<CloneParams>(params).map(drop),
+            JobKind::Fuse => parse_checked::<FuseParams>(params).map(drop),
+            JobKind::Track => parse_checked::<TrackParams>(params).map(drop),
+            JobKind::Refine => parse_checked::<RefineParams>(params).map(drop),
+            JobKind::Transfer => parse_checked::<TransferParams>(params).map(drop),
+            JobKind::EgoDoppler => parse_checked::<EgoDopplerParams>(params).map(drop),
+            JobKind::Doppler => parse_checked::<DopplerParams>(params).map(drop),
+            JobKind::TrackRadar => parse_checked::<TrackRadarParams>(params).map(drop),
+            JobKind::Evaluate => parse_checked::<EvaluateParams>(params).map(drop),
+            JobKind::Noop => parse_checked::<NoopParams>(params).map(drop),
+        }
+    }
+}
+
+/// Run one job: parse its params as its kind's type and call the kind's
+/// stage function.
+pub async fn execute(ctx: &JobContext, job: &jobs::Job) -> Result<Value> {
+    if let Some(e) = ctx.stop_error() {
+        return Err(e);
+    }
+    let kind = JobKind::parse(&job.kind).ok_or_else(|| {
+        Error::params(
+            "kind",
+            format!("unknown job kind {:?} (known: {})", job.kind, kind_names()),
+        )
+    })?;
+    let params = job.params_value();
+    match kind {
+        JobKind::Ingest => crate::ingest::run_job(ctx, parse_checked(&params)?).await,
+        JobKind::CloneVersion => crate::clone::run(ctx, job, parse_checked(&params)?).await,
+        JobKind::Fuse => crate::label_stages::run_fuse(ctx, job, parse_checked(&params)?).await,
+        JobKind::Track => crate::label_stages::run_track(ctx, job, parse_checked(&params)?).await,
+        JobKind::Refine => crate::label_stages::run_refine(ctx, job, parse_checked(&params)?).await,
+        JobKind::Transfer => {
+            crate::label_stages::run_transfer(ctx, job, parse_checked(&params)?).await
+        }
+        JobKind::EgoDoppler => {
+            crate::doppler_stages::run_ego(ctx, job, parse_checked(&params)?).await
+        }
+        JobKind::Doppler => {
+            crate::doppler_stages::run_doppler(ctx, job, parse_checked(&params)?).await
+        }
+        JobKind::TrackRadar => {
+            crate::doppler_stages::run_track_radar(ctx, job, parse_checked(&params)?).await
+        }
+        JobKind::Evaluate => {
+            let p: EvaluateParams = parse_checked(&params)?;
+            crate::evaluate::run(&ctx.store, job.id, &p).await
+        }
+        JobKind::Noop => run_noop(ctx, parse_checked(&params)?).await,
+    }
+}
+
+async fn run_noop(ctx: &JobContext, p: NoopParams) -> Result<Value> {
+    let end = std::time::Instant::now() + std::time::Duration::from_millis(p.sleep_ms);
+    while std::time::Instant::now() < end {
+        ctx.step(0.5, "sleeping").await?;
+        tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+    }
+    Ok(json!({"worker": ctx.worker}))
 }
 
 /// A labelling stage.
 #[derive(Debug, Clone, Copy)]
 pub struct Stage {
-    pub name: &'static str,
-    pub job_kind: &'static str,
+    pub name: StageName,
+    pub job_kind: JobKind,
     /// Stages whose output versions this stage reads.
-    pub inputs: &'static [&'static str],
-    /// The label version kind it writes.
-    pub output_kind: &'static str,
+    pub inputs: &'static [StageName],
+}
+
+impl Stage {
+    /// The label version kind it writes (its job kind's output).
+    pub fn output_kind(&self) -> VersionKind {
+        self.name.output_kind()
+    }
 }
 
 /// The paper's labelling pipeline, in order.
-pub const PIPELINE: [&str; 5] = ["fuse", "track", "refine", "transfer", "doppler"];
-
-/// Every job kind this worker runs.
-pub static JOB_KINDS: &[JobKind] = &[
-    JobKind {
-        name: "ingest",
-        description: "ingest a Boreas / Boreas-RT directory: params {path, name?, copy?}",
-        validate: validate_ingest,
-        run: run_ingest,
-    },
-    JobKind {
-        name: "clone-version",
-        description: "copy a label version into a new `manual` child version for review / editing, \
-                      in chunks of scans: params {version, chunk_scans?}",
-        validate: crate::clone::validate,
-        run: crate::clone::run,
-    },
-    JobKind {
-        name: "fuse",
-        description: "kernel box fusion of the sequence's detector views, then temporal refinement: writes lidar-fused",
-        validate: crate::label_stages::validate,
-        run: crate::label_stages::run_fuse,
-    },
-    JobKind {
-        name: "track",
-        description: "offline tracking of a lidar-fused version: writes lidar-tracks",
-        validate: crate::label_stages::validate,
-        run: crate::label_stages::run_track,
-    },
-    JobKind {
-        name: "refine",
-        description: "continuous-time GP trajectory per track: writes lidar-refined",
-        validate: crate::label_stages::validate,
-        run: crate::label_stages::run_refine,
-    },
-    JobKind {
-        name: "transfer",
-        description: "refined trajectories to every radar scan at the azimuth-crossing time t*: writes radar",
-        validate: crate::label_stages::validate,
-        run: crate::label_stages::run_transfer,
-    },
-    JobKind {
-        name: "ego-doppler",
-        description: "radar ego velocity of every scan of the sequence from its Doppler (RANSAC + IRLS), stored per \
-                      scan: params {method?: averaged-pairs (default) | published}",
-        validate: crate::doppler_stages::validate_ego,
-        run: crate::doppler_stages::run_ego,
-    },
-    JobKind {
-        name: "doppler",
-        description: "per-vehicle Doppler longitudinal speed of every box of a radar box version (the input of the \
-                      run's transfer stage, or params.version; params.buffer_m: the sector buffer, default the paper's 1 m): \
-                      writes a radar child version whose boxes carry doppler",
-        validate: crate::doppler_stages::validate_doppler,
-        run: crate::doppler_stages::run_doppler,
-    },
-    JobKind {
-        name: "track-radar",
-        description: "online radar tracking of a radar box version (params.boxes, else the run's doppler output) with \
-                      the birth-velocity prior params.prior: zero | doppler (default) | groundtruth: writes radar-tracks",
-        validate: crate::doppler_stages::validate_track_radar,
-        run: crate::doppler_stages::run_track_radar,
-    },
-    JobKind {
-        name: "evaluate",
-        description: "score a predictions label version against a reference version (AP, HOTA, CLEAR, Identity, \
-                      speed bins) and store the metrics object with both: params {reference_version, \
-                      predictions_version, kind?}",
-        validate: validate_evaluate,
-        run: run_evaluate,
-    },
-    JobKind {
-        name: "noop",
-        description: "does nothing (queue throughput benchmarks and tests): params {sleep_ms?}",
-        validate: validate_noop,
-        run: run_noop,
-    },
+pub const PIPELINE: [StageName; 5] = [
+    StageName::Fuse,
+    StageName::Track,
+    StageName::Refine,
+    StageName::Transfer,
+    StageName::Doppler,
 ];
 
-/// Every stage a label run may contain, in pipeline order. The pipeline
-/// stages (fuse, track, refine, transfer, doppler) plug in here as they are
-/// written.
+/// Every stage a label run may contain, in pipeline order.
 pub static STAGES: &[Stage] = &[
     Stage {
-        name: "fuse",
-        job_kind: "fuse",
+        name: StageName::Fuse,
+        job_kind: JobKind::Fuse,
         inputs: &[],
-        output_kind: "lidar-fused",
     },
     Stage {
-        name: "track",
-        job_kind: "track",
-        inputs: &["fuse"],
-        output_kind: "lidar-tracks",
+        name: StageName::Track,
+        job_kind: JobKind::Track,
+        inputs: &[StageName::Fuse],
     },
     Stage {
-        name: "refine",
-        job_kind: "refine",
-        inputs: &["track"],
-        output_kind: "lidar-refined",
+        name: StageName::Refine,
+        job_kind: JobKind::Refine,
+        inputs: &[StageName::Track],
     },
     Stage {
-        name: "transfer",
-        job_kind: "transfer",
-        inputs: &["refine"],
-        output_kind: "radar",
+        name: StageName::Transfer,
+        job_kind: JobKind::Transfer,
+        inputs: &[StageName::Refine],
     },
     Stage {
-        name: "doppler",
-        job_kind: "doppler",
-        inputs: &["transfer"],
-        output_kind: "radar",
+        name: StageName::Doppler,
+        job_kind: JobKind::Doppler,
+        inputs: &[StageName::Transfer],
     },
     Stage {
-        name: "track-radar",
-        job_kind: "track-radar",
-        inputs: &["doppler"],
-        output_kind: "radar-tracks",
+        name: StageName::TrackRadar,
+        job_kind: JobKind::TrackRadar,
+        inputs: &[StageName::Doppler],
     },
     Stage {
-        name: "review-copy",
-        job_kind: "clone-version",
+        name: StageName::ReviewCopy,
+        job_kind: JobKind::CloneVersion,
         inputs: &[],
-        output_kind: "manual",
     },
 ];
 
-pub fn job_kind(name: &str) -> Option<&'static JobKind> {
-    JOB_KINDS.iter().find(|k| k.name == name)
-}
-
 pub fn stage(name: &str) -> Option<&'static Stage> {
-    STAGES.iter().find(|s| s.name == name)
+    STAGES.iter().find(|s| s.name.as_str() == name)
 }
 
 /// The job kind names, comma separated.
 pub fn kind_names() -> String {
-    JOB_KINDS
+    JobKind::ALL.map(JobKind::name).join(", ")
+}
+
+fn stage_names() -> String {
+    STAGES
         .iter()
-        .map(|k| k.name)
+        .map(|s| s.name.as_str())
         .collect::<Vec<_>>()
         .join(", ")
 }
 
-fn stage_names() -> String {
-    STAGES.iter().map(|s| s.name).collect::<Vec<_>>().join(", ")
-}
-
 /// Check a job's kind and params before it is enqueued; the error names the
-/// field at fault (`kind`, `params`, `params.version`, ...).
-pub fn validate_job(kind: &str, params: &Value) -> Result<()> {
-    let k = job_kind(kind).ok_or_else(|| {
+/// field at fault (`kind`, `params`, `params.config.radius_m`, ...).
+pub fn validate_job(kind: &str, params: &Value) -> Result<JobKind> {
+    let k = JobKind::parse(kind).ok_or_else(|| {
         Error::params(
             "kind",
             format!("unknown job kind {kind:?} (known: {})", kind_names()),
         )
     })?;
-    (k.validate)(params)
+    k.validate(params)?;
+    Ok(k)
 }
 
-/// `params` as an object whose keys are all in `known`.
-pub fn params_object<'a>(params: &'a Value, known: &[&str]) -> Result<&'a Map<String, Value>> {
-    let obj = match params {
-        Value::Object(m) => m,
-        other => {
-            return Err(Error::params(
-                "params",
-                format!("must be a JSON object, got {other}"),
-            ));
-        }
-    };
-    for k in obj.keys() {
-        if !known.contains(&k.as_str()) {
-            return Err(Error::params(
-                format!("params.{k}"),
-                format!("unknown parameter (known: {})", known.join(", ")),
-            ));
-        }
-    }
-    Ok(obj)
-}
-
-/// An optional integer parameter within `range`.
-pub fn opt_int(
-    obj: &Map<String, Value>,
-    key: &str,
-    range: std::ops::RangeInclusive<i64>,
-) -> Result<Option<i64>> {
-    match obj.get(key) {
-        None | Some(Value::Null) => Ok(None),
-        Some(v) => {
-            let n = v.as_i64().ok_or_else(|| {
-                Error::params(
-                    format!("params.{key}"),
-                    format!("must be an integer, got {v}"),
-                )
-            })?;
-            if !range.contains(&n) {
-                return Err(Error::params(
-                    format!("params.{key}"),
-                    format!("must be in {}..={}, got {n}", range.start(), range.end()),
-                ));
-            }
-            Ok(Some(n))
-        }
-    }
-}
-
-// --- ingest -----------------------------------------------------------------
-
-/// Parameters of an `ingest` job.
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct IngestParams {
-    pub path: PathBuf,
-    #[serde(default)]
-    pub name: Option<String>,
-    #[serde(default)]
-    pub copy: bool,
-}
-
-fn validate_ingest(params: &Value) -> Result<()> {
-    let obj = params_object(params, &["path", "name", "copy"])?;
-    match obj.get("path") {
-        Some(Value::String(_)) => {}
-        None => {
-            return Err(Error::params(
-                "params.path",
-                "missing (the directory to ingest)",
-            ));
-        }
-        Some(v) => {
-            return Err(Error::params(
-                "params.path",
-                format!("must be a string, got {v}"),
-            ));
-        }
-    }
-    if let Some(v) = obj.get("name").filter(|v| !v.is_null() && !v.is_string()) {
+/// [`validate_job`], and a kind that runs over a sequence has one.
+pub fn validate_new_job(kind: &str, sequence_id: Option<i64>, params: &Value) -> Result<JobKind> {
+    let k = validate_job(kind, params)?;
+    if k.needs_sequence() && sequence_id.is_none() {
         return Err(Error::params(
-            "params.name",
-            format!("must be a string, got {v}"),
+            "sequence_id",
+            format!("a {kind} job runs over a sequence: give sequence_id"),
         ));
     }
-    if let Some(v) = obj.get("copy").filter(|v| !v.is_boolean()) {
-        return Err(Error::params(
-            "params.copy",
-            format!("must be true or false, got {v}"),
-        ));
-    }
-    Ok(())
+    Ok(k)
 }
 
-fn run_ingest<'a>(ctx: &'a JobContext, job: &'a jobs::Job) -> StageFuture<'a> {
-    Box::pin(async move {
-        let p: IngestParams = serde_json::from_value(job.params_value())
-            .map_err(|e| Error::params("params", e.to_string()))?;
-        let opts = IngestOptions {
-            name: p.name,
-            copy: p.copy,
-        };
-        let progress = |f: f64, m: &str| ctx.progress(f, m);
-        let out = ingest_sequence(&ctx.store, &p.path, &opts, &progress).await?;
-        serde_json::to_value(&out).map_err(|e| Error::Internal(e.to_string()))
-    })
-}
-
-// --- evaluate ---------------------------------------------------------------
-
-fn validate_evaluate(params: &Value) -> Result<()> {
-    serde_json::from_value::<crate::evaluate::EvaluateParams>(params.clone())
-        .map(|_| ())
-        .map_err(|e| Error::params("params", e.to_string()))
-}
-
-fn run_evaluate<'a>(ctx: &'a JobContext, job: &'a jobs::Job) -> StageFuture<'a> {
-    Box::pin(async move {
-        let p: crate::evaluate::EvaluateParams = serde_json::from_value(job.params_value())
-            .map_err(|e| Error::params("params", e.to_string()))?;
-        crate::evaluate::run(&ctx.store, job.id, &p).await
-    })
-}
-
-// --- noop -------------------------------------------------------------------
-
-fn validate_noop(params: &Value) -> Result<()> {
-    let obj = params_object(params, &["sleep_ms"])?;
-    opt_int(obj, "sleep_ms", 0..=600_000)?;
-    Ok(())
-}
-
-fn run_noop<'a>(ctx: &'a JobContext, job: &'a jobs::Job) -> StageFuture<'a> {
-    Box::pin(async move {
-        let params = job.params_value();
-        let obj = params_object(&params, &["sleep_ms"])?;
-        if let Some(ms) = opt_int(obj, "sleep_ms", 0..=600_000)? {
-            let end = std::time::Instant::now() + std::time::Duration::from_millis(ms as u64);
-            while std::time::Instant::now() < end {
-                ctx.step(0.5, "sleeping").await?;
-                tokio::time::sleep(std::time::Duration::from_millis(20)).await;
-            }
-        }
-        Ok(json!({"worker": ctx.worker}))
-    })
-}
-
-// --- label runs -------------------------------------------------------------
-
-/// Plan a label run of `requested` stages (default: the registered
-/// pipeline stages) over `sequence_id`. Errors name the field
-/// (`stages`, `stages[i]`).
+/// Plan a label run of `requested` stages (default, when absent: the
+/// pipeline) over `sequence_id`, with `params` keyed by stage name. Every
+/// stage's params are checked against its job kind's type here, so a bad
+/// run, schedule or `--set` is refused when posted. Errors name the field
+/// (`stages`, `stages[i]`, `params.transfer.method`).
 pub fn plan_run(
     sequence_id: i64,
     requested: Option<&[String]>,
@@ -372,37 +343,25 @@ pub fn plan_run(
     schedule_id: Option<i64>,
 ) -> Result<runs::NewRun> {
     let names: Vec<String> = match requested {
-        Some(r) if !r.is_empty() => r.to_vec(),
-        _ => {
-            let available: Vec<String> = PIPELINE
-                .iter()
-                .filter(|p| stage(p).is_some())
-                .map(|s| s.to_string())
-                .collect();
-            if available.is_empty() {
-                return Err(Error::params(
-                    "stages",
-                    format!(
-                        "none of the pipeline stages ({}) is available in this build; name stages \
-                         explicitly (available: {})",
-                        PIPELINE.join(", "),
-                        stage_names()
-                    ),
-                ));
-            }
-            available
+        Some([]) => {
+            return Err(Error::params(
+                "stages",
+                format!(
+                    "is empty: name at least one stage (available: {}), or leave stages out for the \
+                     pipeline ({})",
+                    stage_names(),
+                    PIPELINE.map(StageName::as_str).join(", ")
+                ),
+            ));
         }
+        Some(r) => r.to_vec(),
+        None => PIPELINE.iter().map(|s| s.as_str().to_string()).collect(),
     };
     for (i, n) in names.iter().enumerate() {
         if stage(n).is_none() {
-            let why = if PIPELINE.contains(&n.as_str()) {
-                format!("stage {n:?} is not available in this build yet")
-            } else {
-                format!("unknown stage {n:?}")
-            };
             return Err(Error::params(
                 format!("stages[{i}]"),
-                format!("{why} (available: {})", stage_names()),
+                format!("unknown stage {n:?} (available: {})", stage_names()),
             ));
         }
         if names[..i].contains(n) {
@@ -415,7 +374,7 @@ pub fn plan_run(
     // Pipeline (registry) order, whatever order they were named in.
     let ordered: Vec<&'static Stage> = STAGES
         .iter()
-        .filter(|s| names.iter().any(|n| n == s.name))
+        .filter(|s| names.iter().any(|n| n == s.name.as_str()))
         .collect();
     let stage_params = match params {
         Value::Null => Map::new(),
@@ -428,7 +387,7 @@ pub fn plan_run(
         }
     };
     for k in stage_params.keys() {
-        if !ordered.iter().any(|s| s.name == k) {
+        if !ordered.iter().any(|s| s.name.as_str() == k) {
             return Err(Error::params(
                 format!("params.{k}"),
                 "not a stage of this run (params are keyed by stage name)",
@@ -443,22 +402,48 @@ pub fn plan_run(
             .filter_map(|inp| ordered.iter().position(|o| o.name == *inp))
             .collect();
         let mut p = Map::new();
-        p.insert("stage".into(), json!(s.name));
-        if let Some(Value::Object(extra)) = stage_params.get(s.name) {
-            for (k, v) in extra {
-                p.insert(k.clone(), v.clone());
+        match stage_params.get(s.name.as_str()) {
+            None | Some(Value::Null) => {}
+            Some(Value::Object(extra)) => {
+                for (k, v) in extra {
+                    p.insert(k.clone(), v.clone());
+                }
+            }
+            Some(other) => {
+                return Err(Error::params(
+                    format!("params.{}", s.name.as_str()),
+                    format!("must be an object of the stage's parameters, got {other}"),
+                ));
             }
         }
+        if p.contains_key("stage") {
+            return Err(Error::params(
+                format!("params.{}.stage", s.name.as_str()),
+                "is set by the run planner",
+            ));
+        }
+        p.insert("stage".into(), json!(s.name));
+        let p = Value::Object(p);
+        s.job_kind.validate(&p).map_err(|e| match e {
+            Error::Params { field, message } => Error::Params {
+                field: field.replacen("params", &format!("params.{}", s.name.as_str()), 1),
+                message,
+            },
+            other => other,
+        })?;
         plan.push(runs::PlannedJob {
-            kind: s.job_kind.to_string(),
-            params: Value::Object(p),
+            kind: s.job_kind.name().to_string(),
+            params: p,
             depends_on,
             max_attempts: 3,
         });
     }
     Ok(runs::NewRun {
         sequence_id,
-        stages: ordered.iter().map(|s| s.name.to_string()).collect(),
+        stages: ordered
+            .iter()
+            .map(|s| s.name.as_str().to_string())
+            .collect(),
         params: Value::Object(stage_params),
         idempotency_key,
         schedule_id,
@@ -466,37 +451,83 @@ pub fn plan_run(
     })
 }
 
-/// The label version made by the job of stage `input` that `job` depends
-/// on in its run, or else the sequence's newest version of that stage's
-/// output kind.
-pub async fn input_version(ctx: &JobContext, job: &jobs::Job, input: &str) -> Result<i64> {
-    let st = stage(input).ok_or_else(|| Error::Internal(format!("unknown input stage {input}")))?;
-    for dep in jobs::dependencies(ctx.pool(), job.id).await? {
-        let d = jobs::get_job(ctx.pool(), dep).await?;
-        if d.params_value().get("stage").and_then(Value::as_str) == Some(input) {
-            return d
-                .result_value()
-                .and_then(|r| r.get("label_version_id").and_then(Value::as_i64))
-                .ok_or_else(|| {
-                    Error::Internal(format!(
-                        "dependency job {dep} ({input}) has no label_version_id"
-                    ))
-                });
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_stage_writes_its_job_kinds_output() {
+        for s in STAGES {
+            assert_eq!(
+                Some(s.output_kind()),
+                s.job_kind.output_kind(),
+                "stage {}",
+                s.name.as_str()
+            );
         }
     }
-    let seq = job
-        .sequence_id
-        .ok_or_else(|| Error::params("sequence_id", "the job has no sequence"))?;
-    labels::list_label_versions(ctx.pool(), seq)
-        .await?
-        .into_iter()
-        .rev()
-        .find(|v| v.kind == st.output_kind)
-        .map(|v| v.id)
-        .ok_or_else(|| {
-            Error::input(
-                format!("sequence {seq}"),
-                format!("has no {} version for stage {input}", st.output_kind),
-            )
-        })
+
+    #[test]
+    fn kind_names_round_trip_and_are_unique() {
+        for k in JobKind::ALL {
+            assert_eq!(JobKind::parse(k.name()), Some(k));
+        }
+        let mut names: Vec<_> = JobKind::ALL.map(JobKind::name).to_vec();
+        names.sort();
+        names.dedup();
+        assert_eq!(names.len(), JobKind::ALL.len());
+    }
+
+    #[test]
+    fn a_fuse_job_refuses_a_transfer_key() {
+        let e = validate_job("fuse", &json!({"method": "nearest-frame"})).unwrap_err();
+        assert!(e.to_string().contains("method"), "{e}");
+        validate_job("transfer", &json!({"method": "nearest-frame"})).unwrap();
+    }
+
+    #[test]
+    fn every_kind_refuses_an_unknown_key() {
+        for k in JobKind::ALL {
+            let e = k.validate(&json!({"no_such_key": 1})).unwrap_err();
+            assert!(e.to_string().contains("no_such_key"), "{}: {e}", k.name());
+        }
+    }
+
+    #[test]
+    fn stage_jobs_need_a_sequence() {
+        let e = validate_new_job("fuse", None, &json!({})).unwrap_err();
+        assert!(e.to_string().contains("sequence_id"), "{e}");
+        validate_new_job("fuse", Some(1), &json!({})).unwrap();
+        validate_new_job("noop", None, &json!({})).unwrap();
+    }
+
+    #[test]
+    fn runs_check_each_stages_params_when_planned() {
+        let e = plan_run(
+            1,
+            None,
+            &json!({"transfer": {"method": "bogus"}}),
+            None,
+            None,
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("params.transfer.method"), "{e}");
+        let e = plan_run(1, None, &json!({"doppler": {"buffer_m": -5}}), None, None).unwrap_err();
+        assert!(e.to_string().contains("params.doppler.buffer_m"), "{e}");
+        let e = plan_run(1, None, &json!({"fuse": {"method": "t-star"}}), None, None).unwrap_err();
+        assert!(e.to_string().contains("method"), "{e}");
+        let e = plan_run(1, Some(&[]), &Value::Null, None, None).unwrap_err();
+        assert!(e.to_string().contains("stages"), "{e}");
+        let run = plan_run(
+            1,
+            None,
+            &json!({"refine": {"config": {"max_iterations": 4}}}),
+            None,
+            None,
+        )
+        .unwrap();
+        assert_eq!(run.plan.len(), PIPELINE.len());
+        assert_eq!(run.plan[2].params["config"]["max_iterations"], 4);
+        assert_eq!(run.plan[2].params["stage"], "refine");
+    }
 }

@@ -33,7 +33,8 @@ use super::{BoxClass, DetBox};
 use crate::geometry::bev_iou;
 
 /// KBF parameters (paper defaults).
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct KbfConfig {
     /// Ball radius on box centres, m (paper: 0.5).
     pub radius_m: f64,

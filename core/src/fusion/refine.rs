@@ -32,7 +32,8 @@ use crate::geometry::bev_iou;
 use crate::tracking::{TrackBox, Tracker, TrackerConfig, WorldBox};
 
 /// Refinement parameters.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct RefineConfig {
     /// Tracker used to link fused boxes (births from every box).
     pub tracker: TrackerConfig,

@@ -1,4 +1,4 @@
-//! The project's metric fixture format (`shared/data/golden/metrics`):
+//! The project's metric fixture format (`tests/data/golden/metrics`):
 //! `{"frames": [{"t": s|null, "gt": [{id, x, y, l, w, yaw [, vx, vy]}],
 //! "pred": [{id, x, y, l, w, yaw, score [, vx, vy]}]}]}`.
 

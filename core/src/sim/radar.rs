@@ -140,7 +140,7 @@ fn quantize_db20(x: f32) -> u8 {
 }
 
 /// Median u8 noise level per 480-bin (21 m) segment of the real RAS6 frame
-/// (`shared/data/real/ras6_polar_stationary.png`).
+/// (`tests/data/real/ras6_polar_stationary.png`).
 const REAL_SEGMENT_MEDIAN_U8: [f64; 14] = [
     52.0, 44.0, 40.0, 35.0, 30.0, 27.0, 25.0, 24.0, 23.0, 22.0, 21.0, 20.0, 20.0, 19.0,
 ];

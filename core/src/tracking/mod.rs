@@ -118,7 +118,8 @@ impl WorldBox {
 
 /// Tracker parameters. Defaults suit fused lidar boxes at 10 Hz; the radar
 /// tracker at 4 Hz uses the same fields (all time constants are in seconds).
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct TrackerConfig {
     /// Stage-one boxes (and births): score >= this.
     pub high_score: f64,

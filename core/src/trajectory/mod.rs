@@ -93,7 +93,8 @@ pub struct TrackInput {
 }
 
 /// Tuning of [`refine_tracks`].
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct RefineConfig {
     /// WNOA power spectral density `Q_c` in the box frame, order
     /// (ρx longitudinal, ρy lateral, ρz, φx roll, φy pitch, φz yaw); m²/s³, rad²/s³.

@@ -44,8 +44,8 @@ pub async fn create(
     } else {
         body.params
     };
-    radlab_workers::runner::validate_job(&body.kind, &params)?;
-    if body.kind == "ingest" {
+    let kind = radlab_workers::stages::validate_new_job(&body.kind, body.sequence_id, &params)?;
+    if kind == radlab_workers::stages::JobKind::Ingest {
         let path = params
             .get("path")
             .and_then(Value::as_str)
@@ -110,16 +110,16 @@ pub async fn list(
         limit: q.limit,
     }
     .resolve()?;
-    if let Some(s) = &q.status
-        && !jobs::STATUSES.contains(&s.as_str())
-    {
-        return Err(ApiError::bad_request(format!(
-            "query parameter status must be one of {}, got {s:?}",
-            jobs::STATUSES.join(", ")
-        )));
-    }
-    let (items, total) =
-        jobs::list_jobs(&state.store.pool, q.status.as_deref(), offset, limit).await?;
+    let status = match &q.status {
+        None => None,
+        Some(s) => Some(jobs::JobStatus::parse(s).ok_or_else(|| {
+            ApiError::bad_request(format!(
+                "query parameter status must be one of {}, got {s:?}",
+                jobs::JobStatus::names()
+            ))
+        })?),
+    };
+    let (items, total) = jobs::list_jobs(&state.store.pool, status, offset, limit).await?;
     Ok(Json(json!({"items": items, "total": total})))
 }
 
@@ -163,7 +163,7 @@ pub async fn events(
                     }
                 };
                 let text = serde_json::to_string(&job).unwrap_or_default();
-                let finished = matches!(job.status.as_str(), "succeeded" | "failed" | "cancelled");
+                let finished = job.status.is_final();
                 if last.as_deref() != Some(text.as_str()) {
                     let ev = Event::default().event("job").data(text.clone());
                     return Some((Ok(ev), (pool, Some(text), finished)));

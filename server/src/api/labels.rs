@@ -2,11 +2,11 @@
 //! for the viewer.
 
 use axum::Json;
-use futures::StreamExt as _;
 use axum::body::Bytes;
 use axum::extract::{Path, Query, State};
 use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
+use futures::StreamExt as _;
 use nalgebra::Point3;
 use radlab_core::geometry::frames::boreas_lidar_box_to;
 use radlab_core::labels::{LabelDocument, LabelFrame};
@@ -99,16 +99,11 @@ pub async fn import(
 ) -> ApiResult<(StatusCode, Json<Value>)> {
     seqs::get_sequence(&state.store.pool, id).await?;
     let doc = LabelDocument::from_json_slice(&body, "request body")?;
-    let kind = q
+    let kind_name = q
         .kind
         .or(doc.kind.clone())
         .unwrap_or_else(|| "predictions".into());
-    if !labels::KINDS.contains(&kind.as_str()) {
-        return Err(ApiError::bad_request(format!(
-            "kind {kind:?} is not a label version kind (known: {})",
-            labels::KINDS.join(", ")
-        )));
-    }
+    let kind: labels::VersionKind = kind_name.parse().map_err(ApiError::bad_request)?;
     let mut tx = state
         .store
         .pool
@@ -117,7 +112,7 @@ pub async fn import(
         .map_err(radlab_store::Error::from)?;
     let new = labels::NewLabelVersion {
         sequence_id: id,
-        kind: &kind,
+        kind,
         frame: doc.frame,
         parents: &[],
         job_id: None,

@@ -1,0 +1,24 @@
+//! The one place tests and benches find the repository's fixtures.
+//!
+//! The real Boreas files and the golden metric values live in `tests/data/`
+//! (see `tests/data/README.md` for their sources and licence), so a fresh
+//! clone runs its own test suite with nothing beside it. Include this file
+//! with `#[path = "<relative>/tests/support/paths.rs"] mod paths;`.
+
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+
+/// `tests/` of the repository: fixtures are under `fixtures().join("data/...")`.
+/// Every crate sits one folder below the repository root, so the path is
+/// the same from `core/`, `server/`, `store/` and `workers/`.
+pub fn fixtures() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests")
+}
+
+/// A file below `tests/data/`, e.g. `data_file("real/ras6_polar_stationary.png")`.
+pub fn data_file(rel: &str) -> PathBuf {
+    let p = fixtures().join("data").join(rel);
+    assert!(p.exists(), "test fixture {} is missing", p.display());
+    p
+}
