@@ -12,10 +12,8 @@ if ! command -v chromedriver >/dev/null 2>&1 || ! command -v chromium >/dev/null
   DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq chromium chromium-driver >/dev/null
 fi
 
-# The real Boreas files live in shared/ beside the repository.
-if [ -z "${RADLAB_SHARED_DIR:-}" ] && [ ! -d ../shared/data ]; then
-  echo "note: ../shared/data not found; set RADLAB_SHARED_DIR to the shared folder" >&2
-fi
+# The real Boreas files and golden metric values the tests use are in
+# tests/data/ (see tests/data/README.md): nothing outside the repository is read.
 
 # Benchmarks are plain release harnesses: compile-check them here, run them
 # with `cargo bench` (see README.md).

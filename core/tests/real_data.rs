@@ -420,7 +420,7 @@ fn interpolation_beats_linear_on_held_out_samples() {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 256, failure_persistence: None, ..ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: 256, ..ProptestConfig::default() })]
 
     /// Continuity: a tiny dt on either side of a sample time gives a pose next
     /// to the sample's (displacement bounded by speed · dt, rotation by rate · dt).

@@ -269,7 +269,7 @@ mod proptests {
 
     proptest! {
         // No regression files: this crate keeps its property tests stateless.
-        #![proptest_config(ProptestConfig { failure_persistence: None, ..ProptestConfig::default() })]
+        #![proptest_config(ProptestConfig::default())]
         #[test]
         fn write_parse_is_exact(labels in prop::collection::vec(label(), 0..20)) {
             let mut text = String::new();

@@ -136,7 +136,7 @@ mod proptests {
 
     proptest! {
         // No regression files: this crate keeps its property tests stateless.
-        #![proptest_config(ProptestConfig { failure_persistence: None, ..ProptestConfig::default() })]
+        #![proptest_config(ProptestConfig::default())]
         /// Decoding then encoding reproduces the bytes exactly (finite x, y, z).
         #[test]
         fn bytes_round_trip(raw in prop::collection::vec(any::<[f32; 6]>(), 0..200)) {

@@ -737,7 +737,7 @@ mod proptests {
 
     proptest! {
         // No regression files: this crate keeps its property tests stateless.
-        #![proptest_config(ProptestConfig { failure_persistence: None, ..ProptestConfig::default() })]
+        #![proptest_config(ProptestConfig::default())]
         #[test]
         fn write_parse_round_trip(
             t0 in 1_500_000_000_000_000i64..1_800_000_000_000_000,
