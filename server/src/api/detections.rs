@@ -5,8 +5,7 @@
 use std::collections::HashMap;
 
 use axum::Json;
-use axum::body::Bytes;
-use axum::extract::{Path, State};
+use axum::extract::State;
 use axum::http::StatusCode;
 use radlab_core::boreas::labels::BoreasLabel;
 use radlab_core::fusion::BoxClass;
@@ -14,12 +13,9 @@ use radlab_store::{now_us, sequences as seqs};
 use serde_json::{Map, Value};
 
 use super::AppState;
-use crate::error::{ApiError, ApiResult};
-
-/// Largest request body (axum's default for a `Bytes` body is 2 MB; a view
-/// of 6,000 frames x 20 boxes is about 25 MB). The same as the router's
-/// overall limit.
-pub const MAX_BODY_BYTES: usize = 512 * 1024 * 1024;
+use super::extract::{ApiBody, ApiPath};
+use super::types::{DetectionSetDto, DetectionUploadIn};
+use crate::error::{ApiError, ApiResult, ErrorBody, UnprocessableKind};
 
 /// Longest accepted view name.
 const MAX_VIEW_LEN: usize = 200;
@@ -32,11 +28,7 @@ pub struct DetectionUpload {
 }
 
 fn invalid(message: String) -> ApiError {
-    ApiError {
-        status: StatusCode::UNPROCESSABLE_ENTITY,
-        code: "invalid_detections",
-        message,
-    }
+    ApiError::Unprocessable(UnprocessableKind::InvalidDetections, message)
 }
 
 /// The view name must be non-empty, `[A-Za-z0-9._-]+`, not only dots
@@ -315,19 +307,20 @@ pub fn parse_upload(body: &[u8], frame_us: &[i64]) -> ApiResult<DetectionUpload>
     Ok(DetectionUpload { view, frames: out })
 }
 
-#[utoipa::path(post, path = "/api/v1/sequences/{id}/detections", params(("id" = i64, Path)),
-    request_body(content = String, content_type = "application/json",
+#[utoipa::path(post, path = "/api/v1/sequences/{id}/detections", params(("id" = i64, Path, description = "sequence id")),
+    request_body(content = DetectionUploadIn, content_type = "application/json",
         description = "one detector view, lidar frame, Boreas label convention (length axis (cos yaw, -sin yaw)): {view, frames: [{timestamp_us, boxes: [{class, x, y, z, l, w, h, yaw, score, num_points?, ...}]}]}; view matches [A-Za-z0-9._-]+; every timestamp_us is a lidar frame of the sequence, each given once; class one of Car, Pedestrian, Cyclist, Misc; l, w, h > 0 m; score in [0, 1]; other radlab-json box keys accepted and ignored. Bodies up to 512 MiB."),
-    responses((status = 201, description = "the detection set {id, sequence_id, view, num_boxes, created_us}; it is listed by /sequences/{id}/detection-sets, used by the fuse stage and fires on_new_detections schedules"),
-              (status = 400, description = "not JSON or a wrong shape or type; the message names the view, frames[i] (timestamp_us) and boxes[j] field"),
-              (status = 404, description = "no such sequence"),
-              (status = 409, description = "the view exists for this sequence already"),
-              (status = 422, description = "a value out of range, an unknown class or a timestamp that is no lidar frame of the sequence; named as for 400. Nothing is stored on any error")))]
+    responses((status = 201, description = "the detection set; it is listed by /sequences/{id}/detection-sets, used by the fuse stage and fires on_new_detections schedules", body = DetectionSetDto),
+              (status = 400, description = "not JSON or a wrong shape or type; the message names the view, frames[i] (timestamp_us) and boxes[j] field", body = ErrorBody),
+              (status = 404, description = "no such sequence", body = ErrorBody),
+              (status = 409, description = "the view exists for this sequence already", body = ErrorBody),
+              (status = 413, description = "a body over 512 MiB", body = ErrorBody),
+              (status = 422, description = "a value out of range, an unknown class or a timestamp that is no lidar frame of the sequence; named as for 400. Nothing is stored on any error", body = ErrorBody)))]
 pub async fn create(
     State(state): State<AppState>,
-    Path(id): Path<i64>,
-    body: Bytes,
-) -> ApiResult<(StatusCode, Json<Value>)> {
+    ApiPath(id): ApiPath<i64>,
+    ApiBody(body): ApiBody,
+) -> ApiResult<(StatusCode, Json<DetectionSetDto>)> {
     seqs::get_sequence(&state.store.pool, id).await?;
     let frame_us = {
         let mut conn = state
@@ -344,13 +337,7 @@ pub async fn create(
         )));
     }
     // Parsing a large body is CPU work: off the async runtime.
-    let upload = tokio::task::spawn_blocking(move || parse_upload(&body, &frame_us))
-        .await
-        .map_err(|e| ApiError {
-            status: StatusCode::INTERNAL_SERVER_ERROR,
-            code: "internal",
-            message: format!("detections parser failed: {e}"),
-        })??;
+    let upload = tokio::task::spawn_blocking(move || parse_upload(&body, &frame_us)).await??;
     let mut tx = state
         .store
         .pool
@@ -361,10 +348,7 @@ pub async fn create(
         seqs::insert_detection_set(&mut tx, id, &upload.view, &upload.frames, now_us()).await?;
     tx.commit().await.map_err(radlab_store::Error::from)?;
     let row = seqs::get_detection_set(&state.store.pool, set_id).await?;
-    Ok((
-        StatusCode::CREATED,
-        Json(serde_json::to_value(row).map_err(|e| ApiError::bad_request(e.to_string()))?),
-    ))
+    Ok((StatusCode::CREATED, Json(row.into())))
 }
 
 #[cfg(test)]
@@ -442,13 +426,13 @@ mod tests {
             let mut b = good();
             b[key] = val;
             let e = parse_upload(&body(serde_json::json!([good(), b])), &FRAMES).unwrap_err();
-            assert_eq!(e.status.as_u16(), status, "{key}: {}", e.message);
+            assert_eq!(e.status().as_u16(), status, "{key}: {}", e.message());
             assert!(
-                e.message
+                e.message()
                     .contains("view \"v1\": frames[1] (timestamp_us 200), boxes[1]: ")
-                    && e.message.contains(want),
+                    && e.message().contains(want),
                 "{key}: {}",
-                e.message
+                e.message()
             );
         }
     }
@@ -459,27 +443,27 @@ mod tests {
             {"timestamp_us": 300, "boxes": []}, {"timestamp_us": 250, "boxes": []}]}))
         .unwrap();
         let e = parse_upload(&b, &FRAMES).unwrap_err();
-        assert_eq!(e.status.as_u16(), 422);
+        assert_eq!(e.status().as_u16(), 422);
         assert!(
-            e.message
+            e.message()
                 .contains("frames[1] (timestamp_us 250): no lidar frame"),
             "{}",
-            e.message
+            e.message()
         );
         let b = serde_json::to_vec(&serde_json::json!({"view": "v", "frames": [
             {"timestamp_us": 300, "boxes": []}, {"timestamp_us": 300, "boxes": []}]}))
         .unwrap();
         let e = parse_upload(&b, &FRAMES).unwrap_err();
         assert!(
-            e.message.contains("same lidar frame as frames[0]"),
+            e.message().contains("same lidar frame as frames[0]"),
             "{}",
-            e.message
+            e.message()
         );
         for view in ["", "a/b", "..", "a b", "é"] {
             let b = serde_json::to_vec(&serde_json::json!({"view": view, "frames": []})).unwrap();
             let e = parse_upload(&b, &FRAMES).unwrap_err();
-            assert_eq!(e.status.as_u16(), 400, "{view:?}");
-            assert!(e.message.contains("field view"), "{view:?}: {}", e.message);
+            assert_eq!(e.status().as_u16(), 400, "{view:?}");
+            assert!(e.message().contains("field view"), "{view:?}: {}", e.message());
         }
         assert!(check_view_name("pvrcnn-anchor_sweeps2_tta1").is_ok());
     }

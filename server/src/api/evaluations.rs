@@ -3,40 +3,31 @@
 //! and, once done, the metrics object.
 
 use axum::Json;
-use axum::extract::{Path, State};
+use axum::extract::State;
 use axum::http::StatusCode;
 use radlab_store::jobs::{self, NewJob};
 use radlab_store::{evaluations, labels};
 use radlab_workers::evaluate::{EvaluateParams, check_versions};
-use serde::Deserialize;
-use serde_json::{Value, json};
+use serde_json::json;
 
 use super::AppState;
-use crate::error::{ApiError, ApiResult};
-
-/// Body of `POST /evaluations`.
-#[derive(Debug, Deserialize, utoipa::ToSchema)]
-#[serde(deny_unknown_fields)]
-pub struct CreateEvaluation {
-    pub reference_version: i64,
-    pub predictions_version: i64,
-    /// detection, tracking or both (default).
-    pub kind: Option<String>,
-    pub idempotency_key: Option<String>,
-}
+use super::extract::{ApiJson, ApiPath};
+use super::types::{
+    CreateEvaluation, EvaluationDto, EvaluationKind, EvaluationList, JobDto, try_all,
+};
+use crate::error::{ApiError, ApiResult, ErrorBody};
 
 #[utoipa::path(post, path = "/api/v1/evaluations", request_body = CreateEvaluation,
-    responses((status = 202, description = "the evaluation (its id is the job's id) with its job"), (status = 400, description = "bad kind, or versions of different sequences or frames")))]
+    responses((status = 202, description = "the evaluation (its id is the job's id) with its job", body = EvaluationDto),
+              (status = 400, description = "a malformed body (field named), or versions of different sequences or frames", body = ErrorBody),
+              (status = 404, description = "no such label version", body = ErrorBody)))]
 pub async fn create(
     State(state): State<AppState>,
-    body: Result<Json<CreateEvaluation>, axum::extract::rejection::JsonRejection>,
-) -> ApiResult<(StatusCode, Json<Value>)> {
-    let Json(body) = body.map_err(|e| ApiError::bad_request(format!("request body: {e}")))?;
-    let kind = body.kind.unwrap_or_else(|| "both".into());
+    ApiJson(body): ApiJson<CreateEvaluation>,
+) -> ApiResult<(StatusCode, Json<EvaluationDto>)> {
+    let kind = body.kind.unwrap_or(EvaluationKind::Both);
     let params = json!({"reference_version": body.reference_version, "predictions_version": body.predictions_version, "kind": kind});
-    let p: EvaluateParams = serde_json::from_value(params.clone()).map_err(|e| {
-        ApiError::bad_request(format!("kind must be detection, tracking or both: {e}"))
-    })?;
+    let p: EvaluateParams = serde_json::from_value(params.clone()).map_err(ApiError::internal)?;
     let sequence_id = check_versions(&state.store, &p).await?;
     let (job, _) = jobs::enqueue(
         &state.store.pool,
@@ -54,32 +45,40 @@ pub async fn create(
     .await?;
     Ok((
         StatusCode::ACCEPTED,
-        Json(evaluation_json(&state, job).await?),
+        Json(evaluation_dto(&state, job).await?),
     ))
 }
 
-async fn evaluation_json(state: &AppState, job: jobs::Job) -> ApiResult<Value> {
-    let params = job.params_value();
+async fn evaluation_dto(state: &AppState, job: jobs::Job) -> ApiResult<EvaluationDto> {
     let row = evaluations::evaluation_for_job(&state.store.pool, job.id).await?;
     let metrics = match &row {
-        Some(r) => r.metrics()?,
-        None => Value::Null,
+        Some(r) => Some(r.metrics()?),
+        None => None,
     };
-    Ok(json!({
-        "id": job.id,
-        "status": job.status,
-        "reference_version": params["reference_version"],
-        "predictions_version": params["predictions_version"],
-        "kind": params["kind"],
-        "metrics": metrics,
-        "created_us": job.created_us,
-        "job": job,
-    }))
+    let job = JobDto::try_from(job)?;
+    let p: EvaluateParams = serde_json::from_value(job.params.clone()).map_err(|e| {
+        ApiError::internal(format!("evaluate job {}: stored params: {e}", job.id))
+    })?;
+    let kind = EvaluationKind::from(p.kind);
+    Ok(EvaluationDto {
+        id: job.id,
+        status: job.status,
+        reference_version: p.reference_version,
+        predictions_version: p.predictions_version,
+        kind,
+        metrics,
+        created_us: job.created_us,
+        job,
+    })
 }
 
-#[utoipa::path(get, path = "/api/v1/evaluations/{id}", params(("id" = i64, Path)),
-    responses((status = 200, description = "status and, when succeeded, the metrics object"), (status = 404, description = "no such evaluation")))]
-pub async fn get_one(State(state): State<AppState>, Path(id): Path<i64>) -> ApiResult<Json<Value>> {
+#[utoipa::path(get, path = "/api/v1/evaluations/{id}", params(("id" = i64, Path, description = "evaluation (job) id")),
+    responses((status = 200, description = "status and, when succeeded, the metrics object", body = EvaluationDto),
+              (status = 404, description = "no such evaluation", body = ErrorBody)))]
+pub async fn get_one(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<i64>,
+) -> ApiResult<Json<EvaluationDto>> {
     let job = jobs::get_job(&state.store.pool, id).await?;
     if job.kind != "evaluate" {
         return Err(ApiError::not_found(format!(
@@ -87,21 +86,19 @@ pub async fn get_one(State(state): State<AppState>, Path(id): Path<i64>) -> ApiR
             job.kind
         )));
     }
-    Ok(Json(evaluation_json(&state, job).await?))
+    Ok(Json(evaluation_dto(&state, job).await?))
 }
 
-#[utoipa::path(get, path = "/api/v1/label-versions/{id}/evaluations", params(("id" = i64, Path)),
-    responses((status = 200, description = "{items: [evaluation], total}: evaluations with this version on either side")))]
+#[utoipa::path(get, path = "/api/v1/label-versions/{id}/evaluations", params(("id" = i64, Path, description = "label version id")),
+    responses((status = 200, description = "evaluations with this version on either side", body = EvaluationList),
+              (status = 404, description = "no such label version", body = ErrorBody)))]
 pub async fn of_version(
     State(state): State<AppState>,
-    Path(id): Path<i64>,
-) -> ApiResult<Json<Value>> {
+    ApiPath(id): ApiPath<i64>,
+) -> ApiResult<Json<EvaluationList>> {
     labels::get_label_version(&state.store.pool, id).await?;
     let rows = evaluations::evaluations_of_version(&state.store.pool, id).await?;
-    let mut items = Vec::new();
-    for r in rows {
-        items.push(json!({"id": r.job_id, "reference_version": r.reference_version, "predictions_version": r.predictions_version, "kind": r.kind, "created_us": r.created_us, "metrics": r.metrics()?}));
-    }
-    let total = items.len();
-    Ok(Json(json!({"items": items, "total": total})))
+    let items = try_all(rows)?;
+    let total = items.len() as i64;
+    Ok(Json(EvaluationList { items, total }))
 }

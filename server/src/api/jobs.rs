@@ -4,41 +4,26 @@ use std::convert::Infallible;
 use std::time::Duration;
 
 use axum::Json;
-use axum::extract::{Path, Query, State};
+use axum::extract::State;
 use axum::http::StatusCode;
 use axum::response::sse::{Event, KeepAlive, Sse};
 use futures::{Stream, StreamExt as _};
 use radlab_store::jobs::{self, NewJob};
-use serde::Deserialize;
 use serde_json::{Value, json};
 
 use super::AppState;
-use crate::error::{ApiError, ApiResult};
-
-/// Body of `POST /jobs`.
-#[derive(Debug, Deserialize, utoipa::ToSchema)]
-#[serde(deny_unknown_fields)]
-pub struct CreateJob {
-    pub kind: String,
-    pub sequence_id: Option<i64>,
-    #[serde(default)]
-    pub params: Value,
-    pub idempotency_key: Option<String>,
-    pub priority: Option<i64>,
-    /// Job ids that must succeed first; one that fails fails this job.
-    #[serde(default)]
-    pub depends_on: Vec<i64>,
-    /// Attempts before the job fails for good (1..=100, default 3).
-    pub max_attempts: Option<i64>,
-}
+use super::extract::{ApiJson, ApiPath, ApiQuery};
+use super::types::{CreateJob, JobDto, JobList, JobStatusDto, JobsQuery, Page, try_all};
+use crate::error::{ApiError, ApiResult, ErrorBody};
 
 #[utoipa::path(post, path = "/api/v1/jobs", request_body = CreateJob,
-    responses((status = 202, description = "the job (the first one when the idempotency key was used before)"), (status = 400, description = "unknown kind or malformed params, field named")))]
+    responses((status = 202, description = "the job (the first one when the idempotency key was used before)", body = JobDto),
+              (status = 400, description = "unknown kind or malformed params, field named", body = ErrorBody),
+              (status = 404, description = "no such sequence", body = ErrorBody)))]
 pub async fn create(
     State(state): State<AppState>,
-    body: Result<Json<CreateJob>, axum::extract::rejection::JsonRejection>,
-) -> ApiResult<(StatusCode, Json<Value>)> {
-    let Json(body) = body.map_err(|e| ApiError::bad_request(format!("request body: {e}")))?;
+    ApiJson(body): ApiJson<CreateJob>,
+) -> ApiResult<(StatusCode, Json<JobDto>)> {
     let params = if body.params.is_null() {
         json!({})
     } else {
@@ -57,15 +42,17 @@ pub async fn create(
     }
     let max_attempts = body.max_attempts.unwrap_or(3);
     if !(1..=100).contains(&max_attempts) {
-        return Err(ApiError::bad_request(format!(
-            "invalid max_attempts: must be in 1..=100, got {max_attempts}"
-        )));
+        return Err(ApiError::bad_field(
+            "max_attempts",
+            format!("invalid max_attempts: must be in 1..=100, got {max_attempts}"),
+        ));
     }
     for (i, d) in body.depends_on.iter().enumerate() {
         if jobs::get_job(&state.store.pool, *d).await.is_err() {
-            return Err(ApiError::bad_request(format!(
-                "invalid depends_on[{i}]: job {d} does not exist"
-            )));
+            return Err(ApiError::bad_field(
+                format!("depends_on[{i}]"),
+                format!("invalid depends_on[{i}]: job {d} does not exist"),
+            ));
         }
     }
     if let Some(seq) = body.sequence_id {
@@ -85,66 +72,57 @@ pub async fn create(
         },
     )
     .await?;
-    Ok((
-        StatusCode::ACCEPTED,
-        Json(serde_json::to_value(job).map_err(|e| ApiError::bad_request(e.to_string()))?),
-    ))
+    Ok((StatusCode::ACCEPTED, Json(job.try_into()?)))
 }
 
-/// Query of `GET /jobs`.
-#[derive(Debug, Deserialize)]
-pub struct JobsQuery {
-    pub status: Option<String>,
-    pub offset: Option<i64>,
-    pub limit: Option<i64>,
-}
-
-#[utoipa::path(get, path = "/api/v1/jobs", params(("status" = Option<String>, Query), ("offset" = Option<i64>, Query), ("limit" = Option<i64>, Query)),
-    responses((status = 200, description = "{items: [job], total}, newest first")))]
+#[utoipa::path(get, path = "/api/v1/jobs", params(JobsQuery),
+    responses((status = 200, description = "the jobs, newest first", body = JobList),
+              (status = 400, description = "a bad query value, the parameter named", body = ErrorBody)))]
 pub async fn list(
     State(state): State<AppState>,
-    Query(q): Query<JobsQuery>,
-) -> ApiResult<Json<Value>> {
-    let (offset, limit) = super::Page {
+    ApiQuery(q): ApiQuery<JobsQuery>,
+) -> ApiResult<Json<JobList>> {
+    let (offset, limit) = Page {
         offset: q.offset,
         limit: q.limit,
     }
     .resolve()?;
-    if let Some(s) = &q.status
-        && !jobs::STATUSES.contains(&s.as_str())
-    {
-        return Err(ApiError::bad_request(format!(
-            "query parameter status must be one of {}, got {s:?}",
-            jobs::STATUSES.join(", ")
-        )));
-    }
-    let (items, total) =
-        jobs::list_jobs(&state.store.pool, q.status.as_deref(), offset, limit).await?;
-    Ok(Json(json!({"items": items, "total": total})))
+    let status = q.status.map(JobStatusDto::as_str);
+    let (items, total) = jobs::list_jobs(&state.store.pool, status, offset, limit).await?;
+    Ok(Json(JobList {
+        items: try_all(items)?,
+        total,
+    }))
 }
 
-#[utoipa::path(get, path = "/api/v1/jobs/{id}", params(("id" = i64, Path)), responses((status = 200, description = "the job")))]
-pub async fn get_one(State(state): State<AppState>, Path(id): Path<i64>) -> ApiResult<Json<Value>> {
+#[utoipa::path(get, path = "/api/v1/jobs/{id}", params(("id" = i64, Path, description = "job id")),
+    responses((status = 200, description = "the job", body = JobDto),
+              (status = 404, description = "no such job", body = ErrorBody)))]
+pub async fn get_one(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<i64>,
+) -> ApiResult<Json<JobDto>> {
     let job = jobs::get_job(&state.store.pool, id).await?;
-    Ok(Json(
-        serde_json::to_value(job).map_err(|e| ApiError::bad_request(e.to_string()))?,
-    ))
+    Ok(Json(job.try_into()?))
 }
 
-#[utoipa::path(post, path = "/api/v1/jobs/{id}/cancel", params(("id" = i64, Path)),
-    responses((status = 200, description = "the job: cancelled if it was queued; a running job stops at its next progress step")))]
-pub async fn cancel(State(state): State<AppState>, Path(id): Path<i64>) -> ApiResult<Json<Value>> {
+#[utoipa::path(post, path = "/api/v1/jobs/{id}/cancel", params(("id" = i64, Path, description = "job id")),
+    responses((status = 200, description = "the job: cancelled if it was queued; a running job stops at its next progress step", body = JobDto),
+              (status = 404, description = "no such job", body = ErrorBody)))]
+pub async fn cancel(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<i64>,
+) -> ApiResult<Json<JobDto>> {
     let job = jobs::request_cancel(&state.store.pool, id).await?;
-    Ok(Json(
-        serde_json::to_value(job).map_err(|e| ApiError::bad_request(e.to_string()))?,
-    ))
+    Ok(Json(job.try_into()?))
 }
 
-#[utoipa::path(get, path = "/api/v1/jobs/{id}/events", params(("id" = i64, Path)),
-    responses((status = 200, description = "server-sent events: a `job` event with the job each time it changes, until it ends")))]
+#[utoipa::path(get, path = "/api/v1/jobs/{id}/events", params(("id" = i64, Path, description = "job id")),
+    responses((status = 200, description = "server-sent events: a `job` event whose data is the job (schema JobDto) each time it changes, until it ends; an `error` event if it cannot be read", content_type = "text/event-stream", body = String),
+              (status = 404, description = "no such job", body = ErrorBody)))]
 pub async fn events(
     State(state): State<AppState>,
-    Path(id): Path<i64>,
+    ApiPath(id): ApiPath<i64>,
 ) -> ApiResult<Sse<impl Stream<Item = Result<Event, Infallible>>>> {
     jobs::get_job(&state.store.pool, id).await?;
     let pool = state.store.pool.clone();
@@ -155,15 +133,26 @@ pub async fn events(
                 return None;
             }
             loop {
-                let job = match jobs::get_job(&pool, id).await {
+                let job = jobs::get_job(&pool, id)
+                    .await
+                    .map_err(ApiError::from)
+                    .and_then(JobDto::try_from)
+                    .and_then(|j| {
+                        let text = serde_json::to_string(&j).map_err(ApiError::internal)?;
+                        Ok((j.status, text))
+                    });
+                let (status, text) = match job {
                     Ok(j) => j,
                     Err(e) => {
-                        let ev = Event::default().event("error").data(e.to_string());
+                        tracing::error!("events of job {id}: {e:?}");
+                        let ev = Event::default().event("error").data(e.message());
                         return Some((Ok(ev), (pool, last, true)));
                     }
                 };
-                let text = serde_json::to_string(&job).unwrap_or_default();
-                let finished = matches!(job.status.as_str(), "succeeded" | "failed" | "cancelled");
+                let finished = matches!(
+                    status,
+                    JobStatusDto::Succeeded | JobStatusDto::Failed | JobStatusDto::Cancelled
+                );
                 if last.as_deref() != Some(text.as_str()) {
                     let ev = Event::default().event("job").data(text.clone());
                     return Some((Ok(ev), (pool, Some(text), finished)));

@@ -2,60 +2,64 @@
 //! for the viewer.
 
 use axum::Json;
-use futures::StreamExt as _;
 use axum::body::Bytes;
-use axum::extract::{Path, Query, State};
+use axum::extract::State;
 use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
+use futures::StreamExt as _;
 use nalgebra::Point3;
 use radlab_core::geometry::frames::boreas_lidar_box_to;
-use radlab_core::labels::{LabelDocument, LabelFrame};
+use radlab_core::labels::{LabelBox, LabelDocument, LabelFrame};
 use radlab_store::{labels, now_us, sequences as seqs};
-use serde::Deserialize;
-use serde_json::{Value, json};
+use serde_json::json;
 
 use super::AppState;
-use crate::error::{ApiError, ApiResult};
+use super::extract::{ApiBody, ApiPath, ApiQuery};
+use super::types::{
+    ExportQuery, ImportQuery, LabelDocumentDto, LabelFrameDto, LabelVersionDto, LabelVersionList,
+    ScanBoxes, ScanBoxesQuery,
+};
+use crate::error::{ApiError, ApiResult, ErrorBody};
 
-#[utoipa::path(get, path = "/api/v1/sequences/{id}/label-versions", params(("id" = i64, Path)),
-    responses((status = 200, description = "{items: [label version], total}")))]
-pub async fn list(State(state): State<AppState>, Path(id): Path<i64>) -> ApiResult<Json<Value>> {
+#[utoipa::path(get, path = "/api/v1/sequences/{id}/label-versions", params(("id" = i64, Path, description = "sequence id")),
+    responses((status = 200, description = "the sequence's label versions", body = LabelVersionList),
+              (status = 404, description = "no such sequence", body = ErrorBody)))]
+pub async fn list(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<i64>,
+) -> ApiResult<Json<LabelVersionList>> {
     seqs::get_sequence(&state.store.pool, id).await?;
-    let items = labels::list_label_versions(&state.store.pool, id).await?;
-    let total = items.len();
-    Ok(Json(json!({"items": items, "total": total})))
+    let items: Vec<LabelVersionDto> = labels::list_label_versions(&state.store.pool, id)
+        .await?
+        .into_iter()
+        .map(Into::into)
+        .collect();
+    let total = items.len() as i64;
+    Ok(Json(LabelVersionList { items, total }))
 }
 
-#[utoipa::path(get, path = "/api/v1/label-versions/{id}", params(("id" = i64, Path)),
-    responses((status = 200, description = "{id, kind, sequence_id, parents, job_id, created_us, stats, ...}")))]
-pub async fn get_one(State(state): State<AppState>, Path(id): Path<i64>) -> ApiResult<Json<Value>> {
+#[utoipa::path(get, path = "/api/v1/label-versions/{id}", params(("id" = i64, Path, description = "label version id")),
+    responses((status = 200, description = "the label version", body = LabelVersionDto),
+              (status = 404, description = "no such label version", body = ErrorBody)))]
+pub async fn get_one(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<i64>,
+) -> ApiResult<Json<LabelVersionDto>> {
     let v = labels::get_label_version(&state.store.pool, id).await?;
-    Ok(Json(
-        serde_json::to_value(v).map_err(|e| ApiError::bad_request(e.to_string()))?,
-    ))
+    Ok(Json(v.into()))
 }
 
-/// Query of `export`.
-#[derive(Debug, Deserialize)]
-pub struct ExportQuery {
-    pub format: Option<String>,
-}
-
-#[utoipa::path(get, path = "/api/v1/label-versions/{id}/export", params(("id" = i64, Path), ("format" = Option<String>, Query, description = "radlab-json (default)")),
-    responses((status = 200, description = "the version as a radlab-json v1 document")))]
+#[utoipa::path(get, path = "/api/v1/label-versions/{id}/export", params(("id" = i64, Path, description = "label version id"), ExportQuery),
+    responses((status = 200, description = "the version as a radlab-json v1 document, streamed scan by scan", body = LabelDocumentDto),
+              (status = 400, description = "a bad query value, the parameter named", body = ErrorBody),
+              (status = 404, description = "no such label version", body = ErrorBody)))]
 pub async fn export(
     State(state): State<AppState>,
-    Path(id): Path<i64>,
-    Query(q): Query<ExportQuery>,
+    ApiPath(id): ApiPath<i64>,
+    ApiQuery(q): ApiQuery<ExportQuery>,
 ) -> ApiResult<Response> {
-    match q.format.as_deref().unwrap_or("radlab-json") {
-        "radlab-json" => {}
-        other => {
-            return Err(ApiError::bad_request(format!(
-                "query parameter format: unsupported export format {other:?} (supported: radlab-json)"
-            )));
-        }
-    }
+    // radlab-json is the only format (and the default).
+    let _ = q.format;
     let v = labels::get_label_version(&state.store.pool, id).await?;
     let seq = seqs::get_sequence(&state.store.pool, v.sequence_id).await?;
     // Scan by scan: only one page of scans is in memory at a time.
@@ -82,33 +86,29 @@ pub async fn export(
     Ok(r)
 }
 
-/// Query of `POST /sequences/{id}/label-versions`.
-#[derive(Debug, Deserialize)]
-pub struct ImportQuery {
-    pub kind: Option<String>,
-}
-
-#[utoipa::path(post, path = "/api/v1/sequences/{id}/label-versions", params(("id" = i64, Path), ("kind" = Option<String>, Query, description = "default: the document's kind, else predictions")),
-    request_body(content = String, description = "a radlab-json v1 document", content_type = "application/json"),
-    responses((status = 201, description = "the new label version"), (status = 422, description = "not radlab-json, or a bad box (scan and box index named)")))]
+#[utoipa::path(post, path = "/api/v1/sequences/{id}/label-versions", params(("id" = i64, Path, description = "sequence id"), ImportQuery),
+    request_body(content = LabelDocumentDto, description = "a radlab-json v1 document (bodies up to 512 MiB)", content_type = "application/json"),
+    responses((status = 201, description = "the new label version", body = LabelVersionDto),
+              (status = 400, description = "an unknown kind", body = ErrorBody),
+              (status = 404, description = "no such sequence", body = ErrorBody),
+              (status = 413, description = "a body over 512 MiB", body = ErrorBody),
+              (status = 422, description = "not radlab-json, or a bad box (scan and box index named)", body = ErrorBody)))]
 pub async fn import(
     State(state): State<AppState>,
-    Path(id): Path<i64>,
-    Query(q): Query<ImportQuery>,
-    body: Bytes,
-) -> ApiResult<(StatusCode, Json<Value>)> {
+    ApiPath(id): ApiPath<i64>,
+    ApiQuery(q): ApiQuery<ImportQuery>,
+    ApiBody(body): ApiBody,
+) -> ApiResult<(StatusCode, Json<LabelVersionDto>)> {
+    if let Some(kind) = &q.kind {
+        check_kind(kind, "query parameter kind")?;
+    }
     seqs::get_sequence(&state.store.pool, id).await?;
     let doc = LabelDocument::from_json_slice(&body, "request body")?;
     let kind = q
         .kind
         .or(doc.kind.clone())
         .unwrap_or_else(|| "predictions".into());
-    if !labels::KINDS.contains(&kind.as_str()) {
-        return Err(ApiError::bad_request(format!(
-            "kind {kind:?} is not a label version kind (known: {})",
-            labels::KINDS.join(", ")
-        )));
-    }
+    check_kind(&kind, "the document's kind")?;
     let mut tx = state
         .store
         .pool
@@ -128,51 +128,70 @@ pub async fn import(
     let vid = labels::insert_label_version(&mut tx, &new, &doc.scans).await?;
     tx.commit().await.map_err(radlab_store::Error::from)?;
     let v = labels::get_label_version(&state.store.pool, vid).await?;
-    Ok((
-        StatusCode::CREATED,
-        Json(serde_json::to_value(v).map_err(|e| ApiError::bad_request(e.to_string()))?),
-    ))
+    Ok((StatusCode::CREATED, Json(v.into())))
 }
 
-/// Query of `GET /radar-scans/{id}/boxes`.
-#[derive(Debug, Deserialize)]
-pub struct ScanBoxesQuery {
-    pub version: i64,
-    /// Largest time gap to a lidar frame for lidar-frame versions, ms (default 100).
-    pub max_gap_ms: Option<f64>,
+fn check_kind(kind: &str, what: &str) -> ApiResult<()> {
+    if labels::KINDS.contains(&kind) {
+        Ok(())
+    } else {
+        Err(ApiError::bad_field(
+            "kind",
+            format!(
+                "{what}: {kind:?} is not a label version kind (known: {})",
+                labels::KINDS.join(", ")
+            ),
+        ))
+    }
 }
 
-#[utoipa::path(get, path = "/api/v1/radar-scans/{id}/boxes", params(("id" = i64, Path), ("version" = i64, Query), ("max_gap_ms" = Option<f64>, Query)),
-    responses((status = 200, description = "the version's boxes in this scan's radar frame: radar versions as stored; lidar versions from the nearest labelled lidar frame through the two sensors' poses (nearest-frame transfer)")))]
+#[utoipa::path(get, path = "/api/v1/radar-scans/{id}/boxes", params(("id" = i64, Path, description = "radar scan id"), ScanBoxesQuery),
+    responses((status = 200, description = "the version's boxes in this scan's radar frame: radar versions as stored; lidar versions from the nearest labelled lidar frame through the two sensors' poses (nearest-frame transfer)", body = ScanBoxes),
+              (status = 400, description = "a bad query value, the parameter named, or a version of another sequence", body = ErrorBody),
+              (status = 404, description = "no such scan or version", body = ErrorBody)))]
 pub async fn scan_boxes(
     State(state): State<AppState>,
-    Path(id): Path<i64>,
-    Query(q): Query<ScanBoxesQuery>,
-) -> ApiResult<Json<Value>> {
+    ApiPath(id): ApiPath<i64>,
+    ApiQuery(q): ApiQuery<ScanBoxesQuery>,
+) -> ApiResult<Json<ScanBoxes>> {
+    let max_gap_ms = q.max_gap_ms.unwrap_or(100.0);
+    if !(max_gap_ms.is_finite() && max_gap_ms >= 0.0) {
+        return Err(ApiError::bad_field(
+            "max_gap_ms",
+            format!("query parameter max_gap_ms must be a finite number >= 0, got {max_gap_ms}"),
+        ));
+    }
     let scan = seqs::get_radar_scan(&state.store.pool, id).await?;
     let v = labels::get_label_version(&state.store.pool, q.version).await?;
     if v.sequence_id != scan.sequence_id {
-        return Err(ApiError::bad_request(format!(
-            "label version {} belongs to sequence {}, scan {id} to sequence {}",
-            v.id, v.sequence_id, scan.sequence_id
-        )));
+        return Err(ApiError::bad_field(
+            "version",
+            format!(
+                "label version {} belongs to sequence {}, scan {id} to sequence {}",
+                v.id, v.sequence_id, scan.sequence_id
+            ),
+        ));
     }
+    let answer = |source_timestamp_us: Option<i64>, boxes: Vec<LabelBox>| ScanBoxes {
+        scan_id: id,
+        timestamp_us: scan.timestamp_us,
+        version: v.id,
+        frame: LabelFrameDto::Radar,
+        source_timestamp_us,
+        boxes: boxes.into_iter().map(Into::into).collect(),
+    };
     match v.frame {
         LabelFrame::Radar => {
             let boxes = labels::boxes_for_frame(&state.store.pool, v.id, scan.timestamp_us).await?;
-            Ok(Json(
-                json!({"scan_id": id, "timestamp_us": scan.timestamp_us, "version": v.id, "frame": "radar", "source_timestamp_us": scan.timestamp_us, "boxes": boxes}),
-            ))
+            Ok(Json(answer(Some(scan.timestamp_us), boxes)))
         }
         LabelFrame::Lidar => {
-            let max_gap_us = (q.max_gap_ms.unwrap_or(100.0) * 1000.0) as i64;
+            let max_gap_us = (max_gap_ms * 1000.0) as i64;
             let nearest =
                 labels::nearest_label_frame(&state.store.pool, v.id, scan.timestamp_us).await?;
             let Some(t_lidar) = nearest.filter(|t| (t - scan.timestamp_us).abs() <= max_gap_us)
             else {
-                return Ok(Json(
-                    json!({"scan_id": id, "timestamp_us": scan.timestamp_us, "version": v.id, "frame": "radar", "source_timestamp_us": null, "boxes": []}),
-                ));
+                return Ok(Json(answer(None, Vec::new())));
             };
             let radar = state.pose_track(scan.sequence_id, "radar").await?;
             let lidar = state.pose_track(scan.sequence_id, "lidar").await?;
@@ -180,17 +199,29 @@ pub async fn scan_boxes(
             let T_radar_lidar = radar.interpolate(scan.timestamp_us)?.T_enu_sensor.inverse()
                 * lidar.interpolate(t_lidar)?.T_enu_sensor;
             let boxes = labels::boxes_for_frame(&state.store.pool, v.id, t_lidar).await?;
-            let out: Vec<Value> = boxes
-                .iter()
+            let out: Vec<LabelBox> = boxes
+                .into_iter()
                 .map(|b| {
-                    let fb = boreas_lidar_box_to(&T_radar_lidar, Point3::new(b.x, b.y, b.z.unwrap_or(0.0)), b.yaw);
-                    json!({"track_id": b.track_id, "class": b.class, "x": fb.centre.x, "y": fb.centre.y, "z": fb.centre.z,
-                           "yaw": fb.yaw, "l": b.l, "w": b.w, "h": b.h, "score": b.score})
+                    let fb = boreas_lidar_box_to(
+                        &T_radar_lidar,
+                        Point3::new(b.x, b.y, b.z.unwrap_or(0.0)),
+                        b.yaw,
+                    );
+                    LabelBox {
+                        x: fb.centre.x,
+                        y: fb.centre.y,
+                        z: Some(fb.centre.z),
+                        yaw: fb.yaw,
+                        // Velocities and Doppler are in the lidar frame's axes:
+                        // not answered here.
+                        vx: None,
+                        vy: None,
+                        doppler: None,
+                        ..b
+                    }
                 })
                 .collect();
-            Ok(Json(
-                json!({"scan_id": id, "timestamp_us": scan.timestamp_us, "version": v.id, "frame": "radar", "source_timestamp_us": t_lidar, "boxes": out}),
-            ))
+            Ok(Json(answer(Some(t_lidar), out)))
         }
     }
 }

@@ -3,33 +3,38 @@
 mod detections;
 mod doppler;
 mod evaluations;
+pub mod extract;
 mod jobs;
 mod labels;
+pub mod middleware;
 mod openapi;
 mod points;
 mod runs;
 mod sensors;
 mod sequences;
+pub mod types;
+
+pub use types::Page;
 
 use std::collections::HashMap;
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use axum::Router;
-use axum::extract::DefaultBodyLimit;
+use axum::extract::{DefaultBodyLimit, State};
 use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
+use axum::{Json, Router};
 use radlab_core::boreas::{CartesianGrid, CartesianParams, PoseTrack};
 use radlab_store::Store;
-use serde::Deserialize;
+use tower_http::catch_panic::CatchPanicLayer;
 use tower_http::compression::CompressionLayer;
 use tower_http::limit::RequestBodyLimitLayer;
 use tower_http::timeout::TimeoutLayer;
 use tower_http::trace::TraceLayer;
 
-use crate::error::{ApiError, ApiResult};
+use crate::error::{ApiError, ApiResult, ErrorBody};
 
 /// What every handler shares.
 #[derive(Clone, Debug)]
@@ -100,38 +105,62 @@ impl AppState {
     }
 }
 
-/// `offset` / `limit` of list endpoints.
-#[derive(Debug, Deserialize, Clone, Copy)]
-pub struct Page {
-    pub offset: Option<i64>,
-    pub limit: Option<i64>,
-}
-
-impl Page {
+impl types::Page {
     pub fn resolve(&self) -> ApiResult<(i64, i64)> {
         let offset = self.offset.unwrap_or(0);
         let limit = self.limit.unwrap_or(100);
         if offset < 0 {
-            return Err(ApiError::bad_request(format!(
-                "query parameter offset must be >= 0, got {offset}"
-            )));
+            return Err(ApiError::bad_field(
+                "offset",
+                format!("query parameter offset must be >= 0, got {offset}"),
+            ));
         }
         if !(1..=10_000).contains(&limit) {
-            return Err(ApiError::bad_request(format!(
-                "query parameter limit must be in 1..=10000, got {limit}"
-            )));
+            return Err(ApiError::bad_field(
+                "limit",
+                format!("query parameter limit must be in 1..=10000, got {limit}"),
+            ));
         }
         Ok((offset, limit))
     }
 }
 
-/// The whole application: API, UI and middleware.
-/// Largest request body, bytes (a radlab-json import or a detection view of
-/// a long drive is tens of MB).
-pub const MAX_BODY_BYTES: usize = 512 * 1024 * 1024;
+/// Body limit of every route but the two below, bytes (the largest small
+/// body, a label run or a schedule, is well under 1 KiB).
+pub const SMALL_BODY_BYTES: usize = 64 * 1024;
 
+/// Body limit of label imports and detections, bytes (a radlab-json import
+/// or a detection view of a long drive is tens of MB).
+pub const LARGE_BODY_BYTES: usize = 512 * 1024 * 1024;
+
+/// Longest a request may take before it is answered 408.
+pub const REQUEST_TIMEOUT: Duration = Duration::from_secs(120);
+
+/// The message of a 413 for `what` (`METHOD path`).
+pub fn too_large_message(what: &str) -> String {
+    format!(
+        "request body of {what} is too large: the limit is {} KiB ({} MiB for label imports \
+         POST /sequences/{{id}}/label-versions and POST /sequences/{{id}}/detections)",
+        SMALL_BODY_BYTES / 1024,
+        LARGE_BODY_BYTES / (1024 * 1024)
+    )
+}
+
+/// The whole application: API, UI and middleware.
 pub fn router(state: AppState) -> Router {
-    let api = Router::new()
+    // Routes that take large bodies: their own limit, the extractor's
+    // default disabled; every other route gets the small limit. Both
+    // limits answer 413 as soon as the body passes them, with or without
+    // content-length.
+    let large = Router::new()
+        .route("/sequences/{id}/detections", post(detections::create))
+        .route(
+            "/sequences/{id}/label-versions",
+            get(labels::list).post(labels::import),
+        )
+        .layer(DefaultBodyLimit::disable())
+        .layer(RequestBodyLimitLayer::new(LARGE_BODY_BYTES));
+    let small = Router::new()
         .route("/health", get(health))
         .route("/openapi.json", get(openapi::openapi_json))
         .route("/sequences", post(sequences::create).get(sequences::list))
@@ -147,14 +176,6 @@ pub fn router(state: AppState) -> Router {
         .route(
             "/sequences/{id}/detection-sets",
             get(sequences::detection_sets),
-        )
-        .route(
-            "/sequences/{id}/detections",
-            post(detections::create).layer(DefaultBodyLimit::max(detections::MAX_BODY_BYTES)),
-        )
-        .route(
-            "/sequences/{id}/label-versions",
-            get(labels::list).post(labels::import),
         )
         .route(
             "/sequences/{id}/ego-velocities",
@@ -192,37 +213,47 @@ pub fn router(state: AppState) -> Router {
         .route("/jobs/{id}", get(jobs::get_one))
         .route("/jobs/{id}/cancel", post(jobs::cancel))
         .route("/jobs/{id}/events", get(jobs::events))
-        .fallback(api_not_found);
-    Router::new()
+        .layer(RequestBodyLimitLayer::new(SMALL_BODY_BYTES));
+    let api = small.merge(large).fallback(api_not_found);
+    let app = Router::new()
         .nest("/api/v1", api)
         .route("/", get(ui_index))
         .route("/evaluation.js", get(ui_eval_js))
         .route("/app.js", get(ui_js))
         .route("/style.css", get(ui_css))
-        .with_state(state)
-        // One body limit for every route: axum's extractors default to 2 MiB.
-        .layer(DefaultBodyLimit::max(MAX_BODY_BYTES))
-        .layer(RequestBodyLimitLayer::new(MAX_BODY_BYTES))
-        .layer(CompressionLayer::new())
+        .fallback(api_not_found)
+        .with_state(state);
+    layers(app)
+}
+
+/// The middleware stack around the routes, innermost first: compression,
+/// catch-panic (a 500 in the error shape), the timeout (408), the error
+/// shape for non-JSON error responses, the request id, tracing.
+pub fn layers(app: Router) -> Router {
+    app.layer(CompressionLayer::new())
+        .layer(CatchPanicLayer::custom(middleware::panic_response))
         .layer(TimeoutLayer::with_status_code(
             StatusCode::REQUEST_TIMEOUT,
-            Duration::from_secs(120),
+            REQUEST_TIMEOUT,
         ))
+        .layer(axum::middleware::from_fn(middleware::error_shape))
+        .layer(axum::middleware::from_fn(middleware::request_id))
         .layer(TraceLayer::new_for_http())
 }
 
-#[utoipa::path(get, path = "/api/v1/health", responses((status = 200, description = "the server and its database answer")))]
-async fn health(
-    axum::extract::State(state): axum::extract::State<AppState>,
-) -> ApiResult<axum::Json<serde_json::Value>> {
+#[utoipa::path(get, path = "/api/v1/health",
+    responses((status = 200, description = "the server and its database answer", body = types::Health),
+              (status = 500, description = "the database does not answer", body = ErrorBody)))]
+async fn health(State(state): State<AppState>) -> ApiResult<Json<types::Health>> {
     state.store.ping().await?;
-    Ok(axum::Json(
-        serde_json::json!({"status": "ok", "version": radlab_store::CODE_VERSION}),
-    ))
+    Ok(Json(types::Health {
+        status: "ok".into(),
+        version: radlab_store::CODE_VERSION.to_string(),
+    }))
 }
 
-async fn api_not_found(uri: axum::http::Uri) -> ApiError {
-    ApiError::not_found(format!("no API route {uri}"))
+async fn api_not_found(method: axum::http::Method, uri: axum::http::Uri) -> ApiError {
+    ApiError::not_found(format!("no route {method} {}", uri.path()))
 }
 
 fn static_file(body: &'static str, content_type: &'static str) -> Response {
@@ -255,4 +286,52 @@ async fn ui_css() -> Response {
         include_str!("../../../web-static/style.css"),
         "text/css; charset=utf-8",
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use axum::body::Body;
+    use axum::http::Request;
+    use tower::ServiceExt as _;
+
+    use super::*;
+
+    async fn boom() -> &'static str {
+        panic!("no such table: secret_table at /srv/radlab/radlab.db")
+    }
+
+    /// A handler that panics answers 500 in the error shape, with the
+    /// request id and without the panic text.
+    #[tokio::test]
+    async fn a_panic_is_a_500_in_the_error_shape() {
+        let app = layers(Router::new().route("/boom", get(boom)));
+        let r = app
+            .oneshot(Request::get("/boom").body(Body::empty()).unwrap())
+            .await
+            .unwrap();
+        assert_eq!(r.status(), StatusCode::INTERNAL_SERVER_ERROR);
+        let id = r.headers()["x-request-id"].to_str().unwrap().to_string();
+        let body = axum::body::to_bytes(r.into_body(), 1 << 20).await.unwrap();
+        let v: serde_json::Value = serde_json::from_slice(&body).unwrap();
+        assert_eq!(v["error"]["code"], "internal", "{v}");
+        let msg = v["error"]["message"].as_str().unwrap();
+        assert!(msg.contains(&id), "{msg}");
+        assert!(!msg.contains("secret_table") && !msg.contains("/srv"), "{msg}");
+    }
+
+    /// Errors from the router and layers (404, 405) get the shape too.
+    #[tokio::test]
+    async fn router_errors_get_the_error_shape() {
+        let app = layers(Router::new().route("/only-get", get(|| async { "ok" })));
+        for (req, status) in [
+            (Request::get("/nope").body(Body::empty()).unwrap(), 404),
+            (Request::post("/only-get").body(Body::empty()).unwrap(), 405),
+        ] {
+            let r = app.clone().oneshot(req).await.unwrap();
+            assert_eq!(r.status().as_u16(), status);
+            let body = axum::body::to_bytes(r.into_body(), 1 << 20).await.unwrap();
+            let v: serde_json::Value = serde_json::from_slice(&body).unwrap();
+            assert!(v["error"]["code"].is_string(), "{v}");
+        }
+    }
 }

@@ -1,18 +1,23 @@
-//! `GET /api/v1/openapi.json`, generated from the handlers' annotations.
+//! `GET /api/v1/openapi.json`, generated from the handlers' annotations and
+//! the DTOs of `types.rs` (every request and response body is a component
+//! schema).
 
 use axum::Json;
 use utoipa::OpenApi;
 
+use super::types;
 use super::{detections, doppler, evaluations, jobs, labels, points, runs, sensors, sequences};
+use crate::error::{ErrorBody, ErrorDetail};
 
 #[derive(OpenApi)]
 #[openapi(
     info(
         title = "radlab",
-        description = "Spinning-radar dataset preparation and label management. Conventions: times in us since the epoch, metres, radians, m/s; errors are {\"error\": {\"code\", \"message\"}}."
+        description = "Spinning-radar dataset preparation and label management. Conventions: times in us since the epoch, metres, radians, m/s. Every error response is {\"error\": {\"code\", \"message\", \"field\"?}} (schema ErrorBody) with one of the codes: bad_request (400), unauthenticated (401), forbidden and path_not_allowed (403), not_found (404), method_not_allowed (405), timeout (408), conflict, released, cancelled, ego_rejected, ego_not_estimated, no_radar_poses and file_changed (409), payload_too_large (413), unsupported_media_type (415), unprocessable, invalid_format, invalid_value and invalid_detections (422), internal (500, with the request id that is also in the x-request-id header). Request bodies are limited to 64 KiB, except label imports and detections (512 MiB)."
     ),
     paths(
         super::health,
+        openapi_json,
         sequences::create,
         sequences::list,
         sequences::get_one,
@@ -43,17 +48,72 @@ use super::{detections, doppler, evaluations, jobs, labels, points, runs, sensor
         runs::get_schedule,
         runs::delete_schedule,
         runs::diff,
+        evaluations::create,
+        evaluations::get_one,
+        evaluations::of_version,
     ),
     components(schemas(
-        sequences::CreateSequence,
-        jobs::CreateJob,
-        evaluations::CreateEvaluation,
-        runs::CreateRun,
-        runs::CreateSchedule
+        ErrorBody,
+        ErrorDetail,
+        types::Health,
+        types::CreateSequence,
+        types::IngestAccepted,
+        types::SequenceDto,
+        types::SequenceList,
+        types::SequenceCountsDto,
+        types::CalibrationDto,
+        types::DetectionSetDto,
+        types::DetectionSetList,
+        types::DetectionUploadIn,
+        types::DetectionFrameIn,
+        types::DetectionBoxIn,
+        types::RadarScanDto,
+        types::RadarScanList,
+        types::RadarScanDetail,
+        types::LidarFrameDto,
+        types::LidarFrameList,
+        types::PointsJson,
+        types::PointSource,
+        types::EgoVelocityDto,
+        types::EgoVelocityList,
+        types::UndistortSource,
+        types::PointsFormat,
+        types::ExportFormat,
+        types::LabelFrameDto,
+        types::LabelBoxDto,
+        types::LabelScanDto,
+        types::LabelDocumentDto,
+        types::ScanEgoDto,
+        types::DopplerEstimateDto,
+        types::LabelVersionDto,
+        types::LabelVersionList,
+        types::ScanBoxes,
+        types::VersionDiffDto,
+        types::OneSidedDto,
+        types::MovedDto,
+        types::JobStatusDto,
+        types::JobDto,
+        types::JobList,
+        types::CreateJob,
+        types::CreateRun,
+        types::RunDto,
+        types::SequenceRef,
+        types::CreateSchedule,
+        types::ScheduleDto,
+        types::ScheduleList,
+        types::ScheduleDetail,
+        types::FireDto,
+        types::EvaluationKind,
+        types::CreateEvaluation,
+        types::EvaluationDto,
+        types::EvaluationSummary,
+        types::EvaluationList,
     ))
 )]
 pub struct ApiDoc;
 
+#[utoipa::path(get, path = "/api/v1/openapi.json",
+    responses((status = 200, description = "this document (OpenAPI 3.1)", content_type = "application/json", body = Object)))]
 pub async fn openapi_json() -> Json<utoipa::openapi::OpenApi> {
     Json(ApiDoc::openapi())
 }

@@ -4,7 +4,7 @@
 //! sweeps accumulated into the frame through the lidar poses.
 
 use axum::Json;
-use axum::extract::{Path, Query, State};
+use axum::extract::State;
 use axum::http::{HeaderValue, header};
 use axum::response::{IntoResponse, Response};
 use nalgebra::Isometry3;
@@ -12,63 +12,25 @@ use radlab_core::boreas::lidar::LidarPoint;
 use radlab_core::boreas::{decode_lidar_bin, encode_lidar_bin};
 use radlab_core::lidar_ops::{Sweep, accumulate_sweeps, deskew_with_pose};
 use radlab_store::sequences as seqs;
-use serde::Deserialize;
-use serde_json::json;
 
 use super::AppState;
-use crate::error::{ApiError, ApiResult};
+use super::extract::{ApiPath, ApiQuery};
+use super::types::{PointSource, PointsFormat, PointsJson, PointsQuery};
+use crate::error::{ApiError, ApiResult, ErrorBody};
 
 /// Most sweeps one request may accumulate.
 pub const MAX_SWEEPS: usize = 10;
 
-/// Query of `points` (strings, so a bad value is an error naming its
-/// parameter).
-#[derive(Debug, Deserialize)]
-pub struct PointsQuery {
-    /// `binary` (default) or `json`.
-    pub format: Option<String>,
-    /// `true` or `false` (default).
-    pub deskew: Option<String>,
-    /// 1..=10 (default 1).
-    pub sweeps: Option<String>,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Format {
-    Binary,
-    Json,
-}
-
-fn parse_query(q: &PointsQuery) -> ApiResult<(Format, bool, usize)> {
-    let format = match q.format.as_deref().unwrap_or("binary") {
-        "binary" => Format::Binary,
-        "json" => Format::Json,
-        other => {
-            return Err(ApiError::bad_request(format!(
-                "query parameter format must be binary or json, got {other:?}"
-            )));
-        }
-    };
-    let deskew = match q.deskew.as_deref().unwrap_or("false") {
-        "true" | "1" => true,
-        "false" | "0" => false,
-        other => {
-            return Err(ApiError::bad_request(format!(
-                "query parameter deskew must be true or false, got {other:?}"
-            )));
-        }
-    };
-    let sweeps = match q.sweeps.as_deref() {
-        None => 1,
-        Some(s) => match s.parse::<usize>() {
-            Ok(n) if (1..=MAX_SWEEPS).contains(&n) => n,
-            _ => {
-                return Err(ApiError::bad_request(format!(
-                    "query parameter sweeps must be an integer in 1..={MAX_SWEEPS}, got {s:?}"
-                )));
-            }
-        },
-    };
+fn parse_query(q: &PointsQuery) -> ApiResult<(PointsFormat, bool, usize)> {
+    let format = q.format.unwrap_or(PointsFormat::Binary);
+    let deskew = q.deskew.unwrap_or(false);
+    let sweeps = q.sweeps.unwrap_or(1);
+    if !(1..=MAX_SWEEPS).contains(&sweeps) {
+        return Err(ApiError::bad_field(
+            "sweeps",
+            format!("query parameter sweeps must be an integer in 1..={MAX_SWEEPS}, got {sweeps}"),
+        ));
+    }
     Ok((format, deskew, sweeps))
 }
 
@@ -77,24 +39,21 @@ fn header_num(r: &mut Response, name: &'static str, v: usize) {
 }
 
 #[utoipa::path(get, path = "/api/v1/lidar-frames/{id}/points",
-    params(("id" = i64, Path),
-           ("format" = Option<String>, Query, description = "binary (default) or json"),
-           ("deskew" = Option<bool>, Query, description = "false (default): points as recorded, each in the lidar frame of its own firing time; true: deskewed to the frame's mid timestamp with the constant body-rate model (the lidar's body-frame twist at the mid timestamp from the sequence's lidar poses)"),
-           ("sweeps" = Option<usize>, Query, description = "1..=10, default 1: also accumulate the previous sweeps-1 frames of the sequence into this frame's lidar frame through the lidar poses (each deskewed first when deskew=true); fewer at the start of the sequence")),
-    responses((status = 200, description = "binary: little-endian float32 x, y, z, intensity, laser_id, t_s, 24 bytes a point, lidar frame of this frame (the Boreas .bin layout); this frame's points first, then the previous frames newest first; t_s is the point's time in s relative to THIS frame's timestamp (so accumulated points have t_s near -0.1 (sweeps-1)). Headers x-radlab-num-points, x-radlab-sweeps (sweeps actually used), x-radlab-sweeps-requested, x-radlab-deskewed. json: {frame_id, timestamp_us, deskewed, sweeps, sweeps_requested, num_points, sources: [{frame_id, timestamp_us, num_points}], fields, points: [[...]]}", content_type = "application/octet-stream"),
-               (status = 400, description = "a bad query value, the parameter named"),
-               (status = 404, description = "no such lidar frame"),
-               (status = 422, description = "a frame time outside the sequence's lidar poses")))]
+    params(("id" = i64, Path, description = "lidar frame id"), PointsQuery),
+    responses((status = 200, description = "binary: little-endian float32 x, y, z, intensity, laser_id, t_s, 24 bytes a point, lidar frame of this frame (the Boreas .bin layout); this frame's points first, then the previous frames newest first; t_s is the point's time in s relative to THIS frame's timestamp (so accumulated points have t_s near -0.1 (sweeps-1)). Headers x-radlab-num-points, x-radlab-sweeps (sweeps actually used), x-radlab-sweeps-requested, x-radlab-deskewed. json: {frame_id, timestamp_us, deskewed, sweeps, sweeps_requested, num_points, sources: [{frame_id, timestamp_us, num_points}], fields, points: [[...]]}", content((Vec<u8> = "application/octet-stream"), (PointsJson = "application/json"))),
+               (status = 400, description = "a bad query value, the parameter named", body = ErrorBody),
+               (status = 404, description = "no such lidar frame", body = ErrorBody),
+               (status = 422, description = "a frame time outside the sequence's lidar poses", body = ErrorBody)))]
 pub async fn lidar_points(
     State(state): State<AppState>,
-    Path(id): Path<i64>,
-    Query(q): Query<PointsQuery>,
+    ApiPath(id): ApiPath<i64>,
+    ApiQuery(q): ApiQuery<PointsQuery>,
 ) -> ApiResult<Response> {
     let (format, deskew, sweeps) = parse_query(&q)?;
     let frame = seqs::get_lidar_frame(&state.store.pool, id).await?;
     let file = seqs::get_file(&state.store.pool, frame.file_id).await?;
     let bytes = state.store.read_file(&file).await?;
-    if !deskew && sweeps == 1 && format == Format::Binary {
+    if !deskew && sweeps == 1 && format == PointsFormat::Binary {
         // As stored, byte for byte.
         let n = bytes.len() / radlab_core::boreas::lidar::LIDAR_POINT_BYTES;
         let mut r = bytes.into_response();
@@ -126,9 +85,17 @@ pub async fn lidar_points(
     };
     let sweeps_used = 1 + previous.len();
     let cur_t_us = frame.timestamp_us;
-    let mut sources = vec![json!({"frame_id": frame.id, "timestamp_us": cur_t_us})];
+    let mut sources = vec![PointSource {
+        frame_id: frame.id,
+        timestamp_us: cur_t_us,
+        num_points: 0,
+    }];
     for (row, _, _) in &previous {
-        sources.push(json!({"frame_id": row.id, "timestamp_us": row.timestamp_us}));
+        sources.push(PointSource {
+            frame_id: row.id,
+            timestamp_us: row.timestamp_us,
+            num_points: 0,
+        });
     }
     let rel_path = file.rel_path.clone();
     let (points, counts) =
@@ -183,39 +150,36 @@ pub async fn lidar_points(
             );
             Ok((all, counts))
         })
-        .await
-        .map_err(|e| ApiError {
-            status: axum::http::StatusCode::INTERNAL_SERVER_ERROR,
-            code: "internal",
-            message: format!("point preparation failed: {e}"),
-        })??;
+        .await??;
     for (s, n) in sources.iter_mut().zip(&counts) {
-        s["num_points"] = json!(n);
+        s.num_points = *n;
     }
     match format {
-        Format::Binary => {
+        PointsFormat::Binary => {
             let mut out = Vec::new();
             encode_lidar_bin(&points, &mut out);
             let mut r = out.into_response();
             set_binary_headers(&mut r, points.len(), sweeps_used, sweeps, deskew);
             Ok(r)
         }
-        Format::Json => {
+        PointsFormat::Json => {
             let rows: Vec<[f32; 6]> = points
                 .iter()
                 .map(|p| [p.x, p.y, p.z, p.intensity, p.laser_id, p.t_s])
                 .collect();
-            Ok(Json(json!({
-                "frame_id": id,
-                "timestamp_us": cur_t_us,
-                "deskewed": deskew,
-                "sweeps": sweeps_used,
-                "sweeps_requested": sweeps,
-                "num_points": rows.len(),
-                "sources": sources,
-                "fields": ["x", "y", "z", "intensity", "laser_id", "t_s"],
-                "points": rows,
-            }))
+            Ok(Json(PointsJson {
+                frame_id: id,
+                timestamp_us: cur_t_us,
+                deskewed: deskew,
+                sweeps: sweeps_used,
+                sweeps_requested: sweeps,
+                num_points: rows.len(),
+                sources,
+                fields: ["x", "y", "z", "intensity", "laser_id", "t_s"]
+                    .map(String::from)
+                    .to_vec(),
+                points: rows,
+            })
             .into_response())
         }
     }

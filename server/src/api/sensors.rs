@@ -2,7 +2,7 @@
 //! frames (metadata; points are in `points.rs`).
 
 use axum::Json;
-use axum::extract::{Path, Query, State};
+use axum::extract::State;
 use axum::http::{HeaderValue, header};
 use axum::response::{IntoResponse, Response};
 use radlab_core::boreas::{
@@ -10,11 +10,14 @@ use radlab_core::boreas::{
 };
 use radlab_core::doppler::{UndistortOptions, undistort};
 use radlab_store::sequences as seqs;
-use serde::Deserialize;
-use serde_json::{Value, json};
 
-use super::{AppState, Page};
-use crate::error::{ApiError, ApiResult};
+use super::AppState;
+use super::extract::{ApiPath, ApiQuery};
+use super::types::{
+    CartesianQuery, LidarFrameDto, LidarFrameList, Page, PolarQuery, RadarScanDetail,
+    RadarScanList, UndistortSource,
+};
+use crate::error::{ApiError, ApiResult, ErrorBody};
 
 fn png(bytes: Vec<u8>) -> Response {
     let mut r = bytes.into_response();
@@ -27,25 +30,31 @@ fn png(bytes: Vec<u8>) -> Response {
     r
 }
 
-#[utoipa::path(get, path = "/api/v1/sequences/{id}/radar-scans", params(("id" = i64, Path), ("offset" = Option<i64>, Query), ("limit" = Option<i64>, Query)),
-    responses((status = 200, description = "{items: [radar scan], total}; offset is the scan index")))]
+#[utoipa::path(get, path = "/api/v1/sequences/{id}/radar-scans", params(("id" = i64, Path, description = "sequence id"), Page),
+    responses((status = 200, description = "the scans; offset is the scan index", body = RadarScanList),
+              (status = 400, description = "a bad query value, the parameter named", body = ErrorBody),
+              (status = 404, description = "no such sequence", body = ErrorBody)))]
 pub async fn list_radar_scans(
     State(state): State<AppState>,
-    Path(id): Path<i64>,
-    Query(page): Query<Page>,
-) -> ApiResult<Json<Value>> {
+    ApiPath(id): ApiPath<i64>,
+    ApiQuery(page): ApiQuery<Page>,
+) -> ApiResult<Json<RadarScanList>> {
     let (offset, limit) = page.resolve()?;
     seqs::get_sequence(&state.store.pool, id).await?;
     let (items, total) = seqs::list_radar_scans(&state.store.pool, id, offset, limit).await?;
-    Ok(Json(json!({"items": items, "total": total})))
+    Ok(Json(RadarScanList {
+        items: items.into_iter().map(Into::into).collect(),
+        total,
+    }))
 }
 
-#[utoipa::path(get, path = "/api/v1/radar-scans/{id}", params(("id" = i64, Path)),
-    responses((status = 200, description = "the scan with prev_id / next_id"), (status = 404, description = "no such scan")))]
+#[utoipa::path(get, path = "/api/v1/radar-scans/{id}", params(("id" = i64, Path, description = "radar scan id")),
+    responses((status = 200, description = "the scan with prev_id / next_id", body = RadarScanDetail),
+              (status = 404, description = "no such scan", body = ErrorBody)))]
 pub async fn get_radar_scan(
     State(state): State<AppState>,
-    Path(id): Path<i64>,
-) -> ApiResult<Json<Value>> {
+    ApiPath(id): ApiPath<i64>,
+) -> ApiResult<Json<RadarScanDetail>> {
     let scan = seqs::get_radar_scan(&state.store.pool, id).await?;
     let (around, total) = seqs::list_radar_scans(
         &state.store.pool,
@@ -56,11 +65,21 @@ pub async fn get_radar_scan(
     .await?;
     let prev_id = around.iter().find(|s| s.idx == scan.idx - 1).map(|s| s.id);
     let next_id = around.iter().find(|s| s.idx == scan.idx + 1).map(|s| s.id);
-    let mut v = serde_json::to_value(&scan).map_err(|e| ApiError::bad_request(e.to_string()))?;
-    v["prev_id"] = json!(prev_id);
-    v["next_id"] = json!(next_id);
-    v["total"] = json!(total);
-    Ok(Json(v))
+    Ok(Json(RadarScanDetail {
+        id: scan.id,
+        sequence_id: scan.sequence_id,
+        idx: scan.idx,
+        timestamp_us: scan.timestamp_us,
+        file_id: scan.file_id,
+        num_azimuths: scan.num_azimuths,
+        num_bins: scan.num_bins,
+        resolution_m: scan.resolution_m,
+        first_row_us: scan.first_row_us,
+        last_row_us: scan.last_row_us,
+        prev_id,
+        next_id,
+        total,
+    }))
 }
 
 async fn read_scan_file(
@@ -73,21 +92,18 @@ async fn read_scan_file(
     Ok((scan, bytes, file.rel_path))
 }
 
-/// Query of `polar.png`.
-#[derive(Debug, Deserialize)]
-pub struct PolarQuery {
-    pub undistort: Option<String>,
-}
-
 #[utoipa::path(get, path = "/api/v1/radar-scans/{id}/polar.png",
-    params(("id" = i64, Path), ("undistort" = Option<String>, Query, description = "none (default): the file exactly as ingested; estimated|groundtruth: the undistorted polar scan (Doppler range correction and motion distortion, every azimuth at the scan time) re-encoded in the same RAS6 layout with its metadata columns")),
-    responses((status = 200, description = "the polar scan (Boreas RAS6 layout)", content_type = "image/png")))]
+    params(("id" = i64, Path, description = "radar scan id"), PolarQuery),
+    responses((status = 200, description = "the polar scan (Boreas RAS6 layout)", content_type = "image/png", body = Vec<u8>),
+              (status = 400, description = "a bad query value, the parameter named", body = ErrorBody),
+              (status = 404, description = "no such scan", body = ErrorBody),
+              (status = 409, description = "the file changed since ingest, or no ego velocity for undistort", body = ErrorBody)))]
 pub async fn polar_png(
     State(state): State<AppState>,
-    Path(id): Path<i64>,
-    Query(q): Query<PolarQuery>,
+    ApiPath(id): ApiPath<i64>,
+    ApiQuery(q): ApiQuery<PolarQuery>,
 ) -> ApiResult<Response> {
-    let source = super::doppler::UndistortSource::parse(q.undistort.as_deref())?;
+    let source = q.undistort.unwrap_or(UndistortSource::None);
     let (scan_row, bytes, rel_path) = read_scan_file(&state, id).await?;
     let Some((vx, vy)) = super::doppler::ego_for_scan(&state, &scan_row, source).await? else {
         return Ok(png(bytes));
@@ -108,8 +124,7 @@ pub async fn polar_png(
         )?;
         Ok(encode_radar_png(&fixed)?)
     })
-    .await
-    .map_err(|e| ApiError::unprocessable(format!("undistortion failed: {e}")))??;
+    .await??;
     let mut r = png(out);
     if let Ok(h) = HeaderValue::from_str(&format!("{vx:.4},{vy:.4}")) {
         r.headers_mut().insert("x-radlab-ego-velocity", h);
@@ -117,22 +132,16 @@ pub async fn polar_png(
     Ok(r)
 }
 
-/// Query of `cartesian.png`.
-#[derive(Debug, Deserialize)]
-pub struct CartesianQuery {
-    pub undistort: Option<String>,
-    pub resolution_m: Option<f64>,
-    pub width_px: Option<usize>,
-}
-
 #[utoipa::path(get, path = "/api/v1/radar-scans/{id}/cartesian.png",
-    params(("id" = i64, Path), ("undistort" = Option<String>, Query, description = "none (default): the raw scan; estimated: Doppler range correction and motion distortion removed with the scan's Doppler ego-velocity estimate (ego-doppler job; 409 before it ran); groundtruth: the same with the GNSS-INS radar velocity"),
-           ("resolution_m" = Option<f64>, Query, description = "metres per pixel, default 0.2384"), ("width_px" = Option<usize>, Query, description = "default 640")),
-    responses((status = 200, description = "bilinear polar-to-Cartesian grey image, x forward = up, y right", content_type = "image/png")))]
+    params(("id" = i64, Path, description = "radar scan id"), CartesianQuery),
+    responses((status = 200, description = "bilinear polar-to-Cartesian grey image, x forward = up, y right", content_type = "image/png", body = Vec<u8>),
+              (status = 400, description = "a bad query value, the parameter named", body = ErrorBody),
+              (status = 404, description = "no such scan", body = ErrorBody),
+              (status = 409, description = "the file changed since ingest, or no ego velocity for undistort", body = ErrorBody)))]
 pub async fn cartesian_png(
     State(state): State<AppState>,
-    Path(id): Path<i64>,
-    Query(q): Query<CartesianQuery>,
+    ApiPath(id): ApiPath<i64>,
+    ApiQuery(q): ApiQuery<CartesianQuery>,
 ) -> ApiResult<Response> {
     let defaults = CartesianParams::default();
     let params = CartesianParams {
@@ -140,18 +149,24 @@ pub async fn cartesian_png(
         width_px: q.width_px.unwrap_or(defaults.width_px),
     };
     if !(params.resolution_m.is_finite() && (0.01..=5.0).contains(&params.resolution_m)) {
-        return Err(ApiError::bad_request(format!(
-            "query parameter resolution_m must be in [0.01, 5] m/px, got {}",
-            params.resolution_m
-        )));
+        return Err(ApiError::bad_field(
+            "resolution_m",
+            format!(
+                "query parameter resolution_m must be in [0.01, 5] m/px, got {}",
+                params.resolution_m
+            ),
+        ));
     }
     if !(16..=4096).contains(&params.width_px) {
-        return Err(ApiError::bad_request(format!(
-            "query parameter width_px must be in 16..=4096, got {}",
-            params.width_px
-        )));
+        return Err(ApiError::bad_field(
+            "width_px",
+            format!(
+                "query parameter width_px must be in 16..=4096, got {}",
+                params.width_px
+            ),
+        ));
     }
-    let source = super::doppler::UndistortSource::parse(q.undistort.as_deref())?;
+    let source = q.undistort.unwrap_or(UndistortSource::None);
     let (scan_row, bytes, rel_path) = read_scan_file(&state, id).await?;
     let seq = seqs::get_sequence(&state.store.pool, scan_row.sequence_id).await?;
     let calib = seq.calibration()?;
@@ -174,8 +189,7 @@ pub async fn cartesian_png(
         let img = grid.render(&scan);
         Ok(encode_grey_png(params.width_px, params.width_px, &img)?)
     })
-    .await
-    .map_err(|e| ApiError::unprocessable(format!("renderer failed: {e}")))??;
+    .await??;
     let mut r = png(out);
     if let Some((vx, vy)) = ego
         && let Ok(h) = HeaderValue::from_str(&format!("{vx:.4},{vy:.4}"))
@@ -185,26 +199,31 @@ pub async fn cartesian_png(
     Ok(r)
 }
 
-#[utoipa::path(get, path = "/api/v1/sequences/{id}/lidar-frames", params(("id" = i64, Path), ("offset" = Option<i64>, Query), ("limit" = Option<i64>, Query)),
-    responses((status = 200, description = "{items: [lidar frame], total}; offset is the frame index")))]
+#[utoipa::path(get, path = "/api/v1/sequences/{id}/lidar-frames", params(("id" = i64, Path, description = "sequence id"), Page),
+    responses((status = 200, description = "the lidar frames; offset is the frame index", body = LidarFrameList),
+              (status = 400, description = "a bad query value, the parameter named", body = ErrorBody),
+              (status = 404, description = "no such sequence", body = ErrorBody)))]
 pub async fn list_lidar_frames(
     State(state): State<AppState>,
-    Path(id): Path<i64>,
-    Query(page): Query<Page>,
-) -> ApiResult<Json<Value>> {
+    ApiPath(id): ApiPath<i64>,
+    ApiQuery(page): ApiQuery<Page>,
+) -> ApiResult<Json<LidarFrameList>> {
     let (offset, limit) = page.resolve()?;
     seqs::get_sequence(&state.store.pool, id).await?;
     let (items, total) = seqs::list_lidar_frames(&state.store.pool, id, offset, limit).await?;
-    Ok(Json(json!({"items": items, "total": total})))
+    Ok(Json(LidarFrameList {
+        items: items.into_iter().map(Into::into).collect(),
+        total,
+    }))
 }
 
-#[utoipa::path(get, path = "/api/v1/lidar-frames/{id}", params(("id" = i64, Path)), responses((status = 200, description = "the lidar frame")))]
+#[utoipa::path(get, path = "/api/v1/lidar-frames/{id}", params(("id" = i64, Path, description = "lidar frame id")),
+    responses((status = 200, description = "the lidar frame", body = LidarFrameDto),
+              (status = 404, description = "no such lidar frame", body = ErrorBody)))]
 pub async fn get_lidar_frame(
     State(state): State<AppState>,
-    Path(id): Path<i64>,
-) -> ApiResult<Json<Value>> {
+    ApiPath(id): ApiPath<i64>,
+) -> ApiResult<Json<LidarFrameDto>> {
     let f = seqs::get_lidar_frame(&state.store.pool, id).await?;
-    Ok(Json(
-        serde_json::to_value(f).map_err(|e| ApiError::bad_request(e.to_string()))?,
-    ))
+    Ok(Json(f.into()))
 }

@@ -3,36 +3,27 @@
 use std::path::PathBuf;
 
 use axum::Json;
-use axum::extract::{Path, Query, State};
+use axum::extract::State;
 use axum::http::StatusCode;
 use radlab_store::jobs::{self, NewJob};
 use radlab_store::sequences as seqs;
-use serde::Deserialize;
-use serde_json::{Value, json};
+use serde_json::json;
 
-use super::{AppState, Page};
-use crate::error::{ApiError, ApiResult};
-
-/// Body of `POST /sequences`.
-#[derive(Debug, Deserialize, utoipa::ToSchema)]
-#[serde(deny_unknown_fields)]
-pub struct CreateSequence {
-    /// The sequence directory, below one of the allowed ingest roots.
-    pub path: String,
-    pub name: Option<String>,
-    #[serde(default)]
-    pub copy: bool,
-    pub idempotency_key: Option<String>,
-}
+use super::extract::{ApiJson, ApiPath, ApiQuery};
+use super::types::{
+    CreateSequence, DetectionSetList, IngestAccepted, JobDto, Page, SequenceDto, SequenceList,
+};
+use super::AppState;
+use crate::error::{ApiResult, ErrorBody};
 
 #[utoipa::path(post, path = "/api/v1/sequences", request_body = CreateSequence,
-    responses((status = 202, description = "ingest job queued: {job_id, sequence_id: null, job}"),
-              (status = 403, description = "path outside the allowed ingest roots")))]
+    responses((status = 202, description = "ingest job queued; sequence_id null until it succeeded", body = IngestAccepted),
+              (status = 400, description = "a malformed body, the field named", body = ErrorBody),
+              (status = 403, description = "path outside the allowed ingest roots", body = ErrorBody)))]
 pub async fn create(
     State(state): State<AppState>,
-    body: Result<Json<CreateSequence>, axum::extract::rejection::JsonRejection>,
-) -> ApiResult<(StatusCode, Json<Value>)> {
-    let Json(body) = body.map_err(|e| ApiError::bad_request(format!("request body: {e}")))?;
+    ApiJson(body): ApiJson<CreateSequence>,
+) -> ApiResult<(StatusCode, Json<IngestAccepted>)> {
     let canonical = radlab_workers::ingest::check_allowed_root(
         &PathBuf::from(&body.path),
         &state.ingest_roots,
@@ -48,63 +39,82 @@ pub async fn create(
         idempotency_key: body.idempotency_key,
     };
     let (job, _) = jobs::enqueue(&state.store.pool, &job).await?;
+    let job = JobDto::try_from(job)?;
     let sequence_id = job
-        .result_value()
-        .and_then(|r| r.get("sequence_id").cloned())
-        .unwrap_or(Value::Null);
+        .result
+        .as_ref()
+        .and_then(|r| r.get("sequence_id"))
+        .and_then(serde_json::Value::as_i64);
     Ok((
         StatusCode::ACCEPTED,
-        Json(json!({"job_id": job.id, "sequence_id": sequence_id, "job": job})),
+        Json(IngestAccepted {
+            job_id: job.id,
+            sequence_id,
+            job,
+        }),
     ))
 }
 
-async fn sequence_json(state: &AppState, row: seqs::SequenceRow) -> ApiResult<Value> {
+async fn sequence_dto(state: &AppState, row: seqs::SequenceRow) -> ApiResult<SequenceDto> {
     let counts = seqs::sequence_counts(&state.store.pool, row.id).await?;
     let calibration = row.calibration()?;
-    Ok(json!({
-        "id": row.id,
-        "name": row.name,
-        "path": row.root_path,
-        "copied": row.copied != 0,
-        "start_us": row.start_us,
-        "end_us": row.end_us,
-        "duration_s": match (row.start_us, row.end_us) { (Some(a), Some(b)) => Some((b - a) as f64 * 1e-6), _ => None },
-        "created_us": row.created_us,
-        "counts": counts,
-        "calibration": calibration,
-    }))
+    Ok(SequenceDto {
+        id: row.id,
+        name: row.name,
+        path: row.root_path,
+        copied: row.copied != 0,
+        start_us: row.start_us,
+        end_us: row.end_us,
+        duration_s: match (row.start_us, row.end_us) {
+            (Some(a), Some(b)) => Some((b - a) as f64 * 1e-6),
+            _ => None,
+        },
+        created_us: row.created_us,
+        counts: counts.into(),
+        calibration: calibration.into(),
+    })
 }
 
-#[utoipa::path(get, path = "/api/v1/sequences", params(("offset" = Option<i64>, Query), ("limit" = Option<i64>, Query)),
-    responses((status = 200, description = "{items: [sequence], total}")))]
+#[utoipa::path(get, path = "/api/v1/sequences", params(Page),
+    responses((status = 200, description = "the sequences", body = SequenceList),
+              (status = 400, description = "a bad query value, the parameter named", body = ErrorBody)))]
 pub async fn list(
     State(state): State<AppState>,
-    Query(page): Query<Page>,
-) -> ApiResult<Json<Value>> {
+    ApiQuery(page): ApiQuery<Page>,
+) -> ApiResult<Json<SequenceList>> {
     let (offset, limit) = page.resolve()?;
     let (rows, total) = seqs::list_sequences(&state.store.pool, offset, limit).await?;
     let mut items = Vec::with_capacity(rows.len());
     for r in rows {
-        items.push(sequence_json(&state, r).await?);
+        items.push(sequence_dto(&state, r).await?);
     }
-    Ok(Json(json!({"items": items, "total": total})))
+    Ok(Json(SequenceList { items, total }))
 }
 
-#[utoipa::path(get, path = "/api/v1/sequences/{id}", params(("id" = i64, Path)),
-    responses((status = 200, description = "counts, time span, calibration"), (status = 404, description = "no such sequence")))]
-pub async fn get_one(State(state): State<AppState>, Path(id): Path<i64>) -> ApiResult<Json<Value>> {
+#[utoipa::path(get, path = "/api/v1/sequences/{id}", params(("id" = i64, Path, description = "sequence id")),
+    responses((status = 200, description = "counts, time span, calibration", body = SequenceDto),
+              (status = 404, description = "no such sequence", body = ErrorBody)))]
+pub async fn get_one(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<i64>,
+) -> ApiResult<Json<SequenceDto>> {
     let row = seqs::get_sequence(&state.store.pool, id).await?;
-    Ok(Json(sequence_json(&state, row).await?))
+    Ok(Json(sequence_dto(&state, row).await?))
 }
 
-#[utoipa::path(get, path = "/api/v1/sequences/{id}/detection-sets", params(("id" = i64, Path)),
-    responses((status = 200, description = "{items: [detection set], total}")))]
+#[utoipa::path(get, path = "/api/v1/sequences/{id}/detection-sets", params(("id" = i64, Path, description = "sequence id")),
+    responses((status = 200, description = "the sequence's detector views", body = DetectionSetList),
+              (status = 404, description = "no such sequence", body = ErrorBody)))]
 pub async fn detection_sets(
     State(state): State<AppState>,
-    Path(id): Path<i64>,
-) -> ApiResult<Json<Value>> {
+    ApiPath(id): ApiPath<i64>,
+) -> ApiResult<Json<DetectionSetList>> {
     seqs::get_sequence(&state.store.pool, id).await?;
-    let items = seqs::list_detection_sets(&state.store.pool, id).await?;
-    let total = items.len();
-    Ok(Json(json!({"items": items, "total": total})))
+    let items: Vec<_> = seqs::list_detection_sets(&state.store.pool, id)
+        .await?
+        .into_iter()
+        .map(Into::into)
+        .collect();
+    let total = items.len() as i64;
+    Ok(Json(DetectionSetList { items, total }))
 }
