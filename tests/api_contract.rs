@@ -208,7 +208,12 @@ fn every_route_is_documented_and_answers_bad_input_in_the_error_shape() {
     let (_, sid) = env.ingest_sim();
     let server = env.serve_workers(0, &[]);
     let c = client();
-    let doc: Value = c.get(server.api("/openapi.json")).send().unwrap().json().unwrap();
+    let doc: Value = c
+        .get(server.api("/openapi.json"))
+        .send()
+        .unwrap()
+        .json()
+        .unwrap();
     let ops = operations(&doc);
 
     // The router and the document list the same paths, and each path
@@ -264,7 +269,12 @@ fn every_route_is_documented_and_answers_bad_input_in_the_error_shape() {
             for bad in bad_values(schema) {
                 let url = format!("{base}?{name}={bad}");
                 let (status, headers, body) = send(&c, method, &url, None);
-                assert_eq!(status, 400, "{what}?{name}={bad}: {}", String::from_utf8_lossy(&body));
+                assert_eq!(
+                    status,
+                    400,
+                    "{what}?{name}={bad}: {}",
+                    String::from_utf8_lossy(&body)
+                );
                 assert_error_shape(&what, status, &headers, &body);
                 let v: Value = serde_json::from_slice(&body).unwrap();
                 assert_eq!(v["error"]["field"], name, "{what}?{name}={bad}: {v}");
@@ -276,7 +286,10 @@ fn every_route_is_documented_and_answers_bad_input_in_the_error_shape() {
             let (status, headers, body) = send(&c, method, &format!("{base}?bogus_param=1"), None);
             assert_eq!(status, 400, "{what}?bogus_param=1");
             assert_error_shape(&what, status, &headers, &body);
-            assert!(String::from_utf8_lossy(&body).contains("bogus_param"), "{what}");
+            assert!(
+                String::from_utf8_lossy(&body).contains("bogus_param"),
+                "{what}"
+            );
         }
         // A bad body: not JSON, the wrong shape, the wrong content type.
         if op.get("requestBody").is_some() {
@@ -304,10 +317,16 @@ fn every_route_is_documented_and_answers_bad_input_in_the_error_shape() {
         checked.1,
         checked.2
     );
-    assert!(checked.0 > 20 && checked.1 > 20 && checked.2 > 20, "{checked:?}");
+    assert!(
+        checked.0 > 20 && checked.1 > 20 && checked.2 > 20,
+        "{checked:?}"
+    );
 
     // Unknown routes, inside and outside /api/v1.
-    for url in [server.api("/no-such-route"), format!("{}/no-such-page", server.url)] {
+    for url in [
+        server.api("/no-such-route"),
+        format!("{}/no-such-page", server.url),
+    ] {
         let (status, headers, body) = send(&c, "get", &url, None);
         assert_eq!(status, 404, "{url}");
         assert_error_shape(&url, status, &headers, &body);
@@ -365,7 +384,10 @@ fn bodies_over_the_route_limit_are_413_at_once_with_or_without_content_length() 
     // The large routes take more than the small limit (chunked, 1 MiB,
     // then the body ends: 4xx from the body's content, not 413)...
     let addr = server.url.trim_start_matches("http://").to_string();
-    for path in ["/api/v1/sequences/1/label-versions", "/api/v1/sequences/1/detections"] {
+    for path in [
+        "/api/v1/sequences/1/label-versions",
+        "/api/v1/sequences/1/detections",
+    ] {
         let mut s = TcpStream::connect(&addr).unwrap();
         s.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
         let body = vec![b' '; 1024 * 1024];
@@ -379,10 +401,16 @@ fn bodies_over_the_route_limit_are_413_at_once_with_or_without_content_length() 
         let mut text = String::new();
         s.read_to_string(&mut text).ok();
         let status: u16 = text.split_whitespace().nth(1).unwrap().parse().unwrap();
-        assert!(status != 413 && (400..500).contains(&status), "{path}: {text}");
+        assert!(
+            status != 413 && (400..500).contains(&status),
+            "{path}: {text}"
+        );
     }
     // ... and refuse a declared length over 512 MiB before reading it.
-    for path in ["/api/v1/sequences/1/label-versions", "/api/v1/sequences/1/detections"] {
+    for path in [
+        "/api/v1/sequences/1/label-versions",
+        "/api/v1/sequences/1/detections",
+    ] {
         let mut s = TcpStream::connect(&addr).unwrap();
         s.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
         write!(
@@ -415,7 +443,11 @@ fn validate(doc: &Value, schema: &Value, instance: &Value, what: &str) {
         errors.is_empty(),
         "{what}: the response does not match its schema:\n{}\n{}",
         errors.join("\n"),
-        serde_json::to_string(instance).unwrap().chars().take(2000).collect::<String>()
+        serde_json::to_string(instance)
+            .unwrap()
+            .chars()
+            .take(2000)
+            .collect::<String>()
     );
 }
 
@@ -432,7 +464,12 @@ fn every_json_response_matches_its_schema() {
     let vid = env.import_truth(&seq_dir, sid);
     let server = env.serve_workers(0, &[]);
     let c = client();
-    let doc: Value = c.get(server.api("/openapi.json")).send().unwrap().json().unwrap();
+    let doc: Value = c
+        .get(server.api("/openapi.json"))
+        .send()
+        .unwrap()
+        .json()
+        .unwrap();
     let ops = operations(&doc);
     let op = |m: &str, p: &str| -> Value {
         ops.iter()
@@ -449,7 +486,12 @@ fn every_json_response_matches_its_schema() {
             &server.api(url),
             body.map(|b| ("application/json", serde_json::to_vec(&b).unwrap())),
         );
-        assert_eq!(status, want, "{m} {url}: {}", String::from_utf8_lossy(&bytes));
+        assert_eq!(
+            status,
+            want,
+            "{m} {url}: {}",
+            String::from_utf8_lossy(&bytes)
+        );
         let ct = headers["content-type"].to_str().unwrap().to_string();
         assert!(ct.starts_with("application/json"), "{m} {url}: {ct}");
         let v: Value = serde_json::from_slice(&bytes).unwrap();
@@ -464,10 +506,22 @@ fn every_json_response_matches_its_schema() {
 
     // POSTs that make the ids the GETs need.
     let seq_path = seq_dir.to_str().unwrap();
-    call("post", "/sequences", "/sequences", Some(json!({"path": seq_path, "name": "again"})), 202);
+    call(
+        "post",
+        "/sequences",
+        "/sequences",
+        Some(json!({"path": seq_path, "name": "again"})),
+        202,
+    );
     let job = call("post", "/jobs", "/jobs", Some(json!({"kind": "noop"})), 202);
     let job_id = job["id"].as_i64().unwrap();
-    call("post", "/jobs/{id}/cancel", &format!("/jobs/{job_id}/cancel"), None, 200);
+    call(
+        "post",
+        "/jobs/{id}/cancel",
+        &format!("/jobs/{job_id}/cancel"),
+        None,
+        200,
+    );
     let doc_export = {
         let r = c
             .get(server.api(&format!("/label-versions/{vid}/export")))
@@ -502,8 +556,10 @@ fn every_json_response_matches_its_schema() {
         "post",
         "/sequences/{id}/detections",
         &format!("/sequences/{sid}/detections"),
-        Some(json!({"view": "contract", "frames": [{"timestamp_us": frame_t, "boxes": [
-            {"class": "Car", "x": 5.0, "y": 1.0, "z": 0.5, "l": 4.0, "w": 2.0, "h": 1.5, "yaw": 0.1, "score": 0.8}]}]})),
+        Some(
+            json!({"view": "contract", "frames": [{"timestamp_us": frame_t, "boxes": [
+            {"class": "Car", "x": 5.0, "y": 1.0, "z": 0.5, "l": 4.0, "w": 2.0, "h": 1.5, "yaw": 0.1, "score": 0.8}]}]}),
+        ),
         201,
     );
     let eval = call(
@@ -545,16 +601,37 @@ fn every_json_response_matches_its_schema() {
         ("/openapi.json", "/openapi.json".to_string()),
         ("/sequences", "/sequences".to_string()),
         ("/sequences/{id}", format!("/sequences/{sid}")),
-        ("/sequences/{id}/detection-sets", format!("/sequences/{sid}/detection-sets")),
-        ("/sequences/{id}/label-versions", format!("/sequences/{sid}/label-versions")),
-        ("/sequences/{id}/ego-velocities", format!("/sequences/{sid}/ego-velocities")),
+        (
+            "/sequences/{id}/detection-sets",
+            format!("/sequences/{sid}/detection-sets"),
+        ),
+        (
+            "/sequences/{id}/label-versions",
+            format!("/sequences/{sid}/label-versions"),
+        ),
+        (
+            "/sequences/{id}/ego-velocities",
+            format!("/sequences/{sid}/ego-velocities"),
+        ),
         ("/radar-scans/{id}", format!("/radar-scans/{scan_id}")),
-        ("/radar-scans/{id}/boxes", format!("/radar-scans/{scan_id}/boxes?version={vid}")),
+        (
+            "/radar-scans/{id}/boxes",
+            format!("/radar-scans/{scan_id}/boxes?version={vid}"),
+        ),
         ("/lidar-frames/{id}", format!("/lidar-frames/{frame_id}")),
-        ("/lidar-frames/{id}/points", format!("/lidar-frames/{frame_id}/points?format=json&sweeps=2")),
+        (
+            "/lidar-frames/{id}/points",
+            format!("/lidar-frames/{frame_id}/points?format=json&sweeps=2"),
+        ),
         ("/label-versions/{id}", format!("/label-versions/{vid}")),
-        ("/label-versions/{id}/evaluations", format!("/label-versions/{vid}/evaluations")),
-        ("/label-versions/{a}/diff/{b}", format!("/label-versions/{vid}/diff/{vid2}")),
+        (
+            "/label-versions/{id}/evaluations",
+            format!("/label-versions/{vid}/evaluations"),
+        ),
+        (
+            "/label-versions/{a}/diff/{b}",
+            format!("/label-versions/{vid}/diff/{vid2}"),
+        ),
         ("/evaluations/{id}", format!("/evaluations/{eval_id}")),
         ("/label-runs/{id}", format!("/label-runs/{run_id}")),
         ("/schedules", "/schedules".to_string()),
@@ -566,22 +643,46 @@ fn every_json_response_matches_its_schema() {
     }
     // The non-JSON answers: their documented content type.
     for (p, url, ct) in [
-        ("/radar-scans/{id}/polar.png", format!("/radar-scans/{scan_id}/polar.png"), "image/png"),
-        ("/radar-scans/{id}/cartesian.png", format!("/radar-scans/{scan_id}/cartesian.png"), "image/png"),
-        ("/lidar-frames/{id}/points", format!("/lidar-frames/{frame_id}/points"), "application/octet-stream"),
-        ("/jobs/{id}/events", format!("/jobs/{job_id}/events"), "text/event-stream"),
+        (
+            "/radar-scans/{id}/polar.png",
+            format!("/radar-scans/{scan_id}/polar.png"),
+            "image/png",
+        ),
+        (
+            "/radar-scans/{id}/cartesian.png",
+            format!("/radar-scans/{scan_id}/cartesian.png"),
+            "image/png",
+        ),
+        (
+            "/lidar-frames/{id}/points",
+            format!("/lidar-frames/{frame_id}/points"),
+            "application/octet-stream",
+        ),
+        (
+            "/jobs/{id}/events",
+            format!("/jobs/{job_id}/events"),
+            "text/event-stream",
+        ),
     ] {
         let r = c.get(server.api(&url)).send().unwrap();
         assert_eq!(r.status().as_u16(), 200, "{url}");
         let got = r.headers()["content-type"].to_str().unwrap().to_string();
         assert!(got.starts_with(ct), "{url}: {got}");
         let o = op("get", &format!("/api/v1{p}"));
-        assert!(o["responses"]["200"]["content"][ct].is_object(), "{p}: {ct} not documented");
+        assert!(
+            o["responses"]["200"]["content"][ct].is_object(),
+            "{p}: {ct} not documented"
+        );
         validated
             .borrow_mut()
             .insert(("get".into(), format!("/api/v1{p}")));
     }
-    let (status, _, _) = send(&c, "delete", &server.api(&format!("/schedules/{sched_id}")), None);
+    let (status, _, _) = send(
+        &c,
+        "delete",
+        &server.api(&format!("/schedules/{sched_id}")),
+        None,
+    );
     assert_eq!(status, 204);
     validated
         .borrow_mut()
@@ -594,5 +695,8 @@ fn every_json_response_matches_its_schema() {
     let missing: Vec<_> = all.difference(&validated).collect();
     assert!(missing.is_empty(), "operations not checked: {missing:?}");
     let schemas = doc["components"]["schemas"].as_object().unwrap().len();
-    eprintln!("{} operations validated, {schemas} component schemas", all.len());
+    eprintln!(
+        "{} operations validated, {schemas} component schemas",
+        all.len()
+    );
 }

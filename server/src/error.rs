@@ -168,10 +168,9 @@ impl ApiError {
             ),
             ApiError::FileChanged(_) => (StatusCode::CONFLICT, "file_changed"),
             ApiError::PayloadTooLarge(_) => (StatusCode::PAYLOAD_TOO_LARGE, "payload_too_large"),
-            ApiError::UnsupportedMediaType(_) => (
-                StatusCode::UNSUPPORTED_MEDIA_TYPE,
-                "unsupported_media_type",
-            ),
+            ApiError::UnsupportedMediaType(_) => {
+                (StatusCode::UNSUPPORTED_MEDIA_TYPE, "unsupported_media_type")
+            }
             ApiError::Unprocessable(kind, _) => (
                 StatusCode::UNPROCESSABLE_ENTITY,
                 match kind {
@@ -326,9 +325,7 @@ impl From<radlab_workers::Error> for ApiError {
             E::Input { .. } => ApiError::unprocessable(e.to_string()),
             E::PathNotAllowed { .. } => ApiError::PathNotAllowed(e.to_string()),
             E::Params { .. } => ApiError::bad_request(e.to_string()),
-            E::Released | E::LeaseLost => {
-                ApiError::Conflict(ConflictKind::Released, e.to_string())
-            }
+            E::Released | E::LeaseLost => ApiError::Conflict(ConflictKind::Released, e.to_string()),
             E::Cancelled => ApiError::Conflict(ConflictKind::Cancelled, e.to_string()),
             E::Internal(_) => ApiError::internal(e),
         }
@@ -351,7 +348,8 @@ mod tests {
 
     #[test]
     fn an_internal_error_answers_no_cause_text() {
-        let cause = "error returned from database: no such table: label_boxes at /srv/radlab/radlab.db";
+        let cause =
+            "error returned from database: no such table: label_boxes at /srv/radlab/radlab.db";
         let e = ApiError::internal(cause);
         assert_eq!(e.status(), StatusCode::INTERNAL_SERVER_ERROR);
         let body = serde_json::to_string(&e.body("abc-1")).unwrap();
@@ -368,7 +366,10 @@ mod tests {
         };
         let e = ApiError::from(store);
         let body = serde_json::to_string(&e.body("x")).unwrap();
-        assert!(!body.contains("calibration_json") && !body.contains("/srv"), "{body}");
+        assert!(
+            !body.contains("calibration_json") && !body.contains("/srv"),
+            "{body}"
+        );
     }
 
     #[test]

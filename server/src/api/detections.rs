@@ -463,7 +463,11 @@ mod tests {
             let b = serde_json::to_vec(&serde_json::json!({"view": view, "frames": []})).unwrap();
             let e = parse_upload(&b, &FRAMES).unwrap_err();
             assert_eq!(e.status().as_u16(), 400, "{view:?}");
-            assert!(e.message().contains("field view"), "{view:?}: {}", e.message());
+            assert!(
+                e.message().contains("field view"),
+                "{view:?}: {}",
+                e.message()
+            );
         }
         assert!(check_view_name("pvrcnn-anchor_sweeps2_tta1").is_ok());
     }

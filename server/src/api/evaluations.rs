@@ -56,9 +56,8 @@ async fn evaluation_dto(state: &AppState, job: jobs::Job) -> ApiResult<Evaluatio
         None => None,
     };
     let job = JobDto::try_from(job)?;
-    let p: EvaluateParams = serde_json::from_value(job.params.clone()).map_err(|e| {
-        ApiError::internal(format!("evaluate job {}: stored params: {e}", job.id))
-    })?;
+    let p: EvaluateParams = serde_json::from_value(job.params.clone())
+        .map_err(|e| ApiError::internal(format!("evaluate job {}: stored params: {e}", job.id)))?;
     let kind = EvaluationKind::from(p.kind);
     Ok(EvaluationDto {
         id: job.id,

@@ -163,9 +163,13 @@ fn check_json_content_type(req: &Request) -> ApiResult<()> {
         .get(CONTENT_TYPE)
         .and_then(|v| v.to_str().ok())
         .unwrap_or("");
-    let mime = ct.split(';').next().unwrap_or("").trim().to_ascii_lowercase();
-    if mime == "application/json" || (mime.starts_with("application/") && mime.ends_with("+json"))
-    {
+    let mime = ct
+        .split(';')
+        .next()
+        .unwrap_or("")
+        .trim()
+        .to_ascii_lowercase();
+    if mime == "application/json" || (mime.starts_with("application/") && mime.ends_with("+json")) {
         Ok(())
     } else if ct.is_empty() {
         Err(ApiError::UnsupportedMediaType(
@@ -186,7 +190,10 @@ pub fn parse_json<T: DeserializeOwned>(bytes: &[u8]) -> ApiResult<T> {
         let field = e.path().to_string();
         let inner = e.into_inner();
         if inner.is_data() && field != "." {
-            ApiError::bad_field(field.clone(), format!("request body field {field}: {inner}"))
+            ApiError::bad_field(
+                field.clone(),
+                format!("request body field {field}: {inner}"),
+            )
         } else if inner.is_data() {
             ApiError::bad_request(format!("request body: {inner}"))
         } else {

@@ -78,7 +78,9 @@ pub async fn error_shape(req: Request, next: Next) -> Response {
         StatusCode::UNSUPPORTED_MEDIA_TYPE => {
             ApiError::UnsupportedMediaType(format!("{what}: unsupported content type"))
         }
-        s if s.is_server_error() => ApiError::internal(format!("{what} answered {s} without a body")),
+        s if s.is_server_error() => {
+            ApiError::internal(format!("{what} answered {s} without a body"))
+        }
         s => ApiError::bad_request(format!(
             "{what}: {}",
             s.canonical_reason().unwrap_or("client error")

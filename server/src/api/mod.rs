@@ -316,7 +316,10 @@ mod tests {
         assert_eq!(v["error"]["code"], "internal", "{v}");
         let msg = v["error"]["message"].as_str().unwrap();
         assert!(msg.contains(&id), "{msg}");
-        assert!(!msg.contains("secret_table") && !msg.contains("/srv"), "{msg}");
+        assert!(
+            !msg.contains("secret_table") && !msg.contains("/srv"),
+            "{msg}"
+        );
     }
 
     /// Errors from the router and layers (404, 405) get the shape too.

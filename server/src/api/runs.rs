@@ -46,7 +46,9 @@ pub async fn get_run(
     State(state): State<AppState>,
     ApiPath(id): ApiPath<i64>,
 ) -> ApiResult<Json<RunDto>> {
-    Ok(Json(runs::get_run(&state.store.pool, id).await?.try_into()?))
+    Ok(Json(
+        runs::get_run(&state.store.pool, id).await?.try_into()?,
+    ))
 }
 
 #[utoipa::path(post, path = "/api/v1/schedules", request_body = CreateSchedule,

@@ -9,11 +9,11 @@ use radlab_store::jobs::{self, NewJob};
 use radlab_store::sequences as seqs;
 use serde_json::json;
 
+use super::AppState;
 use super::extract::{ApiJson, ApiPath, ApiQuery};
 use super::types::{
     CreateSequence, DetectionSetList, IngestAccepted, JobDto, Page, SequenceDto, SequenceList,
 };
-use super::AppState;
 use crate::error::{ApiResult, ErrorBody};
 
 #[utoipa::path(post, path = "/api/v1/sequences", request_body = CreateSequence,

@@ -128,7 +128,10 @@ impl TryFrom<Job> for JobDto {
             })?),
         };
         let status = JobStatusDto::parse(&j.status).ok_or_else(|| {
-            ApiError::internal(format!("job {}: unknown stored status {:?}", j.id, j.status))
+            ApiError::internal(format!(
+                "job {}: unknown stored status {:?}",
+                j.id, j.status
+            ))
         })?;
         Ok(JobDto {
             id: j.id,
@@ -318,7 +321,11 @@ impl From<DetectionSetRow> for DetectionSetDto {
     }
 }
 
-list_type!(DetectionSetList, DetectionSetDto, "`GET /sequences/{id}/detection-sets`.");
+list_type!(
+    DetectionSetList,
+    DetectionSetDto,
+    "`GET /sequences/{id}/detection-sets`."
+);
 
 /// One box of a detections body (lidar frame, Boreas label convention:
 /// length axis (cos yaw, -sin yaw)). Other radlab-json box keys are
@@ -397,7 +404,11 @@ impl From<RadarScanRow> for RadarScanDto {
     }
 }
 
-list_type!(RadarScanList, RadarScanDto, "`GET /sequences/{id}/radar-scans`: offset is the scan index.");
+list_type!(
+    RadarScanList,
+    RadarScanDto,
+    "`GET /sequences/{id}/radar-scans`: offset is the scan index."
+);
 
 /// `GET /radar-scans/{id}`: the scan with its neighbours.
 #[derive(Debug, Serialize, ToSchema)]
@@ -442,7 +453,11 @@ impl From<LidarFrameRow> for LidarFrameDto {
     }
 }
 
-list_type!(LidarFrameList, LidarFrameDto, "`GET /sequences/{id}/lidar-frames`: offset is the frame index.");
+list_type!(
+    LidarFrameList,
+    LidarFrameDto,
+    "`GET /sequences/{id}/lidar-frames`: offset is the frame index."
+);
 
 /// Which ego velocity an undistorted image uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, ToSchema)]
@@ -566,7 +581,11 @@ impl From<radlab_store::ego::EgoVelocityRow> for EgoVelocityDto {
     }
 }
 
-list_type!(EgoVelocityList, EgoVelocityDto, "`GET /sequences/{id}/ego-velocities`: total 0 until the ego-doppler job ran.");
+list_type!(
+    EgoVelocityList,
+    EgoVelocityDto,
+    "`GET /sequences/{id}/ego-velocities`: total 0 until the ego-doppler job ran."
+);
 
 // ---------------------------------------------------------------- labels
 
@@ -766,7 +785,11 @@ impl From<LabelVersion> for LabelVersionDto {
     }
 }
 
-list_type!(LabelVersionList, LabelVersionDto, "`GET /sequences/{id}/label-versions`.");
+list_type!(
+    LabelVersionList,
+    LabelVersionDto,
+    "`GET /sequences/{id}/label-versions`."
+);
 
 /// `export` format.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, ToSchema)]
@@ -1135,4 +1158,8 @@ impl TryFrom<EvaluationRow> for EvaluationSummary {
     }
 }
 
-list_type!(EvaluationList, EvaluationSummary, "`GET /label-versions/{id}/evaluations`: evaluations with this version on either side.");
+list_type!(
+    EvaluationList,
+    EvaluationSummary,
+    "`GET /label-versions/{id}/evaluations`: evaluations with this version on either side."
+);
