@@ -44,7 +44,7 @@ async fn ingest_job_and_sensor_endpoints() {
     let outside = sim_copy(env.path(), "outside");
     std::os::unix::fs::symlink(&outside, allowed.join("escape")).unwrap();
     let server = env.serve(&[("RADLAB_INGEST_ROOTS", allowed.to_str().unwrap())]);
-    let client = reqwest::Client::new();
+    let client = server.client();
 
     // Outside the roots: directly, through `..`, and through a symlink.
     for path in [
@@ -303,7 +303,7 @@ async fn copied_sequences_are_served_from_the_blob_store() {
     // The original may now go away: radlab serves its own copy.
     std::fs::remove_dir_all(&seq).unwrap();
     let server = env.serve(&[]);
-    let client = reqwest::Client::new();
+    let client = server.client();
     let (_, scans) = get_json(
         &client,
         &server.api(&format!("/sequences/{sid}/radar-scans?limit=1")),
@@ -341,7 +341,7 @@ async fn large_label_import_is_accepted() {
     let doc = serde_json::json!({"format": "radlab-json", "version": 1, "frame": "radar", "scans": scans});
     let body = serde_json::to_vec(&doc).unwrap();
     assert!(body.len() > 3 * 1024 * 1024, "{} bytes", body.len());
-    let r = reqwest::Client::new()
+    let r = server.client()
         .post(server.api(&format!("/sequences/{sid}/label-versions")))
         .header("content-type", "application/json")
         .body(body)

@@ -100,6 +100,29 @@ async fn browser() -> (Driver, WebDriver, tempfile::TempDir) {
     (process, driver, profile)
 }
 
+/// Sign in through the page's form with `token` and check who it says.
+async fn sign_in(driver: &WebDriver, base: &str, token: &str) -> WebDriverResult<()> {
+    driver.goto(format!("{base}/")).await?;
+    wait_ready(driver, "sign-in").await;
+    // A wrong token is refused on the page, which stays on the form.
+    driver
+        .find(By::Id("token-input"))
+        .await?
+        .send_keys(format!("rl_000000000000_{}", "0".repeat(64)))
+        .await?;
+    driver.find(By::Id("sign-in-button")).await?.click().await?;
+    wait_ready(driver, "sign-in").await;
+    let err = driver.find(By::Id("sign-in-error")).await?.text().await?;
+    assert!(err.contains("unknown bearer token"), "{err}");
+    let input = driver.find(By::Id("token-input")).await?;
+    input.send_keys(token).await?;
+    driver.find(By::Id("sign-in-button")).await?.click().await?;
+    wait_ready(driver, "#/").await;
+    let who = driver.find(By::Id("whoami")).await?.text().await?;
+    assert_eq!(who, "signed in as admin (admin)");
+    Ok(())
+}
+
 async fn api_box_count(client: &reqwest::Client, url: &str) -> usize {
     let v: serde_json::Value = client.get(url).send().await.unwrap().json().await.unwrap();
     v["boxes"].as_array().unwrap().len()
@@ -113,7 +136,7 @@ async fn viewer_draws_boxes_and_steps_with_arrow_keys() {
     assert!(out.status.success(), "{}", stderr_of(&out));
     let sid = stdout_json(&out)["sequence_id"].as_i64().unwrap();
     let server = env.serve(&[]);
-    let client = reqwest::Client::new();
+    let client = server.client();
     let scans: serde_json::Value = client
         .get(server.api(&format!("/sequences/{sid}/radar-scans?limit=2")))
         .send()
@@ -154,6 +177,7 @@ async fn viewer_draws_boxes_and_steps_with_arrow_keys() {
     let (_driver_process, driver, _profile) = browser().await;
 
     let result = async {
+        sign_in(&driver, &server.url, &server.token).await?;
         let hash0 = format!("#/sequences/{sid}/scans/0");
         driver.goto(format!("{}/{hash0}", server.url)).await?;
         wait_ready(&driver, &hash0).await;
@@ -216,7 +240,7 @@ async fn evaluation_page_shows_metrics_and_speed_bin_chart() {
     assert!(o.status.success(), "{}", stderr_of(&o));
     let v = stdout_json(&o)["label_version_id"].as_i64().unwrap();
     let server = env.serve(&[]);
-    let client = reqwest::Client::new();
+    let client = server.client();
     let r: serde_json::Value = client
         .post(server.api("/evaluations"))
         .json(&serde_json::json!({"reference_version": v, "predictions_version": v}))
@@ -253,6 +277,7 @@ async fn evaluation_page_shows_metrics_and_speed_bin_chart() {
 
     let (_p, driver, _profile) = browser().await;
     let result = async {
+        sign_in(&driver, &server.url, &server.token).await?;
         let hash = format!("#/evaluations/{id}");
         driver.goto(format!("{}/{hash}", server.url)).await?;
         wait_ready(&driver, &hash).await;
@@ -325,6 +350,7 @@ async fn viewer_switches_between_raw_and_undistorted_images() {
     }
 
     let result = async {
+        sign_in(&driver, &server.url, &server.token).await?;
         let hash = format!("#/sequences/{sid}/scans/0?undistort=estimated");
         driver.goto(format!("{}/{hash}", server.url)).await?;
         wait_ready(&driver, &hash).await;
@@ -369,7 +395,7 @@ async fn viewer_switches_between_raw_and_undistorted_images() {
             Some("groundtruth")
         );
         assert!(
-            img.attr("src")
+            img.attr("data-src")
                 .await?
                 .unwrap()
                 .contains("undistort=groundtruth")
@@ -380,6 +406,66 @@ async fn viewer_switches_between_raw_and_undistorted_images() {
         let hash_raw = format!("#/sequences/{sid}/scans/1?version=1");
         wait_ready(&driver, &hash_raw).await;
         assert_eq!(image_width(&driver).await?, 640);
+        WebDriverResult::Ok(())
+    }
+    .await;
+    driver.quit().await.ok();
+    result.expect("browser checks");
+}
+
+/// `radlab demo` prints a sign-in link with the token in the URL fragment:
+/// opening it signs the browser in (and the token leaves the address bar);
+/// signing out returns to the form.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn demo_sign_in_link_opens_signed_in() {
+    use std::io::{BufRead, BufReader};
+    let env = Env::new();
+    let port = free_port();
+    let mut child = env
+        .command()
+        .args([
+            "demo",
+            "--addr",
+            &format!("127.0.0.1:{port}"),
+            "--seconds",
+            "2",
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn radlab demo");
+    let stderr = child.stderr.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel::<String>();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stderr).lines() {
+            let Ok(line) = line else { break };
+            if let Some(i) = line.find("http://") && line.contains("#token=") {
+                tx.send(line[i..].trim().to_string()).ok();
+            }
+        }
+    });
+    let mut banner = String::new();
+    BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut banner)
+        .expect("serve banner");
+    let _server = Driver(child);
+    let link = rx
+        .recv_timeout(Duration::from_secs(5))
+        .expect("demo printed a sign-in link");
+    assert!(link.starts_with(&format!("http://127.0.0.1:{port}/#token=rl_")), "{link}");
+    let (_p, driver, _profile) = browser().await;
+    let result = async {
+        driver.goto(link.clone()).await?;
+        wait_ready(&driver, "#/").await;
+        let who = driver.find(By::Id("whoami")).await?;
+        assert_eq!(who.attr("data-user").await?.as_deref(), Some("demo"));
+        assert_eq!(who.text().await?, "signed in as demo (admin)");
+        let url = driver.current_url().await?;
+        assert!(!url.as_str().contains("token"), "{url}");
+        assert_eq!(driver.find_all(By::Css("#sequences tbody tr")).await?.len(), 1);
+        driver.find(By::Id("sign-out")).await?.click().await?;
+        wait_ready(&driver, "sign-in").await;
+        assert!(driver.find_all(By::Id("whoami")).await?.is_empty());
         WebDriverResult::Ok(())
     }
     .await;

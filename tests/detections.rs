@@ -28,7 +28,7 @@ fn rt() -> tokio::runtime::Runtime {
 
 fn get(url: &str) -> Value {
     rt().block_on(async {
-        let r = reqwest::get(url).await.expect("GET");
+        let r = common::client_for(url).get(url).send().await.expect("GET");
         let status = r.status();
         let v: Value = r.json().await.expect("json");
         assert!(status.is_success(), "GET {url}: {status} {v}");
@@ -39,7 +39,7 @@ fn get(url: &str) -> Value {
 /// GET returning status, headers and body bytes.
 fn get_raw(url: &str) -> (u16, reqwest::header::HeaderMap, Vec<u8>) {
     rt().block_on(async {
-        let r = reqwest::get(url).await.expect("GET");
+        let r = common::client_for(url).get(url).send().await.expect("GET");
         let status = r.status().as_u16();
         let headers = r.headers().clone();
         (status, headers, r.bytes().await.expect("body").to_vec())
@@ -48,7 +48,7 @@ fn get_raw(url: &str) -> (u16, reqwest::header::HeaderMap, Vec<u8>) {
 
 fn post_bytes(url: &str, body: Vec<u8>) -> (u16, Value) {
     rt().block_on(async {
-        let r = reqwest::Client::new()
+        let r = common::client_for(url)
             .post(url)
             .header("content-type", "application/json")
             .body(body)

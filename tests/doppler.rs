@@ -57,7 +57,7 @@ async fn ego_velocity_cli_api_and_undistorted_images() {
         .collect();
 
     let server = env.serve(&[]);
-    let client = reqwest::Client::new();
+    let client = server.client();
     let scans = json_of(
         &get(
             &client,

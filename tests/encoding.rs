@@ -42,7 +42,7 @@ async fn label_export_is_whole_with_and_without_gzip() {
     let (seq_dir, sid) = env.ingest_sim();
     let vid = env.import_truth(&seq_dir, sid);
     let server = env.serve_workers(0, &[]);
-    let client = reqwest::Client::new();
+    let client = server.client();
     let url = server.api(&format!("/label-versions/{vid}/export"));
 
     let (status, ce, plain) = fetch(&client, &url, None).await;

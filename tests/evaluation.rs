@@ -86,7 +86,7 @@ async fn cli_and_api_evaluations_agree() {
     let v_ref = imp(&truth_path, "radar");
     let v_pred = imp(&pred_path, "predictions");
     let server = env.serve(&[]);
-    let client = reqwest::Client::new();
+    let client = server.client();
     let post = |body: Value| {
         let c = client.clone();
         let url = server.api("/evaluations");

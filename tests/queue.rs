@@ -44,13 +44,13 @@ fn scalar(env: &Env, sql: &str) -> i64 {
     })
 }
 
-fn http() -> reqwest::Client {
-    reqwest::Client::new()
+fn http(url: &str) -> reqwest::Client {
+    common::client_for(url)
 }
 
 fn get(url: &str) -> Value {
     rt().block_on(async {
-        let r = http().get(url).send().await.expect("GET");
+        let r = http(url).get(url).send().await.expect("GET");
         let status = r.status();
         let v: Value = r.json().await.expect("json");
         assert!(status.is_success(), "GET {url}: {status} {v}");
@@ -60,7 +60,7 @@ fn get(url: &str) -> Value {
 
 fn post(url: &str, body: &Value) -> (u16, Value) {
     rt().block_on(async {
-        let r = http().post(url).json(body).send().await.expect("POST");
+        let r = http(url).post(url).json(body).send().await.expect("POST");
         let status = r.status().as_u16();
         let text = r.text().await.expect("body");
         (
@@ -275,7 +275,7 @@ fn two_worker_processes_work_off_1000_jobs_each_exactly_once() {
     let env = Env::new();
     let srv = env.serve_workers(0, &[]);
     rt().block_on(async {
-        let c = http();
+        let c = srv.client();
         for i in 0..1000 {
             let r = c
                 .post(srv.api("/jobs"))
@@ -470,7 +470,7 @@ fn a_two_second_schedule_with_two_workers_fires_once_per_period() {
     let b = spawn_worker(&env, 1, &tick);
     std::thread::sleep(Duration::from_millis(9_000));
     let del = rt().block_on(async {
-        let d = http()
+        let d = srv.client()
             .delete(srv.api(&format!("/schedules/{sid}")))
             .send()
             .await
@@ -666,7 +666,7 @@ fn radlab_json_export_import_export_is_byte_identical() {
     // whole-document serialisation.
     let srv = env.serve_workers(0, &[]);
     let http_bytes = rt().block_on(async {
-        http()
+        srv.client()
             .get(srv.api(&format!("/label-versions/{reference}/export")))
             .send()
             .await

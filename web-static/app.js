@@ -8,11 +8,91 @@ const API = "/api/v1";
 const app = document.getElementById("app");
 const crumbs = document.getElementById("crumbs");
 
+// Sign-in: the API token lives in sessionStorage (this tab only, gone when
+// it closes) and travels as "Authorization: Bearer ..." on every request,
+// never in a URL the server sees. "#token=..." in the address (the demo's
+// one-click link; browsers never send the fragment) signs in and is removed
+// from the address bar and the history at once.
+const TOKEN_KEY = "radlab-token";
+const session = document.getElementById("session");
+
+function token() { return sessionStorage.getItem(TOKEN_KEY); }
+
+function takeTokenFromFragment() {
+  const m = (location.hash || "").match(/^#token=([^&]+)(?:&then=(.*))?$/);
+  if (!m) return;
+  sessionStorage.setItem(TOKEN_KEY, decodeURIComponent(m[1]));
+  const then = m[2] ? decodeURIComponent(m[2]) : "/";
+  history.replaceState(null, "", location.pathname + location.search + "#" + then);
+}
+
+class Unauthenticated extends Error {}
+
+async function apiFetch(path) {
+  const t = token();
+  if (!t) throw new Unauthenticated("not signed in");
+  const r = await fetch(API + path, { headers: { Authorization: `Bearer ${t}` } });
+  if (r.status === 401) {
+    const body = await r.json().catch(() => ({}));
+    sessionStorage.removeItem(TOKEN_KEY);
+    throw new Unauthenticated((body.error && body.error.message) || "the token was refused");
+  }
+  return r;
+}
+
 async function getJson(path) {
-  const r = await fetch(API + path);
+  const r = await apiFetch(path);
   const body = await r.json().catch(() => ({}));
   if (!r.ok) throw new Error((body.error && body.error.message) || `${r.status} on ${path}`);
   return body;
+}
+
+// An API image: fetched with the token, shown through a blob URL.
+async function loadImage(img, path, errorEl) {
+  try {
+    const r = await apiFetch(path);
+    if (!r.ok) {
+      const body = await r.json().catch(() => ({}));
+      errorEl.textContent = body.error ? body.error.message : `HTTP ${r.status}`;
+      return;
+    }
+    img.src = URL.createObjectURL(await r.blob());
+  } catch (e) {
+    errorEl.textContent = e.message;
+  }
+}
+
+let me = null;
+
+function showSession() {
+  if (!me) { session.replaceChildren(); return; }
+  const out = el("button", { id: "sign-out", text: "sign out" });
+  out.addEventListener("click", () => {
+    sessionStorage.removeItem(TOKEN_KEY);
+    me = null;
+    route();
+  });
+  session.replaceChildren(el("span", { id: "whoami", "data-user": me.name, "data-role": me.role,
+    text: `signed in as ${me.name} (${me.role}${me.read_only ? ", read-only token" : ""})` }), " ", out);
+}
+
+function showSignIn(message) {
+  me = null;
+  showSession();
+  crumbs.textContent = "sign in";
+  const input = el("input", { id: "token-input", type: "password", autocomplete: "off", placeholder: "rl_…", size: "60" });
+  const form = el("form", { id: "sign-in" },
+    el("h2", { text: "Sign in" }),
+    el("p", { class: "muted", text: "Paste an API token (an admin makes one with `radlab token create --user NAME`, or `radlab user add NAME --role ROLE`)." }),
+    input, " ", el("button", { id: "sign-in-button", type: "submit", text: "sign in" }),
+    el("p", { id: "sign-in-error", class: "error", text: message || "" }));
+  form.addEventListener("submit", (e) => {
+    e.preventDefault();
+    sessionStorage.setItem(TOKEN_KEY, input.value.trim());
+    route();
+  });
+  app.replaceChildren(form);
+  input.focus();
 }
 
 function el(tag, attrs = {}, ...children) {
@@ -74,18 +154,10 @@ async function showScan(seqId, idx, versionParam) {
   const version = versionParam != null ? Number(versionParam) : (state.versions.length ? state.versions[state.versions.length - 1].id : null);
   const res = 0.2384, width = 640;
 
-  const imgUrl = `${API}/radar-scans/${scan.id}/cartesian.png?resolution_m=${res}&width_px=${width}&undistort=${state.undistort}`;
-  const img = el("img", { id: "radar-image", alt: `radar scan ${idx}`, "data-undistort": state.undistort, src: imgUrl });
+  const imgPath = `/radar-scans/${scan.id}/cartesian.png?resolution_m=${res}&width_px=${width}&undistort=${state.undistort}`;
+  const img = el("img", { id: "radar-image", alt: `radar scan ${idx}`, "data-undistort": state.undistort, "data-src": API + imgPath });
   const imageError = el("p", { id: "image-error", class: "error" });
-  img.addEventListener("error", async () => {
-    try {
-      const r = await fetch(imgUrl);
-      const body = await r.json();
-      imageError.textContent = body.error ? body.error.message : `HTTP ${r.status}`;
-    } catch (e) {
-      imageError.textContent = e.message;
-    }
-  });
+  loadImage(img, imgPath, imageError);
   const undistort = el("select", { id: "undistort-select" }, ...UNDISTORT.map(([v, t]) => el("option", { value: v, text: t })));
   undistort.value = state.undistort;
   undistort.addEventListener("change", () => { state.undistort = undistort.value; go(seqId, idx, select.value || null); });
@@ -172,6 +244,8 @@ async function route() {
   const m = path.match(/^\/sequences\/(\d+)\/scans\/(\d+)$/);
   const ev = path.match(/^\/evaluations\/(\d+)$/);
   try {
+    if (!token()) { showSignIn(); document.body.setAttribute("data-ready", "sign-in"); return; }
+    if (!me) { me = await getJson("/me"); showSession(); }
     if (m) {
       const u = params.get("undistort");
       state.undistort = UNDISTORT.some(([v]) => v === u) ? u : "none";
@@ -181,6 +255,11 @@ async function route() {
     else await showSequences();
     document.body.setAttribute("data-ready", h);
   } catch (e) {
+    if (e instanceof Unauthenticated) {
+      showSignIn(e.message);
+      document.body.setAttribute("data-ready", "sign-in");
+      return;
+    }
     app.replaceChildren(el("p", { class: "error", text: e.message }));
     document.body.setAttribute("data-ready", h);
   }
@@ -194,5 +273,6 @@ document.addEventListener("keydown", (e) => {
   if (e.key === "ArrowRight" && idx < state.scanTotal - 1) go(Number(m[1]), idx + 1, version);
   if (e.key === "ArrowLeft" && idx > 0) go(Number(m[1]), idx - 1, version);
 });
-window.addEventListener("hashchange", () => { document.body.removeAttribute("data-ready"); route(); });
+window.addEventListener("hashchange", () => { document.body.removeAttribute("data-ready"); takeTokenFromFragment(); route(); });
+takeTokenFromFragment();
 route();

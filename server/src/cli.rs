@@ -152,6 +152,17 @@ pub enum Command {
         #[arg(long, default_value = "averaged-pairs")]
         method: String,
     },
+    /// Users and their roles (on the database directly: whoever runs this
+    /// on the host is an admin).
+    User {
+        #[command(subcommand)]
+        action: UserCommand,
+    },
+    /// API tokens (on the database directly).
+    Token {
+        #[command(subcommand)]
+        action: TokenCommand,
+    },
     /// Create a label version from a radlab-json file.
     ImportLabels {
         seq: String,
@@ -160,6 +171,119 @@ pub enum Command {
         #[arg(long)]
         kind: Option<String>,
     },
+}
+
+#[derive(Debug, Subcommand)]
+pub enum UserCommand {
+    /// Create a user and its first token; prints `{"user_id", "name", "role", "token"}`.
+    Add {
+        name: String,
+        /// viewer, annotator, reviewer or admin.
+        #[arg(long)]
+        role: String,
+    },
+    /// Print the users as JSON lines.
+    List,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum TokenCommand {
+    /// Issue a token for a user; prints `{"token_id", "token"}` (shown once).
+    Create {
+        #[arg(long)]
+        user: String,
+        /// The token acts as a viewer whatever the user's role (for training jobs).
+        #[arg(long)]
+        read_only: bool,
+        #[arg(long)]
+        expires_in_days: Option<u32>,
+    },
+    /// Revoke a token by its id (the `token_id` printed when it was made).
+    Revoke { token_id: String },
+}
+
+async fn users_cli(store: &Store, action: UserCommand) -> Result<()> {
+    use radlab_store::users;
+    match action {
+        UserCommand::Add { name, role } => {
+            let role: users::Role = role
+                .parse()
+                .map_err(|e| anyhow::anyhow!("--role: {e}"))?;
+            let mut tx = store.pool.begin().await?;
+            let user = users::add_user(&mut tx, &name, role, now_us()).await?;
+            let token = users::create_token(&mut tx, user.user_id, false, None, now_us()).await?;
+            tx.commit().await?;
+            eprintln!(
+                "created {role} {name:?} (user {}) with token {}; the token is shown once",
+                user.user_id, token.token_id
+            );
+            stdout_json(&serde_json::json!({
+                "user_id": user.user_id, "name": user.name, "role": user.role,
+                "token": token.token, "token_id": token.token_id,
+            }));
+        }
+        UserCommand::List => {
+            for u in users::list_users(&store.pool, now_us()).await? {
+                println!("{}", serde_json::to_string(&u)?);
+            }
+        }
+    }
+    Ok(())
+}
+
+async fn tokens_cli(store: &Store, action: TokenCommand) -> Result<()> {
+    use radlab_store::users;
+    match action {
+        TokenCommand::Create {
+            user,
+            read_only,
+            expires_in_days,
+        } => {
+            let expires_us = match expires_in_days {
+                Some(0) => bail!("--expires-in-days 0: give at least 1 day"),
+                Some(d) => Some(now_us() + i64::from(d) * 86_400_000_000),
+                None => None,
+            };
+            let mut conn = store.pool.acquire().await?;
+            let u = users::find_user(&mut *conn, &user)
+                .await
+                .with_context(|| format!("--user {user:?}"))?;
+            let t = users::create_token(&mut conn, u.user_id, read_only, expires_us, now_us())
+                .await?;
+            eprintln!(
+                "issued {}token {} for {} ({}); the token is shown once",
+                if read_only { "read-only " } else { "" },
+                t.token_id,
+                u.name,
+                u.role
+            );
+            stdout_json(&serde_json::json!({
+                "token_id": t.token_id, "token": t.token, "user": u.name,
+                "read_only": read_only, "expires_us": expires_us,
+            }));
+        }
+        TokenCommand::Revoke { token_id } => {
+            users::revoke_token(&store.pool, &token_id, now_us()).await?;
+            stdout_json(&serde_json::json!({"token_id": token_id, "revoked": true}));
+        }
+    }
+    Ok(())
+}
+
+/// A fresh token for the demo admin `demo` (created on first use).
+async fn demo_admin_token(store: &Store) -> Result<String> {
+    use radlab_store::users;
+    let mut tx = store.pool.begin().await?;
+    let user = match users::find_user(&mut *tx, "demo").await {
+        Ok(u) => u,
+        Err(radlab_store::Error::NotFound { .. }) => {
+            users::add_user(&mut tx, "demo", users::Role::Admin, now_us()).await?
+        }
+        Err(e) => return Err(e.into()),
+    };
+    let t = users::create_token(&mut tx, user.user_id, false, None, now_us()).await?;
+    tx.commit().await?;
+    Ok(t.token)
 }
 
 fn stdout_json(v: &serde_json::Value) {
@@ -264,6 +388,11 @@ pub async fn serve(
             stop_rx.clone(),
         )));
     }
+    if radlab_store::users::count_users(&store.pool).await? == 0 {
+        eprintln!(
+            "no users yet: every API route but /health and /openapi.json answers 401 until an admin exists; create the first one (it prints its token) with:\n  radlab user add admin --role admin"
+        );
+    }
     let app = router(AppState::new(store, ingest_roots()));
     let listener = tokio::net::TcpListener::bind(addr)
         .await
@@ -275,8 +404,11 @@ pub async fn serve(
         banner.map(|b| format!(" ({b})")).unwrap_or_default()
     );
     stdout_json(&serde_json::json!({"url": url}));
-    axum::serve(listener, app)
-        .with_graceful_shutdown(shutdown_signal())
+    axum::serve(
+        listener,
+        app.into_make_service_with_connect_info::<SocketAddr>(),
+    )
+    .with_graceful_shutdown(shutdown_signal())
         .await?;
     stop_tx.send(true).ok();
     for t in worker_tasks {
@@ -504,6 +636,14 @@ pub async fn run(cli: Cli) -> Result<()> {
             }
             out.flush()?;
             Ok(())
+        }
+        Command::User { action } => {
+            let store = Store::open(&cli.db, &cli.data_dir).await?;
+            users_cli(&store, action).await
+        }
+        Command::Token { action } => {
+            let store = Store::open(&cli.db, &cli.data_dir).await?;
+            tokens_cli(&store, action).await
         }
         Command::ImportLabels { seq, file, kind } => {
             let store = Store::open(&cli.db, &cli.data_dir).await?;
@@ -737,12 +877,19 @@ async fn demo(
     }
     let url = format!("http://{addr}/#/sequences/{}/scans/0", out.sequence_id);
     let eval_url = evaluation.map(|id| format!("http://{addr}/#/evaluations/{id}"));
+    // The token rides in the URL fragment: browsers never send a fragment,
+    // so it reaches no server log; the page moves it to sessionStorage.
+    let sign_in_url = format!(
+        "http://{addr}/#token={}",
+        demo_admin_token(&store).await?
+    );
     if no_serve {
         stdout_json(
-            &serde_json::json!({"sequence_id": out.sequence_id, "url": url, "evaluation_url": eval_url}),
+            &serde_json::json!({"sequence_id": out.sequence_id, "url": url, "evaluation_url": eval_url, "sign_in_url": sign_in_url}),
         );
         return Ok(());
     }
+    eprintln!("sign in as the demo admin (one click): {sign_in_url}");
     eprintln!("review the demo drive at {url}");
     if let Some(u) = &eval_url {
         eprintln!("the pipeline's radar labels scored against the truth at t*: {u}");

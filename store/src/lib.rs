@@ -10,6 +10,8 @@
 //! - [`jobs`]: the durable job queue (dependencies, leases, retries).
 //! - [`runs`]: label runs, a sequence's stage DAG enqueued as jobs.
 //! - [`schedules`]: cron / new-detections schedules and their fires.
+//! - [`users`]: users, roles, API tokens (SHA-256, constant-time check)
+//!   and the author of writes.
 //! - [`files`]: reading a stored file back with its size and hash checked.
 //!
 //! Functions that write take a `&mut SqliteConnection`, so a caller can run
@@ -24,6 +26,7 @@ pub mod labels;
 pub mod runs;
 pub mod schedules;
 pub mod sequences;
+pub mod users;
 
 use std::path::{Path, PathBuf};
 use std::str::FromStr;

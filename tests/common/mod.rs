@@ -7,7 +7,7 @@ use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
-use std::sync::OnceLock;
+use std::sync::{Mutex, OnceLock};
 
 use radlab_core::sim::{Scenario, SimConfig, SimSink, simulate};
 
@@ -32,13 +32,35 @@ pub fn radlab_bin() -> &'static str {
 /// A fresh working directory with its own database and data dir.
 pub struct Env {
     pub dir: tempfile::TempDir,
+    admin_token: OnceLock<String>,
 }
 
 impl Env {
     pub fn new() -> Env {
         Env {
             dir: tempfile::tempdir().expect("temp dir"),
+            admin_token: OnceLock::new(),
         }
+    }
+    /// The token of this database's admin `admin`, created (through `radlab
+    /// user add`) on first use.
+    pub fn admin_token(&self) -> String {
+        self.admin_token
+            .get_or_init(|| self.add_user("admin", "admin"))
+            .clone()
+    }
+    /// `radlab user add NAME --role ROLE`; returns the token.
+    pub fn add_user(&self, name: &str, role: &str) -> String {
+        let out = self.run(&["user", "add", name, "--role", role]);
+        assert!(
+            out.status.success(),
+            "radlab user add {name} failed: {}",
+            stderr_of(&out)
+        );
+        stdout_json(&out)["token"]
+            .as_str()
+            .expect("token")
+            .to_string()
     }
     pub fn path(&self) -> &Path {
         self.dir.path()
@@ -68,6 +90,7 @@ impl Env {
     }
     /// `radlab serve` with `workers` embedded workers (0: API only).
     pub fn serve_workers(&self, workers: usize, extra_env: &[(&str, &str)]) -> Server {
+        let token = self.admin_token();
         let mut c = self.command();
         let workers = workers.to_string();
         c.args(["serve", "--addr", "127.0.0.1:0", "--workers", &workers])
@@ -89,7 +112,11 @@ impl Env {
             .expect("url")
             .trim_end_matches('/')
             .to_string();
-        Server { child, url }
+        SERVERS
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .push((url.clone(), token.clone()));
+        Server { child, url, token }
     }
 }
 
@@ -97,12 +124,45 @@ impl Env {
 pub struct Server {
     pub child: Child,
     pub url: String,
+    /// The admin's token (see [`Env::admin_token`]).
+    pub token: String,
 }
 
 impl Server {
     pub fn api(&self, path: &str) -> String {
         format!("{}/api/v1{path}", self.url)
     }
+    /// An HTTP client that signs every request in as the admin.
+    pub fn client(&self) -> reqwest::Client {
+        client_with_token(&self.token)
+    }
+}
+
+/// Base URL and admin token of every server this test process started.
+static SERVERS: Mutex<Vec<(String, String)>> = Mutex::new(Vec::new());
+
+/// A client with `Authorization: Bearer <token>` on every request.
+pub fn client_with_token(token: &str) -> reqwest::Client {
+    let mut h = reqwest::header::HeaderMap::new();
+    let mut v = reqwest::header::HeaderValue::from_str(&format!("Bearer {token}"))
+        .expect("token is a header value");
+    v.set_sensitive(true);
+    h.insert(reqwest::header::AUTHORIZATION, v);
+    reqwest::Client::builder()
+        .default_headers(h)
+        .build()
+        .expect("reqwest client")
+}
+
+/// The admin's client of the server `url` belongs to.
+pub fn client_for(url: &str) -> reqwest::Client {
+    let servers = SERVERS.lock().unwrap_or_else(|p| p.into_inner());
+    let (_, token) = servers
+        .iter()
+        .rev()
+        .find(|(base, _)| url.starts_with(base.as_str()))
+        .unwrap_or_else(|| panic!("no server started by this test serves {url}"));
+    client_with_token(token)
 }
 
 impl Drop for Server {

@@ -13,6 +13,8 @@ use radlab_core::fusion::BoxClass;
 use radlab_store::{now_us, sequences as seqs};
 use serde_json::{Map, Value};
 
+use radlab_store::users::Authored;
+
 use super::AppState;
 use crate::error::{ApiError, ApiResult};
 
@@ -325,6 +327,7 @@ pub fn parse_upload(body: &[u8], frame_us: &[i64]) -> ApiResult<DetectionUpload>
               (status = 422, description = "a value out of range, an unknown class or a timestamp that is no lidar frame of the sequence; named as for 400. Nothing is stored on any error")))]
 pub async fn create(
     State(state): State<AppState>,
+    caller: crate::auth::Caller,
     Path(id): Path<i64>,
     body: Bytes,
 ) -> ApiResult<(StatusCode, Json<Value>)> {
@@ -359,6 +362,8 @@ pub async fn create(
         .map_err(radlab_store::Error::from)?;
     let set_id =
         seqs::insert_detection_set(&mut tx, id, &upload.view, &upload.frames, now_us()).await?;
+    radlab_store::users::set_author(&mut *tx, Authored::DetectionSet(set_id), caller.user_id)
+        .await?;
     tx.commit().await.map_err(radlab_store::Error::from)?;
     let row = seqs::get_detection_set(&state.store.pool, set_id).await?;
     Ok((

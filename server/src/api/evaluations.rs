@@ -29,6 +29,7 @@ pub struct CreateEvaluation {
     responses((status = 202, description = "the evaluation (its id is the job's id) with its job"), (status = 400, description = "bad kind, or versions of different sequences or frames")))]
 pub async fn create(
     State(state): State<AppState>,
+    caller: crate::auth::Caller,
     body: Result<Json<CreateEvaluation>, axum::extract::rejection::JsonRejection>,
 ) -> ApiResult<(StatusCode, Json<Value>)> {
     let Json(body) = body.map_err(|e| ApiError::bad_request(format!("request body: {e}")))?;
@@ -38,7 +39,7 @@ pub async fn create(
         ApiError::bad_request(format!("kind must be detection, tracking or both: {e}"))
     })?;
     let sequence_id = check_versions(&state.store, &p).await?;
-    let (job, _) = jobs::enqueue(
+    let (job, created) = jobs::enqueue(
         &state.store.pool,
         &NewJob {
             kind: "evaluate".into(),
@@ -52,6 +53,14 @@ pub async fn create(
         },
     )
     .await?;
+    if created {
+        crate::auth::record_author(
+            &state.store,
+            radlab_store::users::Authored::Job(job.id),
+            &caller,
+        )
+        .await?;
+    }
     Ok((
         StatusCode::ACCEPTED,
         Json(evaluation_json(&state, job).await?),

@@ -36,6 +36,7 @@ pub struct CreateJob {
     responses((status = 202, description = "the job (the first one when the idempotency key was used before)"), (status = 400, description = "unknown kind or malformed params, field named")))]
 pub async fn create(
     State(state): State<AppState>,
+    caller: crate::auth::Caller,
     body: Result<Json<CreateJob>, axum::extract::rejection::JsonRejection>,
 ) -> ApiResult<(StatusCode, Json<Value>)> {
     let Json(body) = body.map_err(|e| ApiError::bad_request(format!("request body: {e}")))?;
@@ -71,7 +72,7 @@ pub async fn create(
     if let Some(seq) = body.sequence_id {
         radlab_store::sequences::get_sequence(&state.store.pool, seq).await?;
     }
-    let (job, _) = jobs::enqueue(
+    let (job, created) = jobs::enqueue(
         &state.store.pool,
         &NewJob {
             kind: body.kind,
@@ -85,6 +86,14 @@ pub async fn create(
         },
     )
     .await?;
+    if created {
+        crate::auth::record_author(
+            &state.store,
+            radlab_store::users::Authored::Job(job.id),
+            &caller,
+        )
+        .await?;
+    }
     Ok((
         StatusCode::ACCEPTED,
         Json(serde_json::to_value(job).map_err(|e| ApiError::bad_request(e.to_string()))?),

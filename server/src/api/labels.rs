@@ -93,6 +93,7 @@ pub struct ImportQuery {
     responses((status = 201, description = "the new label version"), (status = 422, description = "not radlab-json, or a bad box (scan and box index named)")))]
 pub async fn import(
     State(state): State<AppState>,
+    caller: crate::auth::Caller,
     Path(id): Path<i64>,
     Query(q): Query<ImportQuery>,
     body: Bytes,
@@ -126,6 +127,12 @@ pub async fn import(
         created_us: now_us(),
     };
     let vid = labels::insert_label_version(&mut tx, &new, &doc.scans).await?;
+    radlab_store::users::set_author(
+        &mut *tx,
+        radlab_store::users::Authored::LabelVersion(vid),
+        caller.user_id,
+    )
+    .await?;
     tx.commit().await.map_err(radlab_store::Error::from)?;
     let v = labels::get_label_version(&state.store.pool, vid).await?;
     Ok((

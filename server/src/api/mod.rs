@@ -131,6 +131,8 @@ impl Page {
 pub const MAX_BODY_BYTES: usize = 512 * 1024 * 1024;
 
 pub fn router(state: AppState) -> Router {
+    use crate::auth;
+    use axum::middleware::from_fn_with_state;
     let api = Router::new()
         .route("/health", get(health))
         .route("/openapi.json", get(openapi::openapi_json))
@@ -192,6 +194,12 @@ pub fn router(state: AppState) -> Router {
         .route("/jobs/{id}", get(jobs::get_one))
         .route("/jobs/{id}/cancel", post(jobs::cancel))
         .route("/jobs/{id}/events", get(jobs::events))
+        .route("/me", get(auth::me))
+        // Every route above: a token and a role (see auth::ROUTE_ROLES).
+        .route_layer(from_fn_with_state(
+            auth::AuthState::from_env(state.store.clone()),
+            auth::require_auth,
+        ))
         .fallback(api_not_found);
     Router::new()
         .nest("/api/v1", api)
@@ -200,6 +208,11 @@ pub fn router(state: AppState) -> Router {
         .route("/app.js", get(ui_js))
         .route("/style.css", get(ui_css))
         .with_state(state)
+        .layer(tower::util::option_layer(auth::cors_layer()))
+        .layer(from_fn_with_state(
+            auth::AllowedHosts::from_env(),
+            auth::check_host,
+        ))
         // One body limit for every route: axum's extractors default to 2 MiB.
         .layer(DefaultBodyLimit::max(MAX_BODY_BYTES))
         .layer(RequestBodyLimitLayer::new(MAX_BODY_BYTES))

@@ -43,13 +43,15 @@ use super::{detections, doppler, evaluations, jobs, labels, points, runs, sensor
         runs::get_schedule,
         runs::delete_schedule,
         runs::diff,
+        crate::auth::me,
     ),
     components(schemas(
         sequences::CreateSequence,
         jobs::CreateJob,
         evaluations::CreateEvaluation,
         runs::CreateRun,
-        runs::CreateSchedule
+        runs::CreateSchedule,
+        crate::auth::Me
     ))
 )]
 pub struct ApiDoc;

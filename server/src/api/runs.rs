@@ -36,6 +36,7 @@ pub struct CreateRun {
               (status = 400, description = "unknown or unavailable stage, field named")))]
 pub async fn create_run(
     State(state): State<AppState>,
+    caller: crate::auth::Caller,
     Path(id): Path<i64>,
     body: Option<Json<CreateRun>>,
 ) -> ApiResult<(StatusCode, Json<Value>)> {
@@ -48,7 +49,16 @@ pub async fn create_run(
         body.idempotency_key,
         None,
     )?;
-    let (run, _created) = runs::create_run(&state.store.pool, &plan).await?;
+    let (run, created) = runs::create_run(&state.store.pool, &plan).await?;
+    if created {
+        // The run's jobs (and the versions they make) inherit it (triggers).
+        crate::auth::record_author(
+            &state.store,
+            radlab_store::users::Authored::LabelRun(run.run_id),
+            &caller,
+        )
+        .await?;
+    }
     Ok((StatusCode::ACCEPTED, to_json(run)?))
 }
 
@@ -80,6 +90,7 @@ pub struct CreateSchedule {
     responses((status = 201, description = "the schedule"), (status = 400, description = "bad cron, sequence or stage, field named")))]
 pub async fn create_schedule(
     State(state): State<AppState>,
+    caller: crate::auth::Caller,
     body: Result<Json<CreateSchedule>, axum::extract::rejection::JsonRejection>,
 ) -> ApiResult<(StatusCode, Json<Value>)> {
     let Json(body) = body.map_err(|e| ApiError::bad_request(format!("request body: {e}")))?;
@@ -126,6 +137,12 @@ pub async fn create_schedule(
                 body.params
             },
         },
+    )
+    .await?;
+    crate::auth::record_author(
+        &state.store,
+        radlab_store::users::Authored::Schedule(s.id),
+        &caller,
     )
     .await?;
     Ok((StatusCode::CREATED, to_json(s)?))

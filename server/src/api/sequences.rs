@@ -30,6 +30,7 @@ pub struct CreateSequence {
               (status = 403, description = "path outside the allowed ingest roots")))]
 pub async fn create(
     State(state): State<AppState>,
+    caller: crate::auth::Caller,
     body: Result<Json<CreateSequence>, axum::extract::rejection::JsonRejection>,
 ) -> ApiResult<(StatusCode, Json<Value>)> {
     let Json(body) = body.map_err(|e| ApiError::bad_request(format!("request body: {e}")))?;
@@ -47,7 +48,15 @@ pub async fn create(
         max_attempts: 3,
         idempotency_key: body.idempotency_key,
     };
-    let (job, _) = jobs::enqueue(&state.store.pool, &job).await?;
+    let (job, created) = jobs::enqueue(&state.store.pool, &job).await?;
+    if created {
+        crate::auth::record_author(
+            &state.store,
+            radlab_store::users::Authored::Job(job.id),
+            &caller,
+        )
+        .await?;
+    }
     let sequence_id = job
         .result_value()
         .and_then(|r| r.get("sequence_id").cloned())
