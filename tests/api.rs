@@ -341,7 +341,8 @@ async fn large_label_import_is_accepted() {
     let doc = serde_json::json!({"format": "radlab-json", "version": 1, "frame": "radar", "scans": scans});
     let body = serde_json::to_vec(&doc).unwrap();
     assert!(body.len() > 3 * 1024 * 1024, "{} bytes", body.len());
-    let r = server.client()
+    let r = server
+        .client()
         .post(server.api(&format!("/sequences/{sid}/label-versions")))
         .header("content-type", "application/json")
         .body(body)

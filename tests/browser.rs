@@ -439,7 +439,9 @@ async fn demo_sign_in_link_opens_signed_in() {
     std::thread::spawn(move || {
         for line in BufReader::new(stderr).lines() {
             let Ok(line) = line else { break };
-            if let Some(i) = line.find("http://") && line.contains("#token=") {
+            if let Some(i) = line.find("http://")
+                && line.contains("#token=")
+            {
                 tx.send(line[i..].trim().to_string()).ok();
             }
         }
@@ -452,7 +454,10 @@ async fn demo_sign_in_link_opens_signed_in() {
     let link = rx
         .recv_timeout(Duration::from_secs(5))
         .expect("demo printed a sign-in link");
-    assert!(link.starts_with(&format!("http://127.0.0.1:{port}/#token=rl_")), "{link}");
+    assert!(
+        link.starts_with(&format!("http://127.0.0.1:{port}/#token=rl_")),
+        "{link}"
+    );
     let (_p, driver, _profile) = browser().await;
     let result = async {
         driver.goto(link.clone()).await?;
@@ -462,7 +467,10 @@ async fn demo_sign_in_link_opens_signed_in() {
         assert_eq!(who.text().await?, "signed in as demo (admin)");
         let url = driver.current_url().await?;
         assert!(!url.as_str().contains("token"), "{url}");
-        assert_eq!(driver.find_all(By::Css("#sequences tbody tr")).await?.len(), 1);
+        assert_eq!(
+            driver.find_all(By::Css("#sequences tbody tr")).await?.len(),
+            1
+        );
         driver.find(By::Id("sign-out")).await?.click().await?;
         wait_ready(&driver, "sign-in").await;
         assert!(driver.find_all(By::Id("whoami")).await?.is_empty());

@@ -470,7 +470,8 @@ fn a_two_second_schedule_with_two_workers_fires_once_per_period() {
     let b = spawn_worker(&env, 1, &tick);
     std::thread::sleep(Duration::from_millis(9_000));
     let del = rt().block_on(async {
-        let d = srv.client()
+        let d = srv
+            .client()
             .delete(srv.api(&format!("/schedules/{sid}")))
             .send()
             .await

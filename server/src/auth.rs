@@ -164,7 +164,11 @@ pub struct Caller {
 
 impl Caller {
     pub fn effective_role(&self) -> Role {
-        if self.read_only { Role::Viewer } else { self.role }
+        if self.read_only {
+            Role::Viewer
+        } else {
+            self.role
+        }
     }
 }
 
@@ -183,9 +187,11 @@ impl From<Authenticated> for Caller {
 impl<S: Send + Sync> FromRequestParts<S> for Caller {
     type Rejection = Response;
     async fn from_request_parts(parts: &mut Parts, _state: &S) -> Result<Self, Self::Rejection> {
-        parts.extensions.get::<Caller>().cloned().ok_or_else(|| {
-            unauthenticated("this route needs Authorization: Bearer <token>".into())
-        })
+        parts
+            .extensions
+            .get::<Caller>()
+            .cloned()
+            .ok_or_else(|| unauthenticated("this route needs Authorization: Bearer <token>".into()))
     }
 }
 
@@ -270,9 +276,9 @@ fn bearer(req: &Request) -> Result<Option<&str>, Response> {
     let Some(v) = req.headers().get(header::AUTHORIZATION) else {
         return Ok(None);
     };
-    let v = v.to_str().map_err(|_| {
-        unauthenticated("Authorization header is not visible ASCII".into())
-    })?;
+    let v = v
+        .to_str()
+        .map_err(|_| unauthenticated("Authorization header is not visible ASCII".into()))?;
     match v.split_once(' ') {
         Some((scheme, token)) if scheme.eq_ignore_ascii_case("bearer") => Ok(Some(token.trim())),
         _ => Err(unauthenticated(
@@ -296,8 +302,16 @@ fn is_json(req: &Request) -> bool {
     req.headers()
         .get(header::CONTENT_TYPE)
         .and_then(|v| v.to_str().ok())
-        .map(|v| v.split(';').next().unwrap_or("").trim().to_ascii_lowercase())
-        .is_some_and(|m| m == "application/json" || (m.starts_with("application/") && m.ends_with("+json")))
+        .map(|v| {
+            v.split(';')
+                .next()
+                .unwrap_or("")
+                .trim()
+                .to_ascii_lowercase()
+        })
+        .is_some_and(|m| {
+            m == "application/json" || (m.starts_with("application/") && m.ends_with("+json"))
+        })
 }
 
 /// The authentication middleware of the API router: apply with
@@ -489,7 +503,11 @@ pub fn cors_layer() -> Option<CorsLayer> {
                 Method::PATCH,
                 Method::DELETE,
             ])
-            .allow_headers([header::AUTHORIZATION, header::CONTENT_TYPE, header::IF_MATCH])
+            .allow_headers([
+                header::AUTHORIZATION,
+                header::CONTENT_TYPE,
+                header::IF_MATCH,
+            ])
             .expose_headers([header::ETAG]),
     )
 }

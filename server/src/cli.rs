@@ -206,9 +206,7 @@ async fn users_cli(store: &Store, action: UserCommand) -> Result<()> {
     use radlab_store::users;
     match action {
         UserCommand::Add { name, role } => {
-            let role: users::Role = role
-                .parse()
-                .map_err(|e| anyhow::anyhow!("--role: {e}"))?;
+            let role: users::Role = role.parse().map_err(|e| anyhow::anyhow!("--role: {e}"))?;
             let mut tx = store.pool.begin().await?;
             let user = users::add_user(&mut tx, &name, role, now_us()).await?;
             let token = users::create_token(&mut tx, user.user_id, false, None, now_us()).await?;
@@ -248,8 +246,8 @@ async fn tokens_cli(store: &Store, action: TokenCommand) -> Result<()> {
             let u = users::find_user(&mut *conn, &user)
                 .await
                 .with_context(|| format!("--user {user:?}"))?;
-            let t = users::create_token(&mut conn, u.user_id, read_only, expires_us, now_us())
-                .await?;
+            let t =
+                users::create_token(&mut conn, u.user_id, read_only, expires_us, now_us()).await?;
             eprintln!(
                 "issued {}token {} for {} ({}); the token is shown once",
                 if read_only { "read-only " } else { "" },
@@ -409,7 +407,7 @@ pub async fn serve(
         app.into_make_service_with_connect_info::<SocketAddr>(),
     )
     .with_graceful_shutdown(shutdown_signal())
-        .await?;
+    .await?;
     stop_tx.send(true).ok();
     for t in worker_tasks {
         t.await??;
@@ -879,10 +877,7 @@ async fn demo(
     let eval_url = evaluation.map(|id| format!("http://{addr}/#/evaluations/{id}"));
     // The token rides in the URL fragment: browsers never send a fragment,
     // so it reaches no server log; the page moves it to sessionStorage.
-    let sign_in_url = format!(
-        "http://{addr}/#token={}",
-        demo_admin_token(&store).await?
-    );
+    let sign_in_url = format!("http://{addr}/#token={}", demo_admin_token(&store).await?);
     if no_serve {
         stdout_json(
             &serde_json::json!({"sequence_id": out.sequence_id, "url": url, "evaluation_url": eval_url, "sign_in_url": sign_in_url}),

@@ -189,19 +189,21 @@ pub async fn list_users(exec: impl SqliteExecutor<'_>, now_us: i64) -> Result<Ve
     .fetch_all(exec)
     .await?;
     rows.into_iter()
-        .map(|(id, name, role, created_us, active_tokens, last_used_us)| {
-            Ok(UserSummary {
-                user: UserRow {
-                    id,
-                    name,
-                    role,
-                    created_us,
-                }
-                .try_into()?,
-                active_tokens,
-                last_used_us,
-            })
-        })
+        .map(
+            |(id, name, role, created_us, active_tokens, last_used_us)| {
+                Ok(UserSummary {
+                    user: UserRow {
+                        id,
+                        name,
+                        role,
+                        created_us,
+                    }
+                    .try_into()?,
+                    active_tokens,
+                    last_used_us,
+                })
+            },
+        )
         .collect()
 }
 
@@ -275,7 +277,11 @@ pub async fn create_token(
 
 /// Revoke the token with public id `token_id` (revoking twice is a no-op
 /// that keeps the first instant).
-pub async fn revoke_token(exec: impl SqliteExecutor<'_>, token_id: &str, now_us: i64) -> Result<()> {
+pub async fn revoke_token(
+    exec: impl SqliteExecutor<'_>,
+    token_id: &str,
+    now_us: i64,
+) -> Result<()> {
     let r = sqlx::query(
         "UPDATE api_tokens SET revoked_us = COALESCE(revoked_us, ?) WHERE public_id = ?",
     )
@@ -469,7 +475,11 @@ pub async fn set_author(exec: impl SqliteExecutor<'_>, what: Authored, user_id: 
             id,
         ),
     };
-    sqlx::query(sql).bind(user_id).bind(id).execute(exec).await?;
+    sqlx::query(sql)
+        .bind(user_id)
+        .bind(id)
+        .execute(exec)
+        .await?;
     Ok(())
 }
 
@@ -529,7 +539,9 @@ mod tests {
             Err(Error::Conflict(_))
         ));
         assert!(add_user(&mut c, "a b", Role::Admin, 11).await.is_err());
-        let t = create_token(&mut c, u.user_id, false, None, 20).await.unwrap();
+        let t = create_token(&mut c, u.user_id, false, None, 20)
+            .await
+            .unwrap();
         let ok = authenticate(&mut *c, &t.token, 30).await.unwrap().unwrap();
         assert_eq!((ok.name.as_str(), ok.role), ("ana", Role::Reviewer));
         assert_eq!(ok.effective_role(), Role::Reviewer);
@@ -542,7 +554,9 @@ mod tests {
             authenticate(&mut *c, &bad, 30).await.unwrap(),
             Err(Refused::WrongSecret)
         );
-        let ro = create_token(&mut c, u.user_id, true, Some(100), 20).await.unwrap();
+        let ro = create_token(&mut c, u.user_id, true, Some(100), 20)
+            .await
+            .unwrap();
         let a = authenticate(&mut *c, &ro.token, 99).await.unwrap().unwrap();
         assert_eq!(a.effective_role(), Role::Viewer);
         assert_eq!(
@@ -576,7 +590,9 @@ mod tests {
             .execute(&mut *c).await.unwrap();
         q("INSERT INTO schedules (id, cron, sequences_json, stages_json, cursor_us, created_us) VALUES (1, '* * * * *', '[1]', '[]', 0, 0)")
             .execute(&mut *c).await.unwrap();
-        set_author(&mut *c, Authored::Schedule(1), u.user_id).await.unwrap();
+        set_author(&mut *c, Authored::Schedule(1), u.user_id)
+            .await
+            .unwrap();
         // A fire of the schedule: a run, its job, the job's version.
         q("INSERT INTO label_runs (id, sequence_id, stages_json, schedule_id, created_us) VALUES (1, 1, '[]', 1, 0)")
             .execute(&mut *c).await.unwrap();
@@ -589,7 +605,9 @@ mod tests {
             .execute(&mut *c).await.unwrap();
         q("INSERT INTO jobs (id, kind, status, run_after_us, run_id, created_us) VALUES (2, 'fuse', 'queued', 0, 2, 0)")
             .execute(&mut *c).await.unwrap();
-        set_author(&mut *c, Authored::LabelRun(2), u.user_id).await.unwrap();
+        set_author(&mut *c, Authored::LabelRun(2), u.user_id)
+            .await
+            .unwrap();
         for sql in [
             "SELECT created_by FROM label_runs WHERE id = 1",
             "SELECT created_by FROM jobs WHERE id = 1",
@@ -601,7 +619,9 @@ mod tests {
         }
         // Authorship is not taken over by a later writer.
         let other = add_user(&mut c, "bo", Role::Admin, 10).await.unwrap();
-        set_author(&mut *c, Authored::Job(1), other.user_id).await.unwrap();
+        set_author(&mut *c, Authored::Job(1), other.user_id)
+            .await
+            .unwrap();
         let by: Option<i64> = sqlx::query_scalar("SELECT created_by FROM jobs WHERE id = 1")
             .fetch_one(&mut *c)
             .await
