@@ -110,6 +110,9 @@ async fn sign_in(driver: &WebDriver, base: &str, token: &str) -> WebDriverResult
         .await?
         .send_keys(format!("rl_000000000000_{}", "0".repeat(64)))
         .await?;
+    driver
+        .execute("document.body.removeAttribute('data-ready');", vec![])
+        .await?;
     driver.find(By::Id("sign-in-button")).await?.click().await?;
     wait_ready(driver, "sign-in").await;
     let err = driver.find(By::Id("sign-in-error")).await?.text().await?;
