@@ -18,8 +18,16 @@ use serde_json::{Value, json};
 
 const METHODS: [&str; 5] = ["get", "post", "put", "patch", "delete"];
 
-fn client() -> reqwest::blocking::Client {
+/// A blocking client signed in as the server's admin (every route but
+/// health and the OpenAPI document needs a token).
+fn client(server: &Server) -> reqwest::blocking::Client {
+    let mut h = reqwest::header::HeaderMap::new();
+    let mut v =
+        reqwest::header::HeaderValue::from_str(&format!("Bearer {}", server.token)).unwrap();
+    v.set_sensitive(true);
+    h.insert(reqwest::header::AUTHORIZATION, v);
     reqwest::blocking::Client::builder()
+        .default_headers(h)
         .timeout(Duration::from_secs(60))
         .build()
         .unwrap()
@@ -207,7 +215,7 @@ fn every_route_is_documented_and_answers_bad_input_in_the_error_shape() {
     let env = Env::new();
     let (_, sid) = env.ingest_sim();
     let server = env.serve_workers(0, &[]);
-    let c = client();
+    let c = client(&server);
     let doc: Value = c
         .get(server.api("/openapi.json"))
         .send()
@@ -344,7 +352,7 @@ fn every_route_is_documented_and_answers_bad_input_in_the_error_shape() {
 fn bodies_over_the_route_limit_are_413_at_once_with_or_without_content_length() {
     let env = Env::new();
     let server = env.serve_workers(0, &[]);
-    let c = client();
+    let c = client(&server);
     // With content-length: a 100 KiB body on a small route.
     let big = vec![b' '; 100 * 1024];
     let (status, headers, body) = send(
@@ -463,7 +471,7 @@ fn every_json_response_matches_its_schema() {
     let (seq_dir, sid) = env.ingest_sim();
     let vid = env.import_truth(&seq_dir, sid);
     let server = env.serve_workers(0, &[]);
-    let c = client();
+    let c = client(&server);
     let doc: Value = c
         .get(server.api("/openapi.json"))
         .send()

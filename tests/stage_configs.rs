@@ -139,7 +139,7 @@ async fn bad_params_are_refused_over_http_naming_the_field() {
     let env = Env::new();
     let (_dir, sid) = env.ingest_sim();
     let server = env.serve_workers(0, &[]);
-    let client = reqwest::Client::new();
+    let client = server.client();
     let before = common::db_counts(&env.db_path());
     let cases = [
         (

@@ -23,13 +23,14 @@ use crate::error::{ApiError, ApiResult, ErrorBody};
               (status = 404, description = "no such label version", body = ErrorBody)))]
 pub async fn create(
     State(state): State<AppState>,
+    caller: crate::auth::Caller,
     ApiJson(body): ApiJson<CreateEvaluation>,
 ) -> ApiResult<(StatusCode, Json<EvaluationDto>)> {
     let kind = body.kind.unwrap_or(EvaluationKind::Both);
     let params = json!({"reference_version": body.reference_version, "predictions_version": body.predictions_version, "kind": kind});
     let p: EvaluateParams = serde_json::from_value(params.clone()).map_err(ApiError::internal)?;
     let sequence_id = check_versions(&state.store, &p).await?;
-    let (job, _) = jobs::enqueue(
+    let (job, created) = jobs::enqueue(
         &state.store.pool,
         &NewJob {
             kind: "evaluate".into(),
@@ -43,6 +44,14 @@ pub async fn create(
         },
     )
     .await?;
+    if created {
+        crate::auth::record_author(
+            &state.store,
+            radlab_store::users::Authored::Job(job.id),
+            &caller,
+        )
+        .await?;
+    }
     Ok((
         StatusCode::ACCEPTED,
         Json(evaluation_dto(&state, job).await?),

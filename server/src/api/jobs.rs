@@ -22,6 +22,7 @@ use crate::error::{ApiError, ApiResult, ErrorBody};
               (status = 404, description = "no such sequence", body = ErrorBody)))]
 pub async fn create(
     State(state): State<AppState>,
+    caller: crate::auth::Caller,
     ApiJson(body): ApiJson<CreateJob>,
 ) -> ApiResult<(StatusCode, Json<JobDto>)> {
     let params = if body.params.is_null() {
@@ -58,7 +59,7 @@ pub async fn create(
     if let Some(seq) = body.sequence_id {
         radlab_store::sequences::get_sequence(&state.store.pool, seq).await?;
     }
-    let (job, _) = jobs::enqueue(
+    let (job, created) = jobs::enqueue(
         &state.store.pool,
         &NewJob {
             kind: body.kind,
@@ -72,6 +73,14 @@ pub async fn create(
         },
     )
     .await?;
+    if created {
+        crate::auth::record_author(
+            &state.store,
+            radlab_store::users::Authored::Job(job.id),
+            &caller,
+        )
+        .await?;
+    }
     Ok((StatusCode::ACCEPTED, Json(job.try_into()?)))
 }
 

@@ -95,6 +95,7 @@ pub async fn export(
               (status = 422, description = "not radlab-json, or a bad box (scan and box index named)", body = ErrorBody)))]
 pub async fn import(
     State(state): State<AppState>,
+    caller: crate::auth::Caller,
     ApiPath(id): ApiPath<i64>,
     ApiQuery(q): ApiQuery<ImportQuery>,
     ApiBody(body): ApiBody,
@@ -126,6 +127,12 @@ pub async fn import(
         created_us: now_us(),
     };
     let vid = labels::insert_label_version(&mut tx, &new, &doc.scans).await?;
+    radlab_store::users::set_author(
+        &mut *tx,
+        radlab_store::users::Authored::LabelVersion(vid),
+        caller.user_id,
+    )
+    .await?;
     tx.commit().await.map_err(radlab_store::Error::from)?;
     let v = labels::get_label_version(&state.store.pool, vid).await?;
     Ok((StatusCode::CREATED, Json(v.into())))

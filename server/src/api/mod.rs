@@ -148,6 +148,8 @@ pub fn too_large_message(what: &str) -> String {
 
 /// The whole application: API, UI and middleware.
 pub fn router(state: AppState) -> Router {
+    use crate::auth;
+    use axum::middleware::from_fn_with_state;
     // Routes that take large bodies: their own limit, the extractor's
     // default disabled; every other route gets the small limit. Both
     // limits answer 413 as soon as the body passes them, with or without
@@ -214,7 +216,15 @@ pub fn router(state: AppState) -> Router {
         .route("/jobs/{id}/cancel", post(jobs::cancel))
         .route("/jobs/{id}/events", get(jobs::events))
         .layer(RequestBodyLimitLayer::new(SMALL_BODY_BYTES));
-    let api = small.merge(large).fallback(api_not_found);
+    let api = small
+        .merge(large)
+        .route("/me", get(auth::me))
+        // Every route above: a token and a role (see auth::ROUTE_ROLES).
+        .route_layer(from_fn_with_state(
+            auth::AuthState::from_env(state.store.clone()),
+            auth::require_auth,
+        ))
+        .fallback(api_not_found);
     let app = Router::new()
         .nest("/api/v1", api)
         .route("/", get(ui_index))
@@ -222,7 +232,12 @@ pub fn router(state: AppState) -> Router {
         .route("/app.js", get(ui_js))
         .route("/style.css", get(ui_css))
         .fallback(api_not_found)
-        .with_state(state);
+        .with_state(state)
+        .layer(tower::util::option_layer(auth::cors_layer()))
+        .layer(from_fn_with_state(
+            auth::AllowedHosts::from_env(),
+            auth::check_host,
+        ));
     layers(app)
 }
 

@@ -51,6 +51,7 @@ use crate::error::{ErrorBody, ErrorDetail};
         evaluations::create,
         evaluations::get_one,
         evaluations::of_version,
+        crate::auth::me,
     ),
     components(schemas(
         ErrorBody,
@@ -107,7 +108,8 @@ use crate::error::{ErrorBody, ErrorDetail};
         types::CreateEvaluation,
         types::EvaluationDto,
         types::EvaluationSummary,
-        types::EvaluationList,
+        types::EvaluationList,,
+        crate::auth::Me
     ))
 )]
 pub struct ApiDoc;

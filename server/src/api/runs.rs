@@ -24,6 +24,7 @@ use crate::error::{ApiError, ApiResult, ErrorBody};
               (status = 404, description = "no such sequence", body = ErrorBody)))]
 pub async fn create_run(
     State(state): State<AppState>,
+    caller: crate::auth::Caller,
     ApiPath(id): ApiPath<i64>,
     ApiJsonOrEmpty(body): ApiJsonOrEmpty<CreateRun>,
 ) -> ApiResult<(StatusCode, Json<RunDto>)> {
@@ -35,7 +36,16 @@ pub async fn create_run(
         body.idempotency_key,
         None,
     )?;
-    let (run, _created) = runs::create_run(&state.store.pool, &plan).await?;
+    let (run, created) = runs::create_run(&state.store.pool, &plan).await?;
+    if created {
+        // The run's jobs (and the versions they make) inherit it (triggers).
+        crate::auth::record_author(
+            &state.store,
+            radlab_store::users::Authored::LabelRun(run.run_id),
+            &caller,
+        )
+        .await?;
+    }
     Ok((StatusCode::ACCEPTED, Json(run.try_into()?)))
 }
 
@@ -56,6 +66,7 @@ pub async fn get_run(
               (status = 400, description = "bad cron, sequence or stage, field named", body = ErrorBody)))]
 pub async fn create_schedule(
     State(state): State<AppState>,
+    caller: crate::auth::Caller,
     ApiJson(body): ApiJson<CreateSchedule>,
 ) -> ApiResult<(StatusCode, Json<ScheduleDto>)> {
     if let Some(c) = &body.cron {
@@ -103,6 +114,12 @@ pub async fn create_schedule(
                 body.params
             },
         },
+    )
+    .await?;
+    crate::auth::record_author(
+        &state.store,
+        radlab_store::users::Authored::Schedule(s.id),
+        &caller,
     )
     .await?;
     Ok((StatusCode::CREATED, Json(s.into())))

@@ -22,6 +22,7 @@ use crate::error::{ApiResult, ErrorBody};
               (status = 403, description = "path outside the allowed ingest roots", body = ErrorBody)))]
 pub async fn create(
     State(state): State<AppState>,
+    caller: crate::auth::Caller,
     ApiJson(body): ApiJson<CreateSequence>,
 ) -> ApiResult<(StatusCode, Json<IngestAccepted>)> {
     let canonical = radlab_workers::ingest::check_allowed_root(
@@ -38,7 +39,15 @@ pub async fn create(
         max_attempts: 3,
         idempotency_key: body.idempotency_key,
     };
-    let (job, _) = jobs::enqueue(&state.store.pool, &job).await?;
+    let (job, created) = jobs::enqueue(&state.store.pool, &job).await?;
+    if created {
+        crate::auth::record_author(
+            &state.store,
+            radlab_store::users::Authored::Job(job.id),
+            &caller,
+        )
+        .await?;
+    }
     let job = JobDto::try_from(job)?;
     let sequence_id = job
         .result
