@@ -62,6 +62,11 @@ pub struct DopplerEstimate {
     pub v_long: Option<f64>,
     pub pairs_used: u32,
     pub pairs_total: u32,
+    /// 1-σ uncertainty of `v_long`, m/s, from the spread of the pair
+    /// solutions (the per-vehicle estimator's default method); absent in
+    /// documents written before it existed and for rejected boxes.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub v_long_std: Option<f64>,
 }
 
 /// One box. Velocities are absolute (over ground), in the axes of the

@@ -274,6 +274,8 @@ impl BoxDbRow {
                 v_long: self.doppler_v_long,
                 pairs_used: u as u32,
                 pairs_total: t as u32,
+                // Not stored yet (no column): see the doppler branch report.
+                v_long_std: None,
             }),
             _ => None,
         };

@@ -513,6 +513,7 @@ pub fn run_doppler<'a>(ctx: &'a JobContext, job: &'a jobs::Job) -> StageFuture<'
                             v_long: None,
                             pairs_used: 0,
                             pairs_total: 0,
+                            v_long_std: None,
                         });
                     }
                     return Ok((i, s));

@@ -36,7 +36,7 @@ pub mod vehicle;
 pub use correlate::{FilteredScan, PreprocessParams, RowCorrelator};
 pub use ego::{EgoEstimate, EgoParams, EgoVelocityEstimator, PairMeasurement};
 pub use undistort::{UndistortOptions, Undistorter, undistort};
-pub use vehicle::{VehicleDopplerEstimator, VehicleDopplerResult, VehicleParams};
+pub use vehicle::{SectorMethod, VehicleDopplerEstimator, VehicleDopplerResult, VehicleParams};
 
 /// β of srd for the Boreas-RT RAS6: 0.944 · f_t / (Δf · f_meas), s
 /// (doppler.md §1.1; f_t = 76.04 GHz, Δf = 893 MHz, 1600 azimuths/s).

@@ -25,6 +25,45 @@
 //! 4. Equation 3 over the measurements with |cos(θ_i − ψ)| ≥ cos 75°:
 //!    `v̂ = −Σ c_i d_i / Σ c_i²` (`pairs_used` = their number); the
 //!    2 m/s deadband sets |v̂| < 2 m/s to 0.
+//!
+//! # Doppler-aware sector ([`SectorMethod::Recentred`], the default)
+//!
+//! Deviation from the paper (issue 18). After the ego correction a target's
+//! own radial velocity `d_i` still moves its returns along each beam: an
+//! up-chirp row shows them at `r − β d_i`, a down-chirp row at `r + β d_i`
+//! (doppler.md §2 with the residual `u = d_i`, §6.5). At 30 m/s and
+//! β = 0.049 s that is ±1.5 m, beyond the paper's 1 m buffer, so a fixed
+//! sector cuts part of one chirp's return and the correlation lag is biased
+//! toward zero (the estimate comes out low). Widening the buffer lets more
+//! clutter in (fewer pairs agree: fewer estimates). Instead the sector
+//! follows the motion it measures:
+//!
+//! 1. pass 0 is the paper's method on the paper's sector;
+//! 2. with the previous raw estimate `v̂` every row's crop is shifted by the
+//!    displacement `v̂` implies for that row, `+β v̂ c_i` on up-chirps and
+//!    `−β v̂ c_i` on down-chirps (`c_i = cos(θ_i − ψ)`, `d_i = −v̂ c_i`),
+//!    rounded to bins; each pair's lag is measured between the shifted
+//!    crops and the shift difference added back, so candidates are absolute
+//!    lags as in pass 0; consensus and equation 3 are re-run;
+//! 3. repeat while the estimate moves by more than `recentre_tol_mps`, at
+//!    most `recentre_passes` times. A refinement pass that is rejected keeps
+//!    the last accepted estimate.
+//!
+//! The crops keep the paper's 1 m buffer and size; only their position
+//! follows the target, so no extra clutter is let in and no parameter is
+//! tuned to a speed: at the true velocity both chirps' returns sit centred
+//! in their crops whatever the speed. When the crop is centred the lag is
+//! unbiased, so the true velocity is the fixed point the passes move toward.
+//!
+//! # Uncertainty (`v_long_std`)
+//!
+//! From the spread of the pair solutions around equation 3: with residuals
+//! `e_i = d_i + v̂ c_i` of the `n` used measurements,
+//! `σ_v² = max(Σ e_i² / (n − 1), q²/12) / Σ c_i²`, `q` the velocity quantum
+//! of one lag bin, `res / (2β)` (doppler.md §1.1); for `n = 1` only the
+//! quantum term. That is the least-squares standard error of `v̂` with the
+//! pair noise estimated from the pairs themselves, floored by the lag
+//! quantisation (a perfect fit of integer lags is not a zero error).
 
 use super::correlate::{FilteredScan, PreprocessParams, RowCorrelator, normalized_xcorr_direct};
 use super::pair_velocity_mps;
@@ -32,9 +71,47 @@ use crate::boreas::radar::{Chirp, RadarScan};
 use crate::labels::{DopplerEstimate, LabelBox};
 use crate::{Error, Result};
 
-/// Parameters of the per-vehicle estimator (the paper's values by default).
+/// How the sector's crop is placed (module docs).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SectorMethod {
+    /// The paper's fixed buffered sector (Section III-C).
+    Paper,
+    /// The paper's sector re-centred per chirp by the shift the estimate
+    /// implies, re-estimated (radlab's default; module docs).
+    Recentred,
+}
+
+impl SectorMethod {
+    pub const ALL: [SectorMethod; 2] = [SectorMethod::Paper, SectorMethod::Recentred];
+
+    /// `"paper"` or `"recentred"` (exact spelling).
+    pub fn parse(s: &str) -> Option<SectorMethod> {
+        SectorMethod::ALL.into_iter().find(|m| m.as_str() == s)
+    }
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            SectorMethod::Paper => "paper",
+            SectorMethod::Recentred => "recentred",
+        }
+    }
+}
+
+impl std::fmt::Display for SectorMethod {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// Parameters of the per-vehicle estimator.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct VehicleParams {
+    /// Sector placement: [`SectorMethod::Paper`] or the re-centred default.
+    pub method: SectorMethod,
+    /// Re-centring passes after pass 0 at most (3).
+    pub recentre_passes: u32,
+    /// Stop re-centring when the estimate moves less than this, m/s (0.25).
+    pub recentre_tol_mps: f64,
     /// Doppler β, s.
     pub beta_s: f64,
     /// Row preprocessing (the ego estimator's); `pad_bins` is the lag range.
@@ -57,6 +134,9 @@ impl VehicleParams {
     /// The paper's method with β = `beta_s`.
     pub fn paper(beta_s: f64) -> Self {
         VehicleParams {
+            method: SectorMethod::Paper,
+            recentre_passes: 3,
+            recentre_tol_mps: 0.25,
             beta_s,
             preprocess: PreprocessParams::default(),
             buffer_m: 1.0,
@@ -65,6 +145,22 @@ impl VehicleParams {
             min_consensus_fraction: 0.5,
             min_abs_cos: 75f64.to_radians().cos(),
             deadband_mps: 2.0,
+        }
+    }
+
+    /// radlab's default: the paper's parameters with the re-centred sector.
+    pub fn recentred(beta_s: f64) -> Self {
+        VehicleParams {
+            method: SectorMethod::Recentred,
+            ..VehicleParams::paper(beta_s)
+        }
+    }
+
+    /// The parameters of `method` with β = `beta_s`.
+    pub fn of_method(method: SectorMethod, beta_s: f64) -> Self {
+        match method {
+            SectorMethod::Paper => VehicleParams::paper(beta_s),
+            SectorMethod::Recentred => VehicleParams::recentred(beta_s),
         }
     }
 }
@@ -89,6 +185,10 @@ pub struct VehicleDopplerResult {
     pub v_long_raw_mps: Option<f64>,
     /// After the deadband (the tracker prior), m/s.
     pub v_long_mps: Option<f64>,
+    /// 1-σ of the raw estimate from the pair spread (module docs), m/s.
+    pub v_long_std_mps: Option<f64>,
+    /// Re-centring passes run after pass 0 (0 for the paper's method).
+    pub recentre_passes: u32,
     /// Measurements used in equation 3.
     pub pairs_used: u32,
     /// Valid pairs in the sector.
@@ -106,6 +206,7 @@ impl VehicleDopplerResult {
             v_long: self.v_long_mps,
             pairs_used: self.pairs_used,
             pairs_total: self.pairs_total,
+            v_long_std: self.v_long_std_mps,
         }
     }
 
@@ -113,6 +214,8 @@ impl VehicleDopplerResult {
         VehicleDopplerResult {
             v_long_raw_mps: None,
             v_long_mps: None,
+            v_long_std_mps: None,
+            recentre_passes: 0,
             pairs_used: 0,
             pairs_total,
             measurements,
@@ -286,10 +389,63 @@ impl VehicleDopplerEstimator {
                 vec![],
             ));
         }
-        let (c0, c1) = ((k0 - w0) as usize, (k1 - w0) as usize);
+        let (c0, c1) = ((k0 - w0) as i64, (k1 - w0) as i64);
+        let first = self.pass(scan, b, &sec, c0, c1, None);
+        if p.method == SectorMethod::Paper {
+            return Ok(first);
+        }
+        let mut best = first;
+        let mut passes = 0u32;
+        while passes < p.recentre_passes {
+            let Some(v_prev) = best.v_long_raw_mps else {
+                break;
+            };
+            passes += 1;
+            let next = self.pass(scan, b, &sec, c0, c1, Some(v_prev));
+            let Some(v) = next.v_long_raw_mps else {
+                break;
+            };
+            best = next;
+            if (v - v_prev).abs() < p.recentre_tol_mps {
+                break;
+            }
+        }
+        best.recentre_passes = passes;
+        Ok(best)
+    }
+
+    /// One estimate with the sector crop `[c0, c1)` (filtered-window bins),
+    /// every row's crop shifted by the displacement `shift_by` (a raw
+    /// longitudinal speed, m/s) implies for it (module docs), or unshifted.
+    fn pass(
+        &mut self,
+        scan: &RadarScan,
+        b: &LabelBox,
+        sec: &Sector,
+        c0: i64,
+        c1: i64,
+        shift_by: Option<f64>,
+    ) -> VehicleDopplerResult {
+        let p = self.params;
+        let len = self.filtered.len as i64;
         let in_sector = |row: usize| {
             let rel = wrap_pi(scan.azimuth_rad(row) - sec.az_center_rad);
             rel >= sec.az_lo_rad && rel <= sec.az_hi_rad
+        };
+        // Crop offset of a row, bins: +β v̂ c on up-chirps, −β v̂ c on
+        // down-chirps, kept inside the filtered window.
+        let offset = |row: usize| -> i64 {
+            let Some(v) = shift_by else {
+                return 0;
+            };
+            let c = (scan.azimuth_rad(row) - b.yaw).cos();
+            let sgn = if scan.chirp(row) == Chirp::Up {
+                1.0
+            } else {
+                -1.0
+            };
+            let o = (sgn * p.beta_s * v * c / scan.resolution_m).round() as i64;
+            o.clamp(-c0, len - c1)
         };
         let pad = p.preprocess.pad_bins;
         // (mid azimuth, candidates strongest first)
@@ -298,8 +454,9 @@ impl VehicleDopplerEstimator {
             if !(in_sector(i) && in_sector(i + 1)) || scan.chirp(i) == scan.chirp(i + 1) {
                 continue;
             }
-            let a = &self.filtered.row(i)[c0..c1];
-            let bb = &self.filtered.row(i + 1)[c0..c1];
+            let (oa, ob) = (offset(i), offset(i + 1));
+            let a = &self.filtered.row(i)[(c0 + oa) as usize..(c1 + oa) as usize];
+            let bb = &self.filtered.row(i + 1)[(c0 + ob) as usize..(c1 + ob) as usize];
             if a.iter().all(|&x| x == 0.0) || bb.iter().all(|&x| x == 0.0) {
                 continue;
             }
@@ -309,10 +466,15 @@ impl VehicleDopplerEstimator {
                 continue;
             }
             let up = scan.chirp(i) == Chirp::Up;
+            // Lag between the crops plus the crops' own offset difference:
+            // the absolute lag of row i+1 against row i.
+            let dl = (ob - oa) as f64;
             let cands = self
                 .peaks
                 .iter()
-                .map(|&(d, _)| pair_velocity_mps(f64::from(d), scan.resolution_m, p.beta_s, up))
+                .map(|&(d, _)| {
+                    pair_velocity_mps(f64::from(d) + dl, scan.resolution_m, p.beta_s, up)
+                })
                 .collect();
             let a0 = scan.azimuth_rad(i);
             let a1 = a0 + wrap_pi(scan.azimuth_rad(i + 1) - a0);
@@ -320,11 +482,7 @@ impl VehicleDopplerEstimator {
         }
         let total = pairs.len() as u32;
         if pairs.is_empty() {
-            return Ok(VehicleDopplerResult::rejected(
-                Rejection::NoPairs,
-                0,
-                vec![],
-            ));
+            return VehicleDopplerResult::rejected(Rejection::NoPairs, 0, vec![]);
         }
         // Consensus over the strongest candidates.
         let tol = p.consensus_tol_mps;
@@ -349,11 +507,7 @@ impl VehicleDopplerEstimator {
         }
         let (h, votes, _) = best.expect("pairs is non-empty");
         if (votes as f64) < p.min_consensus_fraction * total as f64 {
-            return Ok(VehicleDopplerResult::rejected(
-                Rejection::NoConsensus,
-                total,
-                vec![],
-            ));
+            return VehicleDopplerResult::rejected(Rejection::NoConsensus, total, vec![]);
         }
         let mut meas = Vec::new();
         for (az, c) in &pairs {
@@ -377,25 +531,38 @@ impl VehicleDopplerEstimator {
             }
         }
         if used == 0 || den <= 0.0 {
-            return Ok(VehicleDopplerResult::rejected(
-                Rejection::Broadside,
-                total,
-                meas,
-            ));
+            return VehicleDopplerResult::rejected(Rejection::Broadside, total, meas);
         }
         let v_raw = -num / den;
+        // Standard error from the pair spread, floored by the lag quantum.
+        let q = scan.resolution_m / (2.0 * p.beta_s);
+        let mut sse = 0f64;
+        for &(az, d) in &meas {
+            let ci = (az - b.yaw).cos();
+            if ci.abs() >= p.min_abs_cos {
+                sse += (d + v_raw * ci).powi(2);
+            }
+        }
+        let pair_var = if used > 1 {
+            sse / f64::from(used - 1)
+        } else {
+            0.0
+        };
+        let v_std = (pair_var.max(q * q / 12.0) / den).sqrt();
         let v = if v_raw.abs() < p.deadband_mps {
             0.0
         } else {
             v_raw
         };
-        Ok(VehicleDopplerResult {
+        VehicleDopplerResult {
             v_long_raw_mps: Some(v_raw),
             v_long_mps: Some(v),
+            v_long_std_mps: Some(v_std),
+            recentre_passes: 0,
             pairs_used: used,
             pairs_total: total,
             measurements: meas,
             rejection: None,
-        })
+        }
     }
 }

@@ -396,6 +396,23 @@ fn velocity_and_bins(
             a.idtp += idtp[fi];
         }
     }
+    // HOTA per bin: the bin's frames as one sequence.
+    let mut solver = AssignmentSolver::new();
+    let bin_hota: Vec<Option<f64>> = (0..nb)
+        .map(|b| {
+            if acc[b].frames == 0 {
+                return None;
+            }
+            let sub: Vec<EvalFrame> = frames
+                .iter()
+                .zip(&frame_bin)
+                .filter(|(_, fb)| **fb == Some(b))
+                .map(|(f, _)| f.clone())
+                .collect();
+            let ps = prepare::Prepared::new(&sub);
+            Some(hota::compute(&ps, &mut solver).HOTA)
+        })
+        .collect();
     let bins = (0..nb)
         .map(|b| {
             let a = acc[b];
@@ -409,6 +426,7 @@ fn velocity_and_bins(
                 min_mps: SPEED_BIN_EDGES[b],
                 max_mps: hi.is_finite().then_some(hi),
                 frames: a.frames,
+                HOTA: bin_hota[b],
                 MOTA: some.then(|| (tp - fp - idsw) / (tp + fn_).max(1.0)),
                 IDF1: some.then(|| idtp / (idtp + 0.5 * idfp + 0.5 * idfn).max(1.0)),
                 IDSW_per_1000: (some && a.n_gt > 0).then(|| 1000.0 * idsw / a.n_gt as f64),

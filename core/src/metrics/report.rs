@@ -73,6 +73,11 @@ pub struct SpeedBinReport {
     pub min_mps: f64,
     pub max_mps: Option<f64>,
     pub frames: u64,
+    /// TrackEval HOTA (alpha mean) of the bin's frames alone (a sequence
+    /// of only those frames: association is scored within the bin), the
+    /// paper's Fig. 5 per-bin HOTA; null for a bin without frames.
+    #[serde(default)]
+    pub HOTA: Option<f64>,
     pub MOTA: Option<f64>,
     pub IDF1: Option<f64>,
     pub IDSW_per_1000: Option<f64>,

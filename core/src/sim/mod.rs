@@ -13,6 +13,7 @@
 //!   calib/T_applanix_lidar.txt  T_radar_lidar.txt  misc_calibrations.yaml
 //!   labels_detection/<lidar_us>.txt          (truth lidar boxes, uuid = track id)
 //!   detections/<view>/<lidar_us>.txt         (12 detector views, with scores)
+//!   radar_detections/<view>/<us>.json        (2 radar detector views, radlab-json per scan)
 //!   groundtruth/radar_boxes.json             (radlab-json, boxes at t*, ego per scan)
 //!   groundtruth/radar_boxes_nearest_lidar.json
 //!   groundtruth/lidar_boxes.json             (radlab-json, frame "lidar", all boxes)
@@ -51,6 +52,7 @@ pub mod detections;
 pub mod frames;
 pub mod lidar;
 pub mod radar;
+pub mod radar_detections;
 pub mod rng;
 pub mod traj;
 pub mod truth;
@@ -150,6 +152,8 @@ pub struct SimSummary {
     pub vehicles: usize,
     /// Vehicle boxes written to groundtruth/radar_boxes.json.
     pub radar_boxes: usize,
+    /// Boxes written to radar_detections/ (all views).
+    pub radar_detections: usize,
     /// Boxes written to labels_detection/.
     pub lidar_labels: usize,
     /// Detection boxes over all views.
@@ -201,6 +205,7 @@ pub fn simulate(config: &SimConfig, sink: &mut dyn SimSink) -> Result<SimSummary
     let rig = frames::Rig::default();
     let model = radar::RadarModel::default();
     let views = detections::views();
+    let radar_views = radar_detections::radar_views();
     let mut out = Counting {
         inner: sink,
         files: 0,
@@ -278,6 +283,39 @@ pub fn simulate(config: &SimConfig, sink: &mut dyn SimSink) -> Result<SimSummary
             let (vx, vy) = truth::radar_ego_velocity(&world, &rig, t_s);
             let boxes = truth::radar_boxes_at_crossing(&world, &rig, &scan.timestamps_us, start_us);
             summary.radar_boxes += boxes.len();
+            // Radar detector views on this scan's truth boxes.
+            let t_enu_radar = rig.t_enu_sensor(&world.ego, t_s, &rig.t_applanix_radar);
+            let inv = t_enu_radar.inverse();
+            let clutter: Vec<(f64, f64)> = world
+                .obstacles
+                .iter()
+                .filter(|o| (o.center_xy_m - t_enu_radar.translation.vector.xy()).norm() < 90.0)
+                .map(|o| {
+                    let p = inv * nalgebra::Point3::new(o.center_xy_m.x, o.center_xy_m.y, 0.5);
+                    (p.x, p.y)
+                })
+                .collect();
+            let rows: Vec<(f64, i64)> = (0..radar::NUM_AZIMUTHS)
+                .map(|r| (radar::row_azimuth_rad(r), scan.timestamps_us[r]))
+                .collect();
+            for (vi, view) in radar_views.iter().enumerate() {
+                let dets = radar_detections::detect_radar(
+                    config.seed,
+                    ri as u64,
+                    vi,
+                    view,
+                    &boxes,
+                    &clutter,
+                    &rows,
+                );
+                summary.radar_detections += dets.len();
+                let doc = radar_detections::detection_document(&config.name, ts, dets);
+                out.put(
+                    &format!("radar_detections/{}/{ts}.json", view.name),
+                    &serde_json::to_vec(&doc)
+                        .map_err(|e| Error::invalid("radar_detections", e.to_string()))?,
+                )?;
+            }
             radar_doc.scans.push(LabelScan {
                 timestamp_us: ts,
                 ego: Some(EgoVelocity { vx, vy }),

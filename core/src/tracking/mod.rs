@@ -188,6 +188,33 @@ impl Default for TrackerConfig {
     }
 }
 
+/// A 1-D velocity measurement of one box: the speed `v_mps` along the world
+/// unit `axis` with variance `var_m2ps2` (the radar tracker's Doppler
+/// measurement: `doppler.v_long` along the box heading). Applied with the
+/// box's position update only when its normalised innovation squared
+/// `ν²/S` is at most `gate_chi2`, so an outlier cannot drag the track.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AxisVelocity {
+    pub axis: [f64; 2],
+    pub v_mps: f64,
+    pub var_m2ps2: f64,
+    pub gate_chi2: f64,
+    /// At birth, also a zero-velocity pseudo-measurement across `axis` with
+    /// this variance (a vehicle moves along its length axis; the paper's
+    /// prior assumption), m²/s²; `None`: none.
+    pub birth_across_var_m2ps2: Option<f64>,
+}
+
+/// Per-box extras of [`Tracker::step_with`].
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct BoxExtras {
+    /// The box's own time, µs (the radar t*); `None`: the frame time. The
+    /// track is predicted to this time for association and update.
+    pub t_us: Option<i64>,
+    /// An optional velocity measurement (see [`AxisVelocity`]).
+    pub velocity: Option<AxisVelocity>,
+}
+
 /// A track's box in one frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TrackBox {
@@ -309,6 +336,20 @@ impl Tracker {
     /// confirmed tracks of this frame. A bad box is an error naming the
     /// frame and the box index; nothing is changed then.
     pub fn step(&mut self, t_us: i64, boxes: &[WorldBox]) -> Result<&[TrackOutput]> {
+        self.step_with(t_us, boxes, &[])
+    }
+
+    /// [`Self::step`] with per-box extras (`extras` empty, or one per box):
+    /// each box's own time (a track is associated with and updated by a box
+    /// at the box's time, its state then lives at that time; unmatched
+    /// tracks are predicted to the frame time) and an optional velocity
+    /// measurement. With no extras it is exactly [`Self::step`].
+    pub fn step_with(
+        &mut self,
+        t_us: i64,
+        boxes: &[WorldBox],
+        extras: &[BoxExtras],
+    ) -> Result<&[TrackOutput]> {
         let frame_index = self.frame_times.len();
         if let Some(&last) = self.frame_times.last()
             && t_us <= last
@@ -318,6 +359,16 @@ impl Tracker {
                 format!("tracker frame {frame_index} at {t_us} us does not come after {last} us"),
             ));
         }
+        if !extras.is_empty() && extras.len() != boxes.len() {
+            return Err(Error::invalid(
+                "extras",
+                format!(
+                    "tracker frame {frame_index} ({t_us} us): {} extras for {} boxes",
+                    extras.len(),
+                    boxes.len()
+                ),
+            ));
+        }
         for (i, b) in boxes.iter().enumerate() {
             b.check().map_err(|m| {
                 Error::invalid(
@@ -325,35 +376,60 @@ impl Tracker {
                     format!("tracker frame {frame_index} ({t_us} us), box {i}: {m}"),
                 )
             })?;
+            if let Some(v) = extras.get(i).and_then(|e| e.velocity)
+                && !(v.axis.iter().all(|a| a.is_finite())
+                    && v.v_mps.is_finite()
+                    && v.var_m2ps2.is_finite()
+                    && v.var_m2ps2 > 0.0)
+            {
+                return Err(Error::invalid(
+                    "box",
+                    format!(
+                        "tracker frame {frame_index} ({t_us} us), box {i}: velocity measurement {v:?} is not finite with a positive variance"
+                    ),
+                ));
+            }
         }
         self.frame_times.push(t_us);
-        // Predict.
+        let box_t = |d: usize| extras.get(d).and_then(|e| e.t_us).unwrap_or(t_us);
+        // Predicted boxes at the frame time (association extrapolates them
+        // to each box's own time).
         for t in &mut self.live {
-            predict(&self.cfg, t, t_us);
+            t.pred = predicted_bev(&self.cfg, t, t_us);
         }
         self.det_used.clear();
         self.det_used.resize(boxes.len(), false);
         self.track_hit.clear();
         self.track_hit.resize(self.live.len(), None);
         let (hi, lo) = (self.cfg.high_score, self.cfg.low_score);
-        self.associate(boxes, |s| s >= hi, self.cfg.cost_threshold);
-        self.associate(boxes, |s| s >= lo && s < hi, self.cfg.low_cost_threshold);
+        self.associate(boxes, extras, t_us, |s| s >= hi, self.cfg.cost_threshold);
+        self.associate(
+            boxes,
+            extras,
+            t_us,
+            |s| s >= lo && s < hi,
+            self.cfg.low_cost_threshold,
+        );
         // Update, miss, death.
         let mut k = 0;
         let mut hit_of = std::mem::take(&mut self.track_hit);
         while k < self.live.len() {
             if let Some(d) = hit_of[k] {
+                let td = box_t(d);
+                predict(&self.cfg, &mut self.live[k], td);
                 update(
                     &self.cfg,
                     &mut self.live[k],
                     &boxes[d],
+                    extras.get(d).and_then(|e| e.velocity),
                     d,
                     frame_index,
-                    t_us,
+                    td,
                 );
                 k += 1;
             } else {
                 let t = &mut self.live[k];
+                predict(&self.cfg, t, t_us);
                 t.misses += 1;
                 if (t_us - t.last_hit_us) as f64 * 1e-6 > self.cfg.max_unmatched_s {
                     let t = self.live.swap_remove(k);
@@ -369,7 +445,15 @@ impl Tracker {
             if self.det_used[d] || b.score < hi {
                 continue;
             }
-            let t = birth(&self.cfg, self.next_id, b, d, frame_index, t_us);
+            let t = birth(
+                &self.cfg,
+                self.next_id,
+                b,
+                extras.get(d).and_then(|e| e.velocity),
+                d,
+                frame_index,
+                box_t(d),
+            );
             self.next_id += 1;
             self.live.push(t);
             hit_of.push(Some(d));
@@ -402,7 +486,14 @@ impl Tracker {
 
     /// Hungarian association of the live tracks still unmatched with the
     /// unused boxes passing `take`.
-    fn associate(&mut self, boxes: &[WorldBox], take: impl Fn(f64) -> bool, threshold: f64) {
+    fn associate(
+        &mut self,
+        boxes: &[WorldBox],
+        extras: &[BoxExtras],
+        t_us: i64,
+        take: impl Fn(f64) -> bool,
+        threshold: f64,
+    ) {
         self.rows.clear();
         self.rows
             .extend((0..self.live.len()).filter(|&k| self.track_hit[k].is_none()));
@@ -424,11 +515,18 @@ impl Tracker {
                 if b.class != t.class {
                     continue;
                 }
-                let d2 = (b.x - t.pred.x).powi(2) + (b.y - t.pred.y).powi(2);
+                // The prediction at the box's own time.
+                let mut pred = t.pred;
+                if let Some(td) = extras.get(d).and_then(|e| e.t_us) {
+                    let dt = (td - t_us) as f64 * 1e-6;
+                    pred.x += t.s[2] * dt;
+                    pred.y += t.s[3] * dt;
+                }
+                let d2 = (b.x - pred.x).powi(2) + (b.y - pred.y).powi(2);
                 if d2 > g2 {
                     continue;
                 }
-                let c = 1.0 - cost::ro_gdiou(&t.pred, &b.bev(), self.cfg.w1, self.cfg.w2);
+                let c = 1.0 - cost::ro_gdiou(&pred, &b.bev(), self.cfg.w1, self.cfg.w2);
                 if c <= threshold {
                     self.cost[i * nc + j] = c;
                     any = true;
@@ -619,14 +717,32 @@ pub fn track_offline(frames: &[(i64, Vec<WorldBox>)], cfg: &TrackerConfig) -> Re
     Ok(t.finish())
 }
 
+/// The predicted BEV box of `t` at `t_us` (state unchanged).
+fn predicted_bev(_cfg: &TrackerConfig, t: &LiveTrack, t_us: i64) -> BevBox {
+    let dt = (t_us - t.t_us) as f64 * 1e-6;
+    BevBox {
+        x: t.s[0] + t.s[2] * dt,
+        y: t.s[1] + t.s[3] * dt,
+        l: t.l.0,
+        w: t.w.0,
+        yaw: t.yaw.0,
+    }
+}
+
+/// Constant-velocity prediction of `t` to `t_us`. A time before the
+/// state's (boxes of one radar scan are up to a scan apart, so a track's
+/// next box may precede its last) moves the state back with the process
+/// noise of `|dt|`.
 fn predict(cfg: &TrackerConfig, t: &mut LiveTrack, t_us: i64) {
     let dt = (t_us - t.t_us) as f64 * 1e-6;
-    if dt > 0.0 {
+    if dt != 0.0 {
         let mut f = Matrix4::identity();
         f[(0, 2)] = dt;
         f[(1, 3)] = dt;
         let q = cfg.accel_std_mps2.powi(2);
-        let (a, b, c) = (dt.powi(3) / 3.0 * q, dt * dt / 2.0 * q, dt * q);
+        let adt = dt.abs();
+        let (a, b, c) = (adt.powi(3) / 3.0 * q, dt * dt / 2.0 * q, adt * q);
+        let b = b * dt.signum();
         #[rustfmt::skip]
         let qm = Matrix4::new(
             a, 0.0, b, 0.0,
@@ -636,10 +752,10 @@ fn predict(cfg: &TrackerConfig, t: &mut LiveTrack, t_us: i64) {
         );
         t.s = f * t.s;
         t.p = f * t.p * f.transpose() + qm;
-        let sw = cfg.size_walk_std.powi(2) * dt;
+        let sw = cfg.size_walk_std.powi(2) * adt;
         t.l.1 += sw;
         t.w.1 += sw;
-        t.yaw.1 += cfg.heading_walk_std.powi(2) * dt;
+        t.yaw.1 += cfg.heading_walk_std.powi(2) * adt;
         t.t_us = t_us;
     }
     t.pred = BevBox {
@@ -651,6 +767,28 @@ fn predict(cfg: &TrackerConfig, t: &mut LiveTrack, t_us: i64) {
     };
 }
 
+/// Scalar measurement `z = axis · (vx, vy)` with variance `r`, gated by
+/// `ν²/S <= gate` (`None`: no gate); returns whether it was applied.
+fn velocity_update(t: &mut LiveTrack, axis: [f64; 2], z: f64, r: f64, gate: Option<f64>) -> bool {
+    let h = Vector4::new(0.0, 0.0, axis[0], axis[1]);
+    let ph = t.p * h;
+    let s = h.dot(&ph) + r;
+    if !(s > 0.0) {
+        return false;
+    }
+    let nu = z - h.dot(&t.s);
+    if let Some(g) = gate
+        && nu * nu / s > g
+    {
+        return false;
+    }
+    let k = ph / s;
+    t.s += k * nu;
+    t.p -= k * ph.transpose();
+    t.p = 0.5 * (t.p + t.p.transpose());
+    true
+}
+
 fn scalar_update(state: (f64, f64), z: f64, r: f64) -> (f64, f64) {
     let k = state.1 / (state.1 + r);
     (state.0 + k * (z - state.0), (1.0 - k) * state.1)
@@ -660,6 +798,7 @@ fn update(
     cfg: &TrackerConfig,
     t: &mut LiveTrack,
     b: &WorldBox,
+    vel: Option<AxisVelocity>,
     det_index: usize,
     frame_index: usize,
     t_us: i64,
@@ -674,6 +813,9 @@ fn update(
         let kh = k * t.p.fixed_view::<2, 4>(0, 0);
         t.p -= kh;
         t.p = 0.5 * (t.p + t.p.transpose());
+    }
+    if let Some(m) = vel {
+        velocity_update(t, m.axis, m.v_mps, m.var_m2ps2, Some(m.gate_chi2));
     }
     t.l = scalar_update(t.l, b.l, cfg.size_std_m.powi(2));
     t.w = scalar_update(t.w, b.w, cfg.size_std_m.powi(2));
@@ -718,6 +860,7 @@ fn birth(
     cfg: &TrackerConfig,
     id: u64,
     b: &WorldBox,
+    vel: Option<AxisVelocity>,
     det_index: usize,
     frame_index: usize,
     t_us: i64,
@@ -745,6 +888,14 @@ fn birth(
         history: Vec::new(),
         pred: b.bev(),
     };
+    if let Some(m) = vel {
+        if velocity_update(&mut t, m.axis, m.v_mps, m.var_m2ps2, Some(m.gate_chi2))
+            && let Some(r) = m.birth_across_var_m2ps2
+        {
+            let across = [-m.axis[1], m.axis[0]];
+            velocity_update(&mut t, across, 0.0, r, None);
+        }
+    }
     let mut tb = current_box(&t, frame_index);
     tb.det_score = Some(b.score);
     tb.det_index = Some(det_index);

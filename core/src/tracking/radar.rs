@@ -22,12 +22,15 @@
 //!   the first and last half scan lie outside a pose track sampled at scan
 //!   timestamps and use a constant-velocity extrapolation of up to
 //!   [`RADAR_POSE_EXTRAPOLATION_US`] ([`crate::transfer::sensor_pose_at`]).
-//! - The tracker's frame time is the **scan timestamp**; the box positions
-//!   are those at t*. The tracker has one time per frame, so a box's
-//!   within-scan offset `t* − t_scan` (|·| ≤ 125 ms) is not modelled: it
-//!   shifts a vehicle by `v (t* − t_scan)`, nearly constant along a track
-//!   (t* follows the vehicle's azimuth, which changes slowly), so it biases
-//!   a track's position, not its velocity.
+//! - **Box times** ([`RadarTrackOptions::predict_to_box_time`], on by
+//!   default): a track is predicted to each box's own time t* for
+//!   association and update ([`Tracker::step_with`]), since the boxes of one
+//!   scan are up to a scan (250 ms) apart. With it off (the behaviour before
+//!   issue 18, kept for the comparison) every box is taken at the scan
+//!   timestamp: the within-scan offset `t* − t_scan` then shifts a vehicle
+//!   by `v (t* − t_scan)` (3.75 m at 30 m/s and 125 ms), nearly constant
+//!   along a track but jumping when a vehicle crosses the scan's start
+//!   azimuth or when boxes of a track land on either side of it.
 //! - **Box velocities `vx`, `vy` are absolute** (over ground) and expressed
 //!   in the radar axes at the box time: `v_R = C_enu_radarᵀ · v_enu`, *not*
 //!   relative to the ego (radlab-json docs of [`LabelBox`]; the simulator's
@@ -59,14 +62,29 @@
 //! - `GroundTruth`: the box's own `vx`, `vy` (a box without them gets no
 //!   prior), the paper's privileged GT-velocity prior.
 //!
-//! The prior only affects births: association, update and output are the
-//! same for all three.
+//! - `DopplerMeasurement` (issue 18, the paper's stated next step): Doppler
+//!   as a measurement, not only a birth prior. Every box with
+//!   `doppler.v_long = Some(v)` is a 1-D measurement of the track velocity
+//!   along the box heading, `v = (cos ψ, sin ψ) · v_track`, with variance
+//!   `σ²` from `doppler.v_long_std` (default [`DOPPLER_DEFAULT_STD_MPS`]
+//!   when absent, floored at [`DOPPLER_MIN_STD_MPS`]; a deadband zero gets
+//!   at least the variance of the deadband, `(2 m/s)²/3`). It is applied
+//!   with the position update only when `ν²/S ≤` [`DOPPLER_GATE_CHI2`]
+//!   (χ²₁ at 99 %), so a wrong estimate cannot drag a track. At birth the
+//!   track starts at rest with the wide `init_velocity_std_mps`, then takes
+//!   the measurement and a zero across-heading velocity with
+//!   `birth_velocity_std_mps` (the paper's along-the-axis assumption), i.e.
+//!   the anisotropic prior of fusion-tracking.md §8: tight along the
+//!   heading, loose across it.
+//!
+//! `Zero`, `Doppler` and `GroundTruth` only affect births: association,
+//! update and output are the same for the three.
 
 #![allow(non_snake_case)]
 
 use nalgebra::{Isometry3, Point3, Vector3};
 
-use super::{Tracker, TrackerConfig, WorldBox};
+use super::{AxisVelocity, BoxExtras, Tracker, TrackerConfig, WorldBox};
 use crate::boreas::poses::PoseTrack;
 use crate::fusion::BoxClass;
 use crate::geometry::frames::wrap_angle;
@@ -83,6 +101,32 @@ pub const RADAR_POSE_EXTRAPOLATION_US: i64 = 250_000;
 /// smooths it).
 pub const DEFAULT_BOX_HEIGHT_M: f64 = 1.5;
 
+/// Doppler measurement std when a box has no `doppler.v_long_std`, m/s
+/// (the paper: errors "typically 1–2 m/s", Section IV-C).
+pub const DOPPLER_DEFAULT_STD_MPS: f64 = 1.5;
+/// Floor of the Doppler measurement std, m/s: the estimate assumes motion
+/// along the box axis, which a turning or sliding vehicle breaks by more
+/// than the pair spread shows.
+pub const DOPPLER_MIN_STD_MPS: f64 = 0.5;
+/// Gate of the Doppler measurement on `ν²/S` (χ² with 1 dof, 99 %).
+pub const DOPPLER_GATE_CHI2: f64 = 6.635;
+
+/// Options of [`track_radar_with`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RadarTrackOptions {
+    /// Predict tracks to each box's own time `t_us` (default true; false:
+    /// the scan timestamp for every box, the behaviour before issue 18).
+    pub predict_to_box_time: bool,
+}
+
+impl Default for RadarTrackOptions {
+    fn default() -> Self {
+        RadarTrackOptions {
+            predict_to_box_time: true,
+        }
+    }
+}
+
 /// The velocity a new radar track starts with.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum BirthPrior {
@@ -92,17 +136,22 @@ pub enum BirthPrior {
     Doppler,
     /// The box's own (ground-truth) `vx`, `vy`.
     GroundTruth,
+    /// `doppler.v_long` with its variance as a gated measurement of every
+    /// box (module docs).
+    DopplerMeasurement,
 }
 
 impl BirthPrior {
-    /// All priors, in the paper's table order.
-    pub const ALL: [BirthPrior; 3] = [
+    /// All choices, in the paper's table order, then radlab's measurement.
+    pub const ALL: [BirthPrior; 4] = [
         BirthPrior::Zero,
         BirthPrior::Doppler,
         BirthPrior::GroundTruth,
+        BirthPrior::DopplerMeasurement,
     ];
 
-    /// `"zero"`, `"doppler"` or `"groundtruth"` (exact spelling).
+    /// `"zero"`, `"doppler"`, `"groundtruth"` or `"doppler-measurement"`
+    /// (exact spelling).
     pub fn parse(s: &str) -> Option<BirthPrior> {
         BirthPrior::ALL.into_iter().find(|p| p.as_str() == s)
     }
@@ -113,6 +162,7 @@ impl BirthPrior {
             BirthPrior::Zero => "zero",
             BirthPrior::Doppler => "doppler",
             BirthPrior::GroundTruth => "groundtruth",
+            BirthPrior::DopplerMeasurement => "doppler-measurement",
         }
     }
 }
@@ -208,13 +258,43 @@ fn world_pose_to_radar(
 /// The birth velocity of box `b` (radar axes, m/s) under `prior`.
 fn prior_velocity_radar(b: &LabelBox, prior: BirthPrior) -> Option<[f64; 2]> {
     match prior {
-        BirthPrior::Zero => None,
+        BirthPrior::Zero | BirthPrior::DopplerMeasurement => None,
         BirthPrior::Doppler => {
             let v = b.doppler.and_then(|d: DopplerEstimate| d.v_long)?;
             Some([v * b.yaw.cos(), v * b.yaw.sin()])
         }
         BirthPrior::GroundTruth => Some([b.vx?, b.vy?]),
     }
+}
+
+/// The Doppler measurement of box `b` in world axes (`T` its pose), under
+/// [`BirthPrior::DopplerMeasurement`].
+fn doppler_measurement(
+    b: &LabelBox,
+    T: &Isometry3<f64>,
+    cfg: &TrackerConfig,
+) -> Option<AxisVelocity> {
+    let d = b.doppler?;
+    let v = d.v_long?;
+    let std = d
+        .v_long_std
+        .filter(|s| s.is_finite() && *s > 0.0)
+        .unwrap_or(DOPPLER_DEFAULT_STD_MPS)
+        .max(DOPPLER_MIN_STD_MPS);
+    let mut var = std * std;
+    if v == 0.0 {
+        // A deadband zero: the raw estimate was anywhere in (−2, 2) m/s.
+        var = var.max(4.0 / 3.0);
+    }
+    let axis = radar_velocity_to_world(T, [b.yaw.cos(), b.yaw.sin()]);
+    let n = axis[0].hypot(axis[1]);
+    Some(AxisVelocity {
+        axis: [axis[0] / n, axis[1] / n],
+        v_mps: v,
+        var_m2ps2: var,
+        gate_chi2: DOPPLER_GATE_CHI2,
+        birth_across_var_m2ps2: Some(cfg.birth_velocity_std_mps.powi(2)),
+    })
 }
 
 /// What the output needs of an input box: its pose time and what to copy.
@@ -255,6 +335,24 @@ pub fn track_radar(
     prior: BirthPrior,
     cfg: &TrackerConfig,
 ) -> Result<Vec<LabelScan>> {
+    track_radar_with(
+        scans,
+        radar_poses,
+        prior,
+        cfg,
+        &RadarTrackOptions::default(),
+    )
+}
+
+/// [`track_radar`] with explicit [`RadarTrackOptions`].
+pub fn track_radar_with(
+    scans: &[LabelScan],
+    radar_poses: &PoseTrack,
+    prior: BirthPrior,
+    cfg: &TrackerConfig,
+    opts: &RadarTrackOptions,
+) -> Result<Vec<LabelScan>> {
+    let mut extras: Vec<BoxExtras> = Vec::new();
     let mut tracker = Tracker::new(cfg.clone());
     let mut out = Vec::with_capacity(scans.len());
     let mut world = Vec::new();
@@ -276,6 +374,7 @@ pub fn track_radar(
         }
         world.clear();
         info.clear();
+        extras.clear();
         for (bi, b) in scan.boxes.iter().enumerate() {
             b.check()
                 .map_err(|m| Error::invalid("box", format!("{}: {m}", at(bi))))?;
@@ -312,6 +411,14 @@ pub fn track_radar(
             wb.init_velocity =
                 prior_velocity_radar(b, prior).map(|v| radar_velocity_to_world(&T, v));
             world.push(wb);
+            extras.push(BoxExtras {
+                t_us: opts.predict_to_box_time.then_some(t_us),
+                velocity: if prior == BirthPrior::DopplerMeasurement {
+                    doppler_measurement(b, &T, cfg)
+                } else {
+                    None
+                },
+            });
             info.push(InputInfo {
                 t_us,
                 T_enu_radar: T,
@@ -320,7 +427,7 @@ pub fn track_radar(
                 doppler: b.doppler,
             });
         }
-        let outputs = tracker.step(ts, &world).map_err(|e| {
+        let outputs = tracker.step_with(ts, &world, &extras).map_err(|e| {
             Error::invalid("radar track", format!("scan {si} (timestamp_us {ts}): {e}"))
         })?;
         let mut boxes = Vec::with_capacity(outputs.len());
@@ -492,6 +599,7 @@ mod tests {
                             v_long: Some(v_enu[0].hypot(v_enu[1])),
                             pairs_used: 5,
                             pairs_total: 6,
+                            v_long_std: None,
                         }),
                         source: None,
                     }],
