@@ -223,6 +223,23 @@ mod tests {
       ]
     }"#;
 
+    /// `doppler.v_long_std` is optional: an old document (without it)
+    /// round-trips byte-identically, a new one keeps it.
+    #[test]
+    fn doppler_std_is_optional_and_round_trips() {
+        let doc = LabelDocument::from_json_slice(EXAMPLE.as_bytes(), "example.json").unwrap();
+        let d = doc.scans[0].boxes[0].doppler.unwrap();
+        assert_eq!(d.v_long_std, None);
+        let text = serde_json::to_string(&doc).unwrap();
+        assert!(!text.contains("v_long_std"), "{text}");
+        let mut doc2 = doc.clone();
+        doc2.scans[0].boxes[0].doppler.as_mut().unwrap().v_long_std = Some(0.42);
+        let text2 = serde_json::to_string(&doc2).unwrap();
+        assert!(text2.contains("\"v_long_std\":0.42"), "{text2}");
+        let back = LabelDocument::from_json_slice(text2.as_bytes(), "again").unwrap();
+        assert_eq!(back, doc2);
+    }
+
     #[test]
     fn contract_example_parses_and_round_trips() {
         let doc = LabelDocument::from_json_slice(EXAMPLE.as_bytes(), "example.json").unwrap();

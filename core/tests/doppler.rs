@@ -950,3 +950,104 @@ fn fast_paths_equal_the_reference_computations() {
         );
     }
 }
+
+/// Issue 18's aims on short drives the method was not developed on (seeds
+/// 11, 12, 13; the long tables: `cargo bench -p radlab-core --bench
+/// vehicle_doppler`, seeds 201-203): on the highway the paper's fixed
+/// sector cuts the Doppler-shifted returns and biases the speed low; the
+/// re-centred sector removes the bias and reaches the paper's within-2 m/s
+/// share without estimating fewer boxes; on urban and mixed drives it is
+/// no worse than the paper's. Truth boxes at t*, scans corrected with the
+/// estimated ego velocity (averaged pairs, chained prior).
+#[test]
+fn recentred_sector_removes_the_highway_bias() {
+    use radlab_core::doppler::SectorMethod;
+    for (scenario, seed) in [
+        (Scenario::Highway, 11u64),
+        (Scenario::Urban, 12),
+        (Scenario::Mixed, 13),
+    ] {
+        let d = drive(scenario, 6.0, seed);
+        let s0 = &d.scans[0];
+        let mut ep = EgoParams::published(BETA_DEFAULT_S);
+        ep.average_adjacent_pairs = true;
+        let mut ego = EgoVelocityEstimator::new(ep, s0.num_bins, s0.resolution_m).unwrap();
+        let mut est: Vec<VehicleDopplerEstimator> = SectorMethod::ALL
+            .iter()
+            .map(|&m| {
+                VehicleDopplerEstimator::new(
+                    VehicleParams::of_method(m, BETA_DEFAULT_S),
+                    s0.num_bins,
+                    s0.resolution_m,
+                )
+                .unwrap()
+            })
+            .collect();
+        // Per method: boxes, estimated, within 2 m/s, signed errors of
+        // moving (> 2 m/s) boxes, std of the estimate of each within box.
+        let mut acc = vec![(0usize, 0usize, 0usize, Vec::new()); 2];
+        let mut prior = None;
+        for (scan, t) in d.scans.iter().zip(&d.truth.scans) {
+            let e = ego.estimate(scan, prior).unwrap();
+            if e.accepted {
+                prior = e.velocity_mps();
+            }
+            let corr = doppler::undistort(
+                scan,
+                e.vx_mps,
+                e.vy_mps,
+                &UndistortOptions::doppler_only(BETA_DEFAULT_S),
+            )
+            .unwrap();
+            for (mi, v) in est.iter_mut().enumerate() {
+                let res = v.estimate_scan(&corr, &t.boxes).unwrap();
+                for (b, r) in t.boxes.iter().zip(&res) {
+                    let v_true = b.vx.unwrap() * b.yaw.cos() + b.vy.unwrap() * b.yaw.sin();
+                    let a = &mut acc[mi];
+                    a.0 += 1;
+                    if let Some(v) = r.v_long_mps {
+                        a.1 += 1;
+                        a.2 += usize::from((v - v_true).abs() <= 2.0);
+                        if v_true.abs() > 2.0 {
+                            a.3.push(v - v_true);
+                        }
+                        let sd = r.v_long_std_mps.unwrap();
+                        assert!(sd.is_finite() && sd > 0.0, "std {sd}");
+                        assert_eq!(r.to_label().v_long_std, Some(sd));
+                    } else {
+                        assert_eq!(r.v_long_std_mps, None);
+                    }
+                }
+            }
+        }
+        let share = |a: &(usize, usize, usize, Vec<f64>)| {
+            (
+                a.1 as f64 / a.0.max(1) as f64,
+                a.2 as f64 / a.1.max(1) as f64,
+                quantile(&a.3, 0.5),
+            )
+        };
+        let (pe, pw, pm) = share(&acc[0]);
+        let (re, rw, rm) = share(&acc[1]);
+        eprintln!(
+            "{scenario} seed {seed}: {} boxes; paper est {:.1}% within2 {:.1}% median moving err {pm:+.2}; recentred est {:.1}% within2 {:.1}% median moving err {rm:+.2}",
+            acc[0].0,
+            100.0 * pe,
+            100.0 * pw,
+            100.0 * re,
+            100.0 * rw
+        );
+        assert!(acc[0].0 >= 50, "{scenario}: {} boxes", acc[0].0);
+        assert!(re >= pe - 1e-9, "{scenario}: recentred estimates fewer");
+        assert!(rw >= pw - 0.03, "{scenario}: within {rw} vs paper {pw}");
+        if scenario == Scenario::Highway {
+            // The paper's sector: biased low by more than a metre per
+            // second, barely half within 2 m/s; re-centred: unbiased.
+            assert!(pm < -1.0, "paper median moving error {pm}");
+            assert!(pw < 0.6, "paper within {pw}");
+            assert!(rm.abs() < 0.5, "recentred median moving error {rm}");
+            assert!(rw >= 0.80, "recentred within {rw}");
+            assert!(re >= 0.6, "recentred estimated {re}");
+        }
+    }
+}

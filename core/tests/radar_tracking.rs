@@ -28,7 +28,9 @@ use radlab_core::metrics::{
     EvalKind, MetricsReport, SpeedBinReport, TrackingReport, evaluate, frames_from_documents,
 };
 use radlab_core::sim::{Scenario, SimConfig, SimSink, simulate};
-use radlab_core::tracking::radar::{BirthPrior, radar_tracker_config, track_radar};
+use radlab_core::tracking::radar::{
+    BirthPrior, RadarTrackOptions, radar_tracker_config, track_radar, track_radar_with,
+};
 
 /// Keeps only what radar tracking needs: radar PNGs, the radar poses, the
 /// truth radar boxes and the calibration (β).
@@ -43,6 +45,7 @@ impl SimSink for RadarSink {
         if path.starts_with("radar/") {
             self.radar_png.insert(path.to_string(), bytes.to_vec());
         } else if path == "groundtruth/radar_boxes.json"
+            || path.starts_with("radar_detections/")
             || path == "applanix/radar_poses.csv"
             || path == "calib/misc_calibrations.yaml"
         {
@@ -210,6 +213,108 @@ pub fn annotate_doppler_with(
     let abs: Vec<f64> = v_err.iter().map(|e| e.abs()).collect();
     st.v_long_abs_error_median_mps = quantile(&abs, 0.5);
     (out, st)
+}
+
+/// The detections of radar detector view `view` (`rafd`, `sira`), one
+/// scan per truth scan (same timestamps).
+pub fn detection_scans(d: &Drive, view: &str) -> Vec<LabelScan> {
+    d.truth
+        .scans
+        .iter()
+        .map(|t| {
+            let name = format!("radar_detections/{view}/{}.json", t.timestamp_us);
+            let doc = LabelDocument::from_json_slice(&d.sink.other[&name], &name).unwrap();
+            assert_eq!(doc.scans.len(), 1, "{name}");
+            assert_eq!(doc.scans[0].timestamp_us, t.timestamp_us, "{name}");
+            doc.scans.into_iter().next().unwrap()
+        })
+        .collect()
+}
+
+/// `doppler` set on every box of `scans` (any boxes: truth or detections),
+/// scans corrected with the estimated ego velocity (averaged pairs, chained
+/// prior, as the doppler job does).
+pub fn annotate_scans(d: &Drive, scans: &[LabelScan], params: VehicleParams) -> Vec<LabelScan> {
+    let opts = RadarDecodeOptions::default();
+    let mut ego_est: Option<EgoVelocityEstimator> = None;
+    let mut veh: Option<VehicleDopplerEstimator> = None;
+    let mut prior = None;
+    let mut out = Vec::with_capacity(scans.len());
+    for ((name, png), t) in d.sink.radar_png.iter().zip(scans) {
+        let scan = decode_radar_png(png, name, &opts).unwrap();
+        assert_eq!(scan.timestamp_us(), t.timestamp_us);
+        let est = ego_est.get_or_insert_with(|| {
+            let mut p = EgoParams::published(d.beta_s);
+            p.average_adjacent_pairs = true;
+            EgoVelocityEstimator::new(p, scan.num_bins, scan.resolution_m).unwrap()
+        });
+        let e = est.estimate(&scan, prior).unwrap();
+        if e.accepted {
+            prior = e.velocity_mps();
+        }
+        let corr = undistort(
+            &scan,
+            e.vx_mps,
+            e.vy_mps,
+            &UndistortOptions::doppler_only(d.beta_s),
+        )
+        .unwrap();
+        let v = veh.get_or_insert_with(|| {
+            VehicleDopplerEstimator::new(params, scan.num_bins, scan.resolution_m).unwrap()
+        });
+        let res = v.estimate_scan(&corr, &t.boxes).unwrap();
+        let mut s = t.clone();
+        for (b, r) in s.boxes.iter_mut().zip(&res) {
+            b.doppler = Some(r.to_label());
+        }
+        out.push(s);
+    }
+    out
+}
+
+/// [`track_and_evaluate`] with explicit tracker options.
+pub fn track_and_evaluate_with(
+    d: &Drive,
+    scans: &[LabelScan],
+    prior: BirthPrior,
+    opts: &RadarTrackOptions,
+) -> MetricsReport {
+    let out = track_radar_with(scans, &d.poses, prior, &radar_tracker_config(), opts).unwrap();
+    let mut pred = LabelDocument::new(LabelFrame::Radar);
+    pred.scans = out;
+    let frames =
+        frames_from_documents(&d.truth, &pred, "radar_boxes.json", prior.as_str()).unwrap();
+    evaluate(&frames, EvalKind::Tracking)
+}
+
+/// One Table III line: HOTA, MOTA, IDF1, IDSW, MAE_V overall, then per
+/// speed bin HOTA / MOTA / MAE_V.
+pub fn print_table3_row(input: &str, prior: BirthPrior, r: &MetricsReport) {
+    let t = r.tracking.as_ref().unwrap();
+    let mut line = format!(
+        "{input:<6} {:<20} HOTA {:>6.2} MOTA {:>7.2} IDF1 {:>6.2} IDSW {:>5} MAE_V {:>6.2} |",
+        prior.as_str(),
+        100.0 * t.HOTA,
+        100.0 * t.MOTA,
+        100.0 * t.IDF1,
+        t.IDSW,
+        t.MAE_V.unwrap_or(f64::NAN)
+    );
+    for b in &r.speed_bins {
+        if b.frames == 0 {
+            continue;
+        }
+        let f = |v: Option<f64>, k: f64| v.map_or("-".to_string(), |v| format!("{:.1}", k * v));
+        line += &format!(
+            " [{}-{}) HOTA {} MOTA {} MAE_V {} |",
+            b.min_mps,
+            b.max_mps.map_or("inf".to_string(), |m| m.to_string()),
+            f(b.HOTA, 100.0),
+            f(b.MOTA, 100.0),
+            f(b.MAE_V, 1.0)
+        );
+    }
+    println!("{line}");
 }
 
 /// Tracks `scans` with `prior` and evaluates the tracks against the truth.
@@ -455,4 +560,77 @@ fn doppler_prior_does_not_see_truth_velocity() {
     .unwrap();
     let zero = track_radar(&scans, &d.poses, BirthPrior::Zero, &radar_tracker_config()).unwrap();
     assert_eq!(gt_stripped, zero);
+}
+
+/// The radar detector views are written per scan, parse, and track: on a
+/// short highway drive the Doppler prior (re-centred estimator, estimated
+/// ego) and Doppler as a measurement beat zero init. on MOTA and MAE_V for
+/// truth boxes and for both detector views, and `rafd` (the better view)
+/// tracks better than `sira`. Figures printed with `--nocapture`; the long
+/// tables: `cargo bench -p radlab-core --bench radar_table3`.
+#[test]
+fn detector_views_track_with_doppler() {
+    let d = drive(Scenario::Highway, 12.0, 31);
+    let params = VehicleParams::recentred(d.beta_s);
+    let opts = RadarTrackOptions::default();
+    let mut mota_by_view = Vec::new();
+    for input in ["truth", "rafd", "sira"] {
+        let scans = if input == "truth" {
+            d.truth.scans.clone()
+        } else {
+            detection_scans(&d, input)
+        };
+        if input != "truth" {
+            // Detections: no ids, no velocities, scores in (0, 1), a t_us.
+            let n: usize = scans.iter().map(|s| s.boxes.len()).sum();
+            assert!(n > 100, "{input}: {n} detections");
+            for b in scans.iter().flat_map(|s| &s.boxes) {
+                assert!(b.track_id.is_none() && b.vx.is_none());
+                assert!(b.score.is_some_and(|s| s > 0.0 && s < 1.0));
+                assert!(b.t_us.is_some());
+            }
+        }
+        let ann = annotate_scans(&d, &scans, params);
+        let r: Vec<MetricsReport> = [
+            BirthPrior::Zero,
+            BirthPrior::Doppler,
+            BirthPrior::DopplerMeasurement,
+        ]
+        .iter()
+        .map(|&p| {
+            let r = track_and_evaluate_with(&d, &ann, p, &opts);
+            print_table3_row(input, p, &r);
+            r
+        })
+        .collect();
+        let t: Vec<&TrackingReport> = r.iter().map(|r| r.tracking.as_ref().unwrap()).collect();
+        let (zero, dop, meas) = (t[0], t[1], t[2]);
+        assert!(
+            dop.MOTA > zero.MOTA + 0.05,
+            "{input}: {} vs {}",
+            dop.MOTA,
+            zero.MOTA
+        );
+        assert!(
+            meas.MOTA > zero.MOTA + 0.05,
+            "{input}: {} vs {}",
+            meas.MOTA,
+            zero.MOTA
+        );
+        assert!(dop.MAE_V.unwrap() < 0.5 * zero.MAE_V.unwrap(), "{input}");
+        assert!(meas.MAE_V.unwrap() < 0.5 * zero.MAE_V.unwrap(), "{input}");
+        // Every bin with frames has a HOTA.
+        for b in &r[1].speed_bins {
+            assert_eq!(b.HOTA.is_some(), b.frames > 0);
+        }
+        mota_by_view.push(dop.MOTA);
+    }
+    assert!(
+        mota_by_view[1] > mota_by_view[2],
+        "rafd vs sira {mota_by_view:?}"
+    );
+    assert!(
+        mota_by_view[0] > mota_by_view[1],
+        "truth vs rafd {mota_by_view:?}"
+    );
 }

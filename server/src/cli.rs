@@ -126,7 +126,9 @@ pub enum Command {
         /// The radar box label version to track.
         #[arg(long)]
         boxes: i64,
-        /// Birth-velocity prior: zero, doppler or groundtruth.
+        /// Birth-velocity prior: zero, doppler, groundtruth, or
+        /// doppler-measurement (Doppler speed and its std as a gated
+        /// velocity measurement of every box, not only at birth).
         #[arg(long, default_value = "doppler")]
         prior: String,
         /// Run the job (an embedded worker helps) and print the version it made.
@@ -141,6 +143,10 @@ pub enum Command {
         /// Sector buffer in range and cross-range, m (default: the paper's 1 m).
         #[arg(long)]
         buffer_m: Option<f64>,
+        /// Per-vehicle sector: recentred (default; follows each chirp's
+        /// Doppler shift) or paper (the paper's fixed sector).
+        #[arg(long)]
+        vehicle_method: Option<String>,
     },
     /// Per-scan radar ego velocity from Doppler (computed if not yet stored), as JSON lines.
     EgoVelocity {
@@ -446,6 +452,7 @@ pub async fn run(cli: Cli) -> Result<()> {
             version,
             wait,
             buffer_m,
+            vehicle_method,
         } => {
             let store = Store::open(&cli.db, &cli.data_dir).await?;
             let v = labels::get_label_version(&store.pool, version).await?;
@@ -453,7 +460,7 @@ pub async fn run(cli: Cli) -> Result<()> {
                 sequence_id: Some(v.sequence_id),
                 ..radlab_store::jobs::NewJob::new(
                     "doppler",
-                    serde_json::json!({"version": version, "buffer_m": buffer_m}),
+                    serde_json::json!({"version": version, "buffer_m": buffer_m, "vehicle_method": vehicle_method}),
                 )
             };
             job_cli(&store, job, wait).await

@@ -17,8 +17,8 @@ use std::sync::Arc;
 
 use radlab_core::boreas::{PoseTrack, RadarDecodeOptions, RadarScan, decode_radar_png};
 use radlab_core::doppler::{
-    BETA_DEFAULT_S, EgoParams, EgoVelocityEstimator, PairMeasurement, UndistortOptions,
-    VehicleDopplerEstimator, VehicleParams, ego::solve_ego, undistort,
+    BETA_DEFAULT_S, EgoParams, EgoVelocityEstimator, PairMeasurement, SectorMethod,
+    UndistortOptions, VehicleDopplerEstimator, VehicleParams, ego::solve_ego, undistort,
 };
 use radlab_core::labels::{DopplerEstimate, EgoVelocity, LabelFrame, LabelScan};
 use radlab_core::tracking::radar::{BirthPrior, radar_tracker_config, track_radar};
@@ -127,9 +127,25 @@ fn buffer_param(params: &Value) -> Result<f64> {
     }
 }
 
+/// `params.vehicle_method`: the per-vehicle sector, `"recentred"` (the
+/// default, issue 18) or `"paper"` (the paper's fixed sector).
+fn vehicle_method_param(params: &Value) -> Result<SectorMethod> {
+    Ok(choice_param(
+        params,
+        "vehicle_method",
+        "\"recentred\" or \"paper\"",
+        SectorMethod::parse,
+    )?
+    .unwrap_or(SectorMethod::Recentred))
+}
+
 pub fn validate_doppler(params: &Value) -> Result<()> {
-    let obj = params_object(params, &["stage", "version", "method", "buffer_m"])?;
+    let obj = params_object(
+        params,
+        &["stage", "version", "method", "buffer_m", "vehicle_method"],
+    )?;
     buffer_param(params)?;
+    vehicle_method_param(params)?;
     if let Some(v) = obj.get("version").filter(|v| !v.is_null())
         && v.as_i64().is_none()
     {
@@ -477,7 +493,7 @@ pub fn run_doppler<'a>(ctx: &'a JobContext, job: &'a jobs::Job) -> StageFuture<'
         let beta_s = radar.beta_s;
         let vparams = VehicleParams {
             buffer_m: buffer_param(&params)?,
-            ..VehicleParams::paper(beta_s)
+            ..VehicleParams::of_method(vehicle_method_param(&params)?, beta_s)
         };
         let mut work: Vec<(RadarScanRow, ScanWork)> = Vec::new();
         let mut out: Vec<Option<LabelScan>> = Vec::with_capacity(doc.scans.len());
@@ -581,6 +597,7 @@ pub fn run_doppler<'a>(ctx: &'a JobContext, job: &'a jobs::Job) -> StageFuture<'
         result["doppler_rejected"] = json!(boxes - estimated);
         result["input_version"] = json!(version);
         result["buffer_m"] = json!(vparams.buffer_m);
+        result["vehicle_method"] = json!(vparams.method.as_str());
         Ok(result)
     })
 }
@@ -589,7 +606,7 @@ fn prior_param(params: &Value) -> Result<BirthPrior> {
     Ok(choice_param(
         params,
         "prior",
-        "\"zero\", \"doppler\" or \"groundtruth\"",
+        "\"zero\", \"doppler\", \"groundtruth\" or \"doppler-measurement\"",
         BirthPrior::parse,
     )?
     .unwrap_or(BirthPrior::Doppler))
@@ -622,11 +639,13 @@ pub fn run_track_radar<'a>(ctx: &'a JobContext, job: &'a jobs::Job) -> StageFutu
         let doc = labels::load_document(ctx.pool(), version, None).await?;
         let boxes = || doc.scans.iter().flat_map(|s| &s.boxes);
         match prior {
-            BirthPrior::Doppler if !boxes().any(|b| b.doppler.is_some()) => {
+            BirthPrior::Doppler | BirthPrior::DopplerMeasurement
+                if !boxes().any(|b| b.doppler.is_some()) =>
+            {
                 return Err(Error::params(
                     "params.prior",
                     format!(
-                        "prior doppler needs Doppler estimates, and no box of label version {version} has one: \
+                        "prior {prior} needs Doppler estimates, and no box of label version {version} has one: \
                          run `radlab doppler {version}` (the doppler job) first, or use prior zero"
                     ),
                 ));

@@ -48,6 +48,13 @@
 //! 3. repeat while the estimate moves by more than `recentre_tol_mps`, at
 //!    most `recentre_passes` times. A refinement pass that is rejected keeps
 //!    the last accepted estimate.
+//! 4. When pass 0 finds no consensus (or no pairs), the cut returns may be
+//!    why: a seed pass runs on the range window widened on both sides by
+//!    the largest plausible shift `β · max_speed_mps` (40 m/s: 1.96 m at
+//!    β = 0.049 s), and its estimate, if any, seeds the re-centred
+//!    paper-size passes of step 2. Only an estimate of a re-centred
+//!    paper-size pass is returned, so the wide window's extra clutter can
+//!    seed but never decide an estimate.
 //!
 //! The crops keep the paper's 1 m buffer and size; only their position
 //! follows the target, so no extra clutter is let in and no parameter is
@@ -112,6 +119,9 @@ pub struct VehicleParams {
     pub recentre_passes: u32,
     /// Stop re-centring when the estimate moves less than this, m/s (0.25).
     pub recentre_tol_mps: f64,
+    /// Largest plausible target speed, m/s (40): the range widening of the
+    /// seed pass when the paper-size pass 0 finds no consensus.
+    pub max_speed_mps: f64,
     /// Doppler β, s.
     pub beta_s: f64,
     /// Row preprocessing (the ego estimator's); `pad_bins` is the lag range.
@@ -137,6 +147,7 @@ impl VehicleParams {
             method: SectorMethod::Paper,
             recentre_passes: 3,
             recentre_tol_mps: 0.25,
+            max_speed_mps: 40.0,
             beta_s,
             preprocess: PreprocessParams::default(),
             buffer_m: 1.0,
@@ -396,6 +407,24 @@ impl VehicleDopplerEstimator {
         }
         let mut best = first;
         let mut passes = 0u32;
+        if best.v_long_raw_mps.is_none() && best.rejection != Some(Rejection::Broadside) {
+            // Seed pass: the range window widened on both sides by the
+            // largest plausible shift β · max_speed (the azimuth extent
+            // unchanged: the shift is along the beam), then re-centred
+            // paper-size passes; only an estimate of a re-centred pass is
+            // kept.
+            let extra = (p.beta_s * p.max_speed_mps / scan.resolution_m).ceil() as i64;
+            let len = self.filtered.len as i64;
+            let (w0c, w1c) = ((c0 - extra).max(0), (c1 + extra).min(len));
+            let seed = self.pass(scan, b, &sec, w0c, w1c, None);
+            if let Some(v_seed) = seed.v_long_raw_mps {
+                passes += 1;
+                let next = self.pass(scan, b, &sec, c0, c1, Some(v_seed));
+                if next.v_long_raw_mps.is_some() {
+                    best = next;
+                }
+            }
+        }
         while passes < p.recentre_passes {
             let Some(v_prev) = best.v_long_raw_mps else {
                 break;

@@ -36,6 +36,54 @@ fn perfect_tracking_scores_one() {
     assert_eq!(d.ap.iou_0_7, Some(1.0));
     assert_eq!(r.speed_bins.len(), 5);
     assert_eq!(r.speed_bins[0].frames, 4);
+    assert_eq!(r.speed_bins[0].HOTA, Some(1.0));
+    assert_eq!(r.speed_bins[1].HOTA, None);
+}
+
+/// HOTA per speed bin is the HOTA of the bin's frames alone: a sequence
+/// whose slow half is tracked perfectly and whose fast half swaps ids every
+/// frame has bin HOTAs equal to evaluating each half on its own.
+#[test]
+fn hota_per_speed_bin_is_the_bins_own_hota() {
+    // Reference velocities (explicit): 1 m/s in frames 0..6, 20 m/s after.
+    let rb = |id: u64, x: f64, v: f64| {
+        let mut e = b(id, x, 1.0);
+        e.vx = Some(v);
+        e.vy = Some(0.0);
+        e
+    };
+    let frames: Vec<EvalFrame> = (0..12)
+        .map(|t| {
+            let fast = t >= 6;
+            let v = if fast { 20.0 } else { 1.0 };
+            let x = t as f64;
+            let (p1, p2) = if fast && t % 2 == 0 { (8, 7) } else { (7, 8) };
+            EvalFrame {
+                time_s: Some(t as f64 * 0.25),
+                reference: vec![rb(1, x, v), rb(2, 20.0 + x, v)],
+                predictions: vec![b(p1, x, 0.9), b(p2, 20.0 + x, 0.9)],
+            }
+        })
+        .collect();
+    let r = evaluate(&frames, EvalKind::Tracking);
+    let slow = evaluate(&frames[..6], EvalKind::Tracking)
+        .tracking
+        .unwrap()
+        .HOTA;
+    let fast = evaluate(&frames[6..], EvalKind::Tracking)
+        .tracking
+        .unwrap()
+        .HOTA;
+    assert_eq!(slow, 1.0);
+    assert!(fast < 0.8, "{fast}");
+    assert_eq!(r.speed_bins[0].frames, 6);
+    assert_eq!(r.speed_bins[0].HOTA, Some(slow));
+    assert_eq!(r.speed_bins[4].frames, 0);
+    let b3 = &r.speed_bins[3]; // [18, 25)
+    assert_eq!(b3.frames, 6);
+    assert!((b3.HOTA.unwrap() - fast).abs() < 1e-12);
+    let overall = r.tracking.unwrap().HOTA;
+    assert!(overall > fast && overall < slow);
 }
 
 fn bb(x: f64, y: f64, yaw: f64) -> BevBox {
@@ -88,6 +136,7 @@ fn report_has_the_contract_shape() {
         assert_eq!(
             keys(bin),
             [
+                "HOTA",
                 "IDF1",
                 "IDSW_per_1000",
                 "MAE_V",

@@ -192,7 +192,8 @@ impl Default for TrackerConfig {
 /// unit `axis` with variance `var_m2ps2` (the radar tracker's Doppler
 /// measurement: `doppler.v_long` along the box heading). Applied with the
 /// box's position update only when its normalised innovation squared
-/// `ν²/S` is at most `gate_chi2`, so an outlier cannot drag the track.
+/// `ν²/S` is at most `gate_chi2`, so an outlier cannot drag the track; at
+/// birth (no velocity information yet) ungated.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct AxisVelocity {
     pub axis: [f64; 2],
@@ -889,7 +890,8 @@ fn birth(
         pred: b.bev(),
     };
     if let Some(m) = vel {
-        if velocity_update(&mut t, m.axis, m.v_mps, m.var_m2ps2, Some(m.gate_chi2))
+        // No gate at birth: the state knows nothing of the velocity yet.
+        if velocity_update(&mut t, m.axis, m.v_mps, m.var_m2ps2, None)
             && let Some(r) = m.birth_across_var_m2ps2
         {
             let across = [-m.axis[1], m.axis[0]];

@@ -70,7 +70,7 @@
 //!   when absent, floored at [`DOPPLER_MIN_STD_MPS`]; a deadband zero gets
 //!   at least the variance of the deadband, `(2 m/s)²/3`). It is applied
 //!   with the position update only when `ν²/S ≤` [`DOPPLER_GATE_CHI2`]
-//!   (χ²₁ at 99 %), so a wrong estimate cannot drag a track. At birth the
+//!   (χ²₁ at 99 %), so a wrong estimate cannot drag a track. At birth (ungated) the
 //!   track starts at rest with the wide `init_velocity_std_mps`, then takes
 //!   the measurement and a zero across-heading velocity with
 //!   `birth_velocity_std_mps` (the paper's along-the-axis assumption), i.e.
@@ -616,6 +616,10 @@ mod tests {
         }
         assert_eq!(BirthPrior::parse("Doppler"), None);
         assert_eq!(BirthPrior::parse("gt"), None);
+        assert_eq!(
+            BirthPrior::parse("doppler-measurement"),
+            Some(BirthPrior::DopplerMeasurement)
+        );
     }
 
     #[test]
@@ -731,6 +735,101 @@ mod tests {
         assert_eq!(ids(BirthPrior::Doppler), 1);
         assert_eq!(ids(BirthPrior::GroundTruth), 1);
         assert!(ids(BirthPrior::Zero) > 1);
+    }
+
+    /// Boxes of one scan are up to a scan apart: with each box at its own
+    /// t* (alternating ±110 ms around the scan time) the tracker predicted
+    /// to the box time keeps one track at the true velocity; predicting
+    /// every box to the scan time sees ±3.3 m jumps and loses the track.
+    #[test]
+    fn predicting_to_the_box_time_follows_scattered_box_times() {
+        let n = 20;
+        let (poses, pose_at) = ego_track(n + 1, 10.0, 0.0);
+        let v_enu = [30.0, 0.0];
+        let mut scans = Vec::new();
+        for k in 0..n {
+            let dt = if k % 2 == 0 { 110_000 } else { -110_000 };
+            let mut s = vehicle_scans(k + 1, &pose_at, [-20.0, 15.0], v_enu, dt);
+            scans.push(s.pop().unwrap());
+        }
+        let cfg = radar_tracker_config();
+        let run = |box_time: bool| {
+            let out = track_radar_with(
+                &scans,
+                &poses,
+                BirthPrior::GroundTruth,
+                &cfg,
+                &RadarTrackOptions {
+                    predict_to_box_time: box_time,
+                },
+            )
+            .unwrap();
+            let mut ids = std::collections::BTreeSet::new();
+            let mut worst_v: f64 = 0.0;
+            for (k, (o, i)) in out.iter().zip(&scans).enumerate() {
+                for b in &o.boxes {
+                    ids.insert(b.track_id.clone().unwrap());
+                    if k >= 4 {
+                        let ib = &i.boxes[0];
+                        let e =
+                            (b.vx.unwrap() - ib.vx.unwrap()).hypot(b.vy.unwrap() - ib.vy.unwrap());
+                        worst_v = worst_v.max(e);
+                    }
+                }
+            }
+            (ids.len(), worst_v)
+        };
+        let (ids_t, ev_t) = run(true);
+        let (ids_s, _) = run(false);
+        assert_eq!(ids_t, 1);
+        assert!(ev_t < 0.5, "box-time velocity error {ev_t} m/s");
+        // At the scan time the 6.6 m back-and-forth jumps break the track
+        // (each piece re-born with the exact prior, so no velocity error).
+        assert!(ids_s > 5, "scan-time tracks {ids_s}");
+    }
+
+    /// Doppler as a measurement: a correct v_long pins the along-heading
+    /// velocity from the first box; a wild v_long (60 m/s off) on later
+    /// boxes is gated out and cannot drag the track; a box without a
+    /// Doppler estimate is a plain position update.
+    #[test]
+    fn doppler_measurement_is_gated() {
+        let n = 16;
+        let (poses, pose_at) = ego_track(n + 1, 15.0, 0.05);
+        let v_enu = [20.0 * 0.4f64.cos(), 20.0 * 0.4f64.sin()];
+        let mut scans = vehicle_scans(n, &pose_at, [30.0, -10.0], v_enu, 30_000);
+        for s in &mut scans {
+            s.boxes[0].doppler.as_mut().unwrap().v_long_std = Some(0.5);
+        }
+        let cfg = radar_tracker_config();
+        let out = track_radar(&scans, &poses, BirthPrior::DopplerMeasurement, &cfg).unwrap();
+        let err = |o: &LabelBox, i: &LabelBox| {
+            (o.vx.unwrap() - i.vx.unwrap()).hypot(o.vy.unwrap() - i.vy.unwrap())
+        };
+        // Birth: along-heading speed from the measurement, across ~0.
+        let e0 = err(&out[0].boxes[0], &scans[0].boxes[0]);
+        assert!(e0 < 0.5, "birth velocity error {e0}");
+        let mut bad = scans.clone();
+        for s in bad.iter_mut().skip(3).step_by(2) {
+            s.boxes[0].doppler.as_mut().unwrap().v_long = Some(-40.0);
+        }
+        for s in bad.iter_mut().skip(4).step_by(4) {
+            s.boxes[0].doppler = None;
+        }
+        let out_bad = track_radar(&bad, &poses, BirthPrior::DopplerMeasurement, &cfg).unwrap();
+        for (k, (o, i)) in out_bad.iter().zip(&scans).enumerate() {
+            assert_eq!(o.boxes[0].track_id.as_deref(), Some("0"), "scan {k}");
+            let e = err(&o.boxes[0], &i.boxes[0]);
+            assert!(
+                e < 1.0,
+                "scan {k}: velocity error {e} m/s with gated outliers"
+            );
+        }
+        // Without the gate the outliers would drag: check the gate matters
+        // by applying the same wrong value as the only measurement at birth
+        // (no previous state to gate against): the birth follows it.
+        let out_b = track_radar(&bad[3..4], &poses, BirthPrior::DopplerMeasurement, &cfg).unwrap();
+        assert!(err(&out_b[0].boxes[0], &scans[3].boxes[0]) > 30.0);
     }
 
     #[test]
