@@ -740,7 +740,8 @@ mod tests {
     /// Boxes of one scan are up to a scan apart: with each box at its own
     /// t* (alternating ±110 ms around the scan time) the tracker predicted
     /// to the box time keeps one track at the true velocity; predicting
-    /// every box to the scan time sees ±3.3 m jumps and loses the track.
+    /// every box to the scan time sees ±3.3 m jumps and splits the vehicle
+    /// into two interleaved tracks.
     #[test]
     fn predicting_to_the_box_time_follows_scattered_box_times() {
         let n = 20;
@@ -766,7 +767,15 @@ mod tests {
             .unwrap();
             let mut ids = std::collections::BTreeSet::new();
             let mut worst_v: f64 = 0.0;
+            // Scans whose reported track differs from the previous scan's.
+            let mut switches = 0usize;
+            let mut last: Option<String> = None;
             for (k, (o, i)) in out.iter().zip(&scans).enumerate() {
+                let id = o.boxes.first().and_then(|b| b.track_id.clone());
+                if k > 0 && id != last {
+                    switches += 1;
+                }
+                last = id;
                 for b in &o.boxes {
                     ids.insert(b.track_id.clone().unwrap());
                     if k >= 4 {
@@ -777,15 +786,18 @@ mod tests {
                     }
                 }
             }
-            (ids.len(), worst_v)
+            (ids.len(), worst_v, switches)
         };
-        let (ids_t, ev_t) = run(true);
-        let (ids_s, _) = run(false);
-        assert_eq!(ids_t, 1);
+        let (ids_t, ev_t, sw_t) = run(true);
+        let (ids_s, _, sw_s) = run(false);
+        assert_eq!((ids_t, sw_t), (1, 0));
         assert!(ev_t < 0.5, "box-time velocity error {ev_t} m/s");
-        // At the scan time the 6.6 m back-and-forth jumps break the track
-        // (each piece re-born with the exact prior, so no velocity error).
-        assert!(ids_s > 5, "scan-time tracks {ids_s}");
+        // At the scan time consecutive boxes are 0.9 m or 14.1 m apart
+        // instead of 7.5 m: the even and the odd scans each form a track of
+        // their own (predicted over two scans), and the reported id changes
+        // every scan.
+        assert!(ids_s >= 2, "scan-time tracks {ids_s}");
+        assert!(sw_s >= n - 2, "scan-time id changes {sw_s}");
     }
 
     /// Doppler as a measurement: a correct v_long pins the along-heading
