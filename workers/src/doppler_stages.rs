@@ -287,7 +287,7 @@ pub async fn run_doppler(ctx: &JobContext, job: &jobs::Job, p: DopplerParams) ->
         let beta_s = radar.beta_s;
         let vparams = VehicleParams {
             buffer_m: p.buffer_m,
-            ..VehicleParams::paper(beta_s)
+            ..VehicleParams::of_method(p.vehicle_method.0, beta_s)
         };
         let mut work: Vec<(RadarScanRow, ScanWork)> = Vec::new();
         let mut out: Vec<Option<LabelScan>> = Vec::with_capacity(doc.scans.len());
@@ -323,6 +323,7 @@ pub async fn run_doppler(ctx: &JobContext, job: &jobs::Job, p: DopplerParams) ->
                             v_long: None,
                             pairs_used: 0,
                             pairs_total: 0,
+                            v_long_std: None,
                         });
                     }
                     return Ok((i, s));
@@ -385,6 +386,7 @@ pub async fn run_doppler(ctx: &JobContext, job: &jobs::Job, p: DopplerParams) ->
         result["doppler_rejected"] = json!(boxes - estimated);
         result["input_version"] = json!(version);
         result["buffer_m"] = json!(vparams.buffer_m);
+        result["vehicle_method"] = json!(vparams.method.as_str());
         Ok(result)
     }
 }
@@ -417,11 +419,13 @@ pub async fn run_track_radar(
         let doc = labels::load_document(ctx.pool(), version, None).await?;
         let boxes = || doc.scans.iter().flat_map(|s| &s.boxes);
         match prior {
-            BirthPrior::Doppler if !boxes().any(|b| b.doppler.is_some()) => {
+            BirthPrior::Doppler | BirthPrior::DopplerMeasurement
+                if !boxes().any(|b| b.doppler.is_some()) =>
+            {
                 return Err(Error::params(
                     "params.prior",
                     format!(
-                        "prior doppler needs Doppler estimates, and no box of label version {version} has one: \
+                        "prior {prior} needs Doppler estimates, and no box of label version {version} has one: \
                          run `radlab doppler {version}` (the doppler job) first, or use prior zero"
                     ),
                 ));

@@ -11,6 +11,7 @@
 //! This module sits at the bottom of the crate: it knows the store and the
 //! core configs, no other module of the crate but [`crate::error`].
 
+use radlab_core::doppler::SectorMethod;
 use radlab_core::fusion::KbfConfig;
 use radlab_core::fusion::refine::RefineConfig as TemporalConfig;
 use radlab_core::metrics::EvalKind;
@@ -294,6 +295,41 @@ pub struct DopplerParams {
     /// 0..=5).
     #[serde(default = "default_buffer_m")]
     pub buffer_m: f64,
+    /// The per-vehicle sector: `recentred` (default: each chirp's crop
+    /// follows the Doppler shift the estimate implies) or `paper` (the
+    /// paper's fixed sector).
+    #[serde(default)]
+    pub vehicle_method: VehicleMethodChoice,
+}
+
+/// The per-vehicle sector method, by its name in
+/// `radlab_core::doppler::SectorMethod`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct VehicleMethodChoice(pub SectorMethod);
+
+impl Default for VehicleMethodChoice {
+    fn default() -> Self {
+        VehicleMethodChoice(SectorMethod::Recentred)
+    }
+}
+
+impl Serialize for VehicleMethodChoice {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        s.serialize_str(self.0.as_str())
+    }
+}
+
+impl<'de> Deserialize<'de> for VehicleMethodChoice {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        let s = String::deserialize(d)?;
+        SectorMethod::parse(&s).map(VehicleMethodChoice).ok_or_else(|| {
+            let names: Vec<&str> = SectorMethod::ALL.iter().map(|m| m.as_str()).collect();
+            serde::de::Error::custom(format!(
+                "unknown vehicle_method {s:?} (known: {})",
+                names.join(", ")
+            ))
+        })
+    }
 }
 
 fn default_buffer_m() -> f64 {
@@ -307,6 +343,7 @@ impl Default for DopplerParams {
             version: None,
             method: EgoMethod::default(),
             buffer_m: default_buffer_m(),
+            vehicle_method: VehicleMethodChoice::default(),
         }
     }
 }
