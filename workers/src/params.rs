@@ -66,12 +66,26 @@ impl StageName {
     }
 }
 
-/// Deserialise `params` (null = `{}`) into `T`; an error names the path of
-/// the offending key below `params`.
+/// `v` without the object keys whose value is null (at any depth): a null
+/// parameter means "the default", as an absent one does.
+fn drop_nulls(v: &Value) -> Value {
+    match v {
+        Value::Object(m) => Value::Object(
+            m.iter()
+                .filter(|(_, x)| !x.is_null())
+                .map(|(k, x)| (k.clone(), drop_nulls(x)))
+                .collect(),
+        ),
+        other => other.clone(),
+    }
+}
+
+/// Deserialise `params` (null = `{}`; a null key = absent) into `T`; an
+/// error names the path of the offending key below `params`.
 pub fn parse<T: DeserializeOwned>(params: &Value) -> Result<T> {
     let v = match params {
         Value::Null => Value::Object(Default::default()),
-        Value::Object(_) => params.clone(),
+        Value::Object(_) => drop_nulls(params),
         other => {
             return Err(Error::params(
                 "params",
@@ -539,6 +553,15 @@ mod tests {
         assert_eq!(tr.config, TrackerConfig::default());
         let d: DopplerParams = parse_checked(&json!({})).unwrap();
         assert_eq!(d.buffer_m, 1.0, "the paper's sector buffer");
+    }
+
+    #[test]
+    fn null_means_default() {
+        let d: DopplerParams =
+            parse_checked(&json!({"buffer_m": null, "vehicle_method": null, "version": 3}))
+                .unwrap();
+        assert_eq!(d.buffer_m, 1.0);
+        assert_eq!(d.version, Some(3));
     }
 
     #[test]
