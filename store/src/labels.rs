@@ -254,8 +254,8 @@ async fn insert_box(
 ) -> Result<()> {
     sqlx::query(
         "INSERT INTO label_boxes (label_version_id, frame_timestamp_us, ordinal, track_id, class, x, y, z, yaw, l, w, h, \
-         vx, vy, score, t_us, doppler_v_long, doppler_pairs_used, doppler_pairs_total, source) \
-         VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+         vx, vy, score, t_us, doppler_v_long, doppler_pairs_used, doppler_pairs_total, source, doppler_v_long_std) \
+         VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
     )
     .bind(version)
     .bind(frame_ts)
@@ -277,6 +277,7 @@ async fn insert_box(
     .bind(b.doppler.map(|d| d.pairs_used as i64))
     .bind(b.doppler.map(|d| d.pairs_total as i64))
     .bind(&b.source)
+    .bind(b.doppler.and_then(|d| d.v_long_std))
     .execute(&mut *conn)
     .await?;
     Ok(())
@@ -329,6 +330,7 @@ struct BoxDbRow {
     doppler_pairs_used: Option<i64>,
     doppler_pairs_total: Option<i64>,
     source: Option<String>,
+    doppler_v_long_std: Option<f64>,
 }
 
 impl BoxDbRow {
@@ -338,8 +340,7 @@ impl BoxDbRow {
                 v_long: self.doppler_v_long,
                 pairs_used: u as u32,
                 pairs_total: t as u32,
-                // Not stored yet (no column): see the doppler branch report.
-                v_long_std: None,
+                v_long_std: self.doppler_v_long_std,
             }),
             _ => None,
         };
@@ -367,7 +368,7 @@ impl BoxDbRow {
 }
 
 const BOX_COLS: &str = "SELECT frame_timestamp_us, track_id, class, x, y, z, yaw, l, w, h, vx, vy, score, t_us, \
-                        doppler_v_long, doppler_pairs_used, doppler_pairs_total, source FROM label_boxes";
+                        doppler_v_long, doppler_pairs_used, doppler_pairs_total, source, doppler_v_long_std FROM label_boxes";
 
 /// The boxes of one scan / frame of a version, in their stored order.
 pub async fn boxes_for_frame(
@@ -562,9 +563,11 @@ pub async fn copy_scans(
     .await?;
     Ok(sqlx::query(
         "INSERT INTO label_boxes (label_version_id, frame_timestamp_us, ordinal, track_id, class, x, y, z, yaw, l, w, h, \
-         vx, vy, score, t_us, doppler_v_long, doppler_pairs_used, doppler_pairs_total, source, num_points) \
+         vx, vy, score, t_us, doppler_v_long, doppler_pairs_used, doppler_pairs_total, source, num_points, \
+         doppler_v_long_std) \
          SELECT ?1, frame_timestamp_us, ordinal, track_id, class, x, y, z, yaw, l, w, h, \
-         vx, vy, score, t_us, doppler_v_long, doppler_pairs_used, doppler_pairs_total, source, num_points \
+         vx, vy, score, t_us, doppler_v_long, doppler_pairs_used, doppler_pairs_total, source, num_points, \
+         doppler_v_long_std \
          FROM label_boxes WHERE label_version_id = ?2 AND frame_timestamp_us BETWEEN ?3 AND ?4",
     )
     .bind(to)
