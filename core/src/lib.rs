@@ -29,6 +29,7 @@ pub mod labels;
 pub mod lidar_ops;
 pub mod lie;
 pub mod metrics;
+pub mod ros2;
 pub mod sim;
 pub mod tracking;
 pub mod trajectory;

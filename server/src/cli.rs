@@ -62,6 +62,9 @@ pub enum Command {
         /// Copy files into the blob store instead of referencing them in place.
         #[arg(long)]
         copy: bool,
+        /// MCAP bags only: the topics map (TOML; default topics otherwise).
+        #[arg(long)]
+        map: Option<PathBuf>,
     },
     /// Print a sequence's label versions as JSON lines.
     Versions { seq: String },
@@ -98,6 +101,14 @@ pub enum Command {
         /// Small lidar point files (8 beams).
         #[arg(long)]
         tiny_lidar: bool,
+        /// `folder` (the Boreas layout) or `mcap` (a ROS 2 bag `<out>/<name>.mcap`
+        /// beside `<out>/<name>/` holding `groundtruth/`, `detections/` and
+        /// `calib/`).
+        #[arg(long, default_value = "folder")]
+        format: SimFormat,
+        /// Chunk compression of an `mcap` bag.
+        #[arg(long, default_value = "zstd")]
+        compression: SimCompression,
     },
     /// Simulate a short drive, ingest it, run the stages that exist, serve it.
     Demo {
@@ -308,9 +319,18 @@ pub async fn run(cli: Cli) -> Result<()> {
             task.await??;
             Ok(())
         }
-        Command::Ingest { path, name, copy } => {
+        Command::Ingest {
+            path,
+            name,
+            copy,
+            map,
+        } => {
             let store = Store::open(&cli.db, &cli.data_dir).await?;
-            let out = ingest_cli(&store, &path, name, copy).await?;
+            if map.is_some() && !radlab_workers::ingest::is_mcap_path(&path) {
+                bail!("--map applies to .mcap bags only; {} is not one", path.display());
+            }
+            let opts = IngestOptions { name, copy, map };
+            let out = ingest_cli_opts(&store, &path, &opts).await?;
             stdout_json(&serde_json::to_value(&out)?);
             Ok(())
         }
@@ -383,9 +403,20 @@ pub async fn run(cli: Cli) -> Result<()> {
             seconds,
             seed,
             tiny_lidar,
+            format,
+            compression,
         } => {
             let path = simulate_cli(&out, &scenario, seconds, seed, tiny_lidar)?;
-            stdout_json(&serde_json::json!({"path": path}));
+            match format {
+                SimFormat::Folder => stdout_json(&serde_json::json!({"path": path})),
+                SimFormat::Mcap => {
+                    let bag = simulate_to_mcap(&path, compression)?;
+                    stdout_json(&serde_json::json!({
+                        "path": bag.path, "truth": path.join("groundtruth"),
+                        "bytes": bag.bytes, "messages": bag.messages,
+                    }));
+                }
+            }
             Ok(())
         }
         Command::Demo {
@@ -757,6 +788,68 @@ pub async fn ingest_cli(
     name: Option<String>,
     copy: bool,
 ) -> Result<radlab_workers::ingest::IngestOutcome> {
+    let opts = IngestOptions {
+        name,
+        copy,
+        map: None,
+    };
+    ingest_cli_opts(store, path, &opts).await
+}
+
+/// `radlab simulate --format mcap`: the simulated folder `root` written as
+/// `<root>.mcap`; the sensor folders it came from are removed (the bag holds
+/// them), `groundtruth/`, `detections/` and `calib/` stay beside it.
+pub fn simulate_to_mcap(
+    root: &Path,
+    compression: SimCompression,
+) -> Result<radlab_workers::mcap_write::BagSummary> {
+    use radlab_workers::mcap_write::{BagCompression, write_folder_as_mcap};
+    let bag = root.with_extension("mcap");
+    let c = match compression {
+        SimCompression::Zstd => BagCompression::Zstd,
+        SimCompression::Lz4 => BagCompression::Lz4,
+        SimCompression::None => BagCompression::None,
+    };
+    let started = std::time::Instant::now();
+    let summary = write_folder_as_mcap(root, &bag, c)?;
+    for d in ["radar", "lidar", "applanix"] {
+        let p = root.join(d);
+        if p.is_dir() {
+            std::fs::remove_dir_all(&p)
+                .map_err(|e| anyhow::anyhow!("cannot remove {}: {e}", p.display()))?;
+        }
+    }
+    eprintln!(
+        "wrote {} ({} messages, {} bytes) in {:.1} s",
+        bag.display(),
+        summary.messages,
+        summary.bytes,
+        started.elapsed().as_secs_f64()
+    );
+    Ok(summary)
+}
+
+/// Output layout of `radlab simulate`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SimFormat {
+    Folder,
+    Mcap,
+}
+
+/// Chunk compression of `radlab simulate --format mcap`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SimCompression {
+    Zstd,
+    Lz4,
+    None,
+}
+
+/// Ingest (a folder or an MCAP bag) with a progress bar on stderr.
+pub async fn ingest_cli_opts(
+    store: &Store,
+    path: &Path,
+    opts: &IngestOptions,
+) -> Result<radlab_workers::ingest::IngestOutcome> {
     let bar = progress_bar("ingest");
     let progress = {
         let bar = bar.clone();
@@ -766,7 +859,7 @@ pub async fn ingest_cli(
             true
         }
     };
-    let out = ingest_sequence(store, path, &IngestOptions { name, copy }, &progress).await;
+    let out = ingest_sequence(store, path, opts, &progress).await;
     bar.finish_and_clear();
     let out = out?;
     eprintln!(

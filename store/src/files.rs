@@ -1,4 +1,6 @@
 //! Reading stored files back, refusing any that changed since ingest.
+//! A file may be a slice of an MCAP bag ([`crate::bag`]): reading it seeks
+//! into the bag.
 
 use object_store::ObjectStoreExt;
 use object_store::path::Path as BlobPath;
@@ -29,9 +31,12 @@ impl Store {
                 got.bytes().await?.to_vec()
             }
             _ => {
+                // A message inside an MCAP bag: seek into the bag.
+                let slice = crate::bag::get_slice(&self.pool, file.id).await?;
                 let path = file.location.clone();
-                tokio::task::spawn_blocking(move || {
-                    std::fs::read(&path).map_err(|e| Error::io(path, e))
+                tokio::task::spawn_blocking(move || match slice {
+                    Some(s) => crate::bag::read_slice_blocking(&s),
+                    None => std::fs::read(&path).map_err(|e| Error::io(path, e)),
                 })
                 .await
                 .map_err(|e| Error::Conflict(format!("file reader task failed: {e}")))??

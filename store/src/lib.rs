@@ -15,6 +15,7 @@
 //! Functions that write take a `&mut SqliteConnection`, so a caller can run
 //! several of them in one transaction (ingest is all-or-nothing).
 
+pub mod bag;
 pub mod ego;
 pub mod error;
 pub mod evaluations;

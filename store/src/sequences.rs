@@ -110,6 +110,33 @@ pub async fn set_sequence_span(
     Ok(())
 }
 
+/// Replace a sequence's calibration (an MCAP ingest learns it from
+/// `/tf_static`, which may come anywhere in the bag).
+pub async fn set_sequence_calibration(
+    conn: &mut SqliteConnection,
+    id: i64,
+    calibration: &CalibrationRecord,
+) -> Result<()> {
+    let calib = serde_json::to_string(calibration).expect("calibration serialises");
+    sqlx::query("UPDATE sequences SET calibration_json = ? WHERE id = ?")
+        .bind(calib)
+        .bind(id)
+        .execute(&mut *conn)
+        .await?;
+    Ok(())
+}
+
+/// Record a file's hash once it is known (an MCAP bag is hashed while its
+/// messages are ingested, in one pass).
+pub async fn set_file_hash(conn: &mut SqliteConnection, file_id: i64, blake3_hex: &str) -> Result<()> {
+    sqlx::query("UPDATE files SET blake3 = ? WHERE id = ?")
+        .bind(blake3_hex)
+        .bind(file_id)
+        .execute(&mut *conn)
+        .await?;
+    Ok(())
+}
+
 const SEQ_COLS: &str = "SELECT id, name, root_path, copied, start_us, end_us, calibration_json, created_us FROM sequences";
 
 pub async fn find_sequence_by_root(

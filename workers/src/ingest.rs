@@ -32,6 +32,8 @@ pub struct IngestOptions {
     pub name: Option<String>,
     /// Copy files into the blob store instead of referencing them in place.
     pub copy: bool,
+    /// MCAP only: the topics map file (default topics otherwise).
+    pub map: Option<PathBuf>,
 }
 
 /// What an ingest produced.
@@ -85,14 +87,14 @@ pub fn check_allowed_root(path: &Path, roots: &[PathBuf]) -> Result<PathBuf> {
     })
 }
 
-fn read_text(path: &Path) -> Result<String> {
+pub(crate) fn read_text(path: &Path) -> Result<String> {
     std::fs::read_to_string(path)
         .map_err(|e| Error::input(path.display().to_string(), format!("cannot read: {e}")))
 }
 
 /// Sorted `(timestamp_us, path)` of the files in `dir` with extension `ext`;
 /// every stem must be an integer microsecond timestamp.
-fn list_timestamped(dir: &Path, ext: &str) -> Result<Vec<(i64, PathBuf)>> {
+pub(crate) fn list_timestamped(dir: &Path, ext: &str) -> Result<Vec<(i64, PathBuf)>> {
     let mut out = Vec::new();
     let entries = std::fs::read_dir(dir)
         .map_err(|e| Error::input(dir.display().to_string(), format!("cannot list: {e}")))?;
@@ -261,13 +263,48 @@ fn label_scans(frames: Vec<(i64, Vec<BoreasLabel>)>) -> Vec<LabelScan> {
         .collect()
 }
 
-/// Ingest the sequence directory `path` into `store`.
+/// The outcome of ingesting an already stored sequence again.
+pub(crate) async fn existing_outcome(
+    store: &Store,
+    existing: sequences::SequenceRow,
+) -> Result<IngestOutcome> {
+    let counts = sequences::sequence_counts(&store.pool, existing.id).await?;
+    let versions = labels::list_label_versions(&store.pool, existing.id).await?;
+    Ok(IngestOutcome {
+        sequence_id: existing.id,
+        name: existing.name,
+        created: false,
+        radar_scans: counts.radar_scans as usize,
+        lidar_frames: counts.lidar_frames as usize,
+        label_versions: versions
+            .iter()
+            .filter(|v| v.kind == "lidar-reference")
+            .map(|v| v.id)
+            .collect(),
+        detection_sets: counts.detection_sets as usize,
+    })
+}
+
+/// Whether `path` names an MCAP bag (a file ending `.mcap`).
+pub fn is_mcap_path(path: &Path) -> bool {
+    path.is_file()
+        && path
+            .extension()
+            .and_then(|e| e.to_str())
+            .is_some_and(|e| e.eq_ignore_ascii_case("mcap"))
+}
+
+/// Ingest the sequence directory (or MCAP bag, see
+/// [`crate::ingest_mcap`]) `path` into `store`.
 pub async fn ingest_sequence(
     store: &Store,
     path: &Path,
     opts: &IngestOptions,
     progress: &dyn Progress,
 ) -> Result<IngestOutcome> {
+    if is_mcap_path(path) {
+        return crate::ingest_mcap::ingest_mcap(store, path, opts, progress).await;
+    }
     let root = path.canonicalize().map_err(|e| {
         Error::input(
             path.display().to_string(),
@@ -285,21 +322,7 @@ pub async fn ingest_sequence(
     });
 
     if let Some(existing) = sequences::find_sequence_by_root(&store.pool, &root_str).await? {
-        let counts = sequences::sequence_counts(&store.pool, existing.id).await?;
-        let versions = labels::list_label_versions(&store.pool, existing.id).await?;
-        return Ok(IngestOutcome {
-            sequence_id: existing.id,
-            name: existing.name,
-            created: false,
-            radar_scans: counts.radar_scans as usize,
-            lidar_frames: counts.lidar_frames as usize,
-            label_versions: versions
-                .iter()
-                .filter(|v| v.kind == "lidar-reference")
-                .map(|v| v.id)
-                .collect(),
-            detection_sets: counts.detection_sets as usize,
-        });
+        return existing_outcome(store, existing).await;
     }
 
     // Layout and small files first: fail fast, before any writing.

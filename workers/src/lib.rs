@@ -1,7 +1,9 @@
 //! radlab-workers: the job runner and one adapter per job kind.
 //!
 //! - [`ingest`]: turn a Boreas / Boreas-RT directory into a stored sequence,
-//!   streaming and all-or-nothing.
+//!   streaming and all-or-nothing; [`ingest_mcap`] the same from a ROS 2
+//!   MCAP bag ([`mcap_map`]: its topics map; [`mcap_write`]: a drive folder
+//!   written as a bag).
 //! - [`runner`]: claim jobs from the queue, heartbeat their leases, run them
 //!   and record the outcome (publishing their label versions atomically).
 //! - [`stages`]: the registries of job kinds and labelling stages, and the
@@ -17,7 +19,10 @@ pub mod doppler_stages;
 pub mod error;
 pub mod evaluate;
 pub mod ingest;
+pub mod ingest_mcap;
 pub mod label_stages;
+pub mod mcap_map;
+pub mod mcap_write;
 pub mod pipeline;
 pub mod runner;
 pub mod scheduler;

@@ -313,6 +313,7 @@ fn run_ingest<'a>(ctx: &'a JobContext, job: &'a jobs::Job) -> StageFuture<'a> {
         let opts = IngestOptions {
             name: p.name,
             copy: p.copy,
+            map: None,
         };
         let progress = |f: f64, m: &str| ctx.progress(f, m);
         let out = ingest_sequence(&ctx.store, &p.path, &opts, &progress).await?;

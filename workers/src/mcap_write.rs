@@ -1,0 +1,234 @@
+//! A Boreas / Boreas-RT drive folder written as a ROS 2 MCAP bag in the
+//! layout [`crate::ingest_mcap`] reads by default (interfaces.md, "MCAP
+//! ingest"): radar PNGs as `sensor_msgs/msg/CompressedImage`, lidar `.bin`
+//! sweeps as `sensor_msgs/msg/PointCloud2` (`x, y, z, intensity` float32,
+//! `ring` uint16, `t` float64 s relative to the stamp), the pose CSVs as
+//! `nav_msgs/msg/Odometry` (twist in the body frame), the calibration as
+//! `/tf_static` and the scalar calibrations as the `misc_calibrations`
+//! metadata record. Messages are written in time order, one file at a time
+//! (streaming: at most one scan in memory), chunked and compressed by the
+//! `mcap` crate's writer.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::Path;
+
+use mcap::records::{MessageHeader, Metadata};
+use radlab_core::boreas::{
+    decode_lidar_bin, parse_misc_calibrations, parse_pose_csv, parse_transform_txt,
+};
+use radlab_core::ros2::msgs::schema_text;
+use radlab_core::ros2::pointcloud::{BOREAS_POINT_STEP, boreas_point_fields, lidar_points_to_data};
+use radlab_core::ros2::{
+    CompressedImage, Header, Odometry, PointCloud2, TfMessage, Time, TransformStamped,
+};
+
+use crate::ingest::{list_timestamped, read_text};
+use crate::ingest_mcap::MISC_CALIBRATION_METADATA;
+use crate::mcap_map::TopicMap;
+use crate::{Error, Result};
+
+/// Chunk compression of the written bag.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BagCompression {
+    Zstd,
+    Lz4,
+    None,
+}
+
+/// What was written.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct BagSummary {
+    pub path: String,
+    pub bytes: u64,
+    pub messages: u64,
+    pub radar_scans: usize,
+    pub lidar_frames: usize,
+}
+
+fn mcap_err(path: &Path) -> impl Fn(mcap::McapError) -> Error + '_ {
+    move |e| Error::input(path.display().to_string(), format!("MCAP writer: {e}"))
+}
+
+#[derive(PartialEq, Eq, PartialOrd, Ord)]
+enum Item {
+    // Order within one timestamp: poses before the scans they cover.
+    LidarPose(usize),
+    RadarPose(usize),
+    Radar(usize),
+    Lidar(usize),
+}
+
+/// Write the drive folder `root` as the bag `out` (which must not exist).
+pub fn write_folder_as_mcap(
+    root: &Path,
+    out: &Path,
+    compression: BagCompression,
+) -> Result<BagSummary> {
+    if out.exists() {
+        return Err(Error::input(
+            out.display().to_string(),
+            "already exists: write the bag to a new path",
+        ));
+    }
+    let topics = TopicMap::default();
+    let (t, f) = (&topics.topics, &topics.frames);
+    let calib = root.join("calib");
+    let t_al = parse_transform_txt(
+        &read_text(&calib.join("T_applanix_lidar.txt"))?,
+        "calib/T_applanix_lidar.txt",
+    )?;
+    let t_rl = parse_transform_txt(
+        &read_text(&calib.join("T_radar_lidar.txt"))?,
+        "calib/T_radar_lidar.txt",
+    )?;
+    let misc_path = calib.join("misc_calibrations.yaml");
+    let misc = if misc_path.is_file() {
+        parse_misc_calibrations(&read_text(&misc_path)?, "calib/misc_calibrations.yaml")?
+    } else {
+        Default::default()
+    };
+    let poses = |sensor: &str| -> Result<Vec<radlab_core::boreas::PoseSample>> {
+        let p = root.join("applanix").join(format!("{sensor}_poses.csv"));
+        if !p.is_file() {
+            return Ok(Vec::new());
+        }
+        Ok(parse_pose_csv(&read_text(&p)?, &format!("applanix/{sensor}_poses.csv"))?)
+    };
+    let (lidar_poses, radar_poses) = (poses("lidar")?, poses("radar")?);
+    let list = |dir: &str, ext: &str| -> Result<Vec<(i64, std::path::PathBuf)>> {
+        let d = root.join(dir);
+        if d.is_dir() { list_timestamped(&d, ext) } else { Ok(Vec::new()) }
+    };
+    let (radar_files, lidar_files) = (list("radar", "png")?, list("lidar", "bin")?);
+
+    let mut items: Vec<(i64, Item)> = Vec::new();
+    items.extend(lidar_poses.iter().enumerate().map(|(i, p)| (p.t_us, Item::LidarPose(i))));
+    items.extend(radar_poses.iter().enumerate().map(|(i, p)| (p.t_us, Item::RadarPose(i))));
+    items.extend(radar_files.iter().enumerate().map(|(i, (t, _))| (*t, Item::Radar(i))));
+    items.extend(lidar_files.iter().enumerate().map(|(i, (t, _))| (*t, Item::Lidar(i))));
+    items.sort();
+    let first_us = items.first().map(|i| i.0).unwrap_or(0);
+
+    let file = File::create(out)
+        .map_err(|e| Error::input(out.display().to_string(), format!("cannot create: {e}")))?;
+    let e = mcap_err(out);
+    let mut w = mcap::WriteOptions::new()
+        .profile("ros2")
+        .library(concat!("radlab ", env!("CARGO_PKG_VERSION")))
+        .compression(match compression {
+            BagCompression::Zstd => Some(mcap::Compression::Zstd),
+            BagCompression::Lz4 => Some(mcap::Compression::Lz4),
+            BagCompression::None => None,
+        })
+        .create(BufWriter::with_capacity(1 << 20, file))
+        .map_err(&e)?;
+    let none = BTreeMap::new();
+    let mut channel = |w: &mut mcap::Writer<_>, schema: &str, text: String, topic: &str| {
+        let s = w.add_schema(schema, "ros2msg", text.as_bytes()).map_err(&e)?;
+        w.add_channel(s, topic, "cdr", &none).map_err(&e)
+    };
+    let ch_tf = channel(&mut w, TfMessage::SCHEMA, schema_text::tf_message(), &t.tf_static)?;
+    let ch_radar = channel(&mut w, CompressedImage::SCHEMA, schema_text::compressed_image(), &t.radar)?;
+    let ch_lidar = channel(&mut w, PointCloud2::SCHEMA, schema_text::point_cloud2(), &t.lidar)?;
+    let ch_lodom = channel(&mut w, Odometry::SCHEMA, schema_text::odometry(), &t.lidar_odom)?;
+    let ch_rodom = channel(&mut w, Odometry::SCHEMA, schema_text::odometry(), &t.radar_odom)?;
+    let e = mcap_err(out);
+
+    w.write_metadata(&Metadata {
+        name: MISC_CALIBRATION_METADATA.into(),
+        metadata: [
+            ("radar_offset".to_string(), format!("{}", misc.radar_offset_m)),
+            ("radar_doppler_beta".to_string(), format!("{}", misc.radar_doppler_beta_s)),
+            ("wheel_radius".to_string(), format!("{}", misc.wheel_radius_m)),
+        ]
+        .into_iter()
+        .collect(),
+    })
+    .map_err(&e)?;
+    let mut messages = 0u64;
+    let mut put = |w: &mut mcap::Writer<_>, channel_id: u16, t_us: i64, data: &[u8]| {
+        let t_ns = (t_us.max(0) as u64) * 1000;
+        w.write_to_known_channel(
+            &MessageHeader {
+                channel_id,
+                sequence: messages as u32,
+                log_time: t_ns,
+                publish_time: t_ns,
+            },
+            data,
+        )
+        .map_err(&e)?;
+        messages += 1;
+        Ok::<(), Error>(())
+    };
+    let stamp0 = Time::from_us(first_us);
+    let tf = TfMessage {
+        transforms: vec![
+            TransformStamped::from_isometry(&f.applanix, &f.lidar, &t_al, stamp0),
+            TransformStamped::from_isometry(&f.radar, &f.lidar, &t_rl, stamp0),
+        ],
+    };
+    put(&mut w, ch_tf, first_us, &tf.encode())?;
+    for (t_us, item) in &items {
+        match item {
+            Item::LidarPose(i) => {
+                let m = Odometry::from_pose_sample(&lidar_poses[*i], "enu", &f.lidar);
+                put(&mut w, ch_lodom, *t_us, &m.encode())?;
+            }
+            Item::RadarPose(i) => {
+                let m = Odometry::from_pose_sample(&radar_poses[*i], "enu", &f.radar);
+                put(&mut w, ch_rodom, *t_us, &m.encode())?;
+            }
+            Item::Radar(i) => {
+                let p = &radar_files[*i].1;
+                let png = std::fs::read(p).map_err(|err| {
+                    Error::input(p.display().to_string(), format!("cannot read: {err}"))
+                })?;
+                let m = CompressedImage {
+                    header: Header {
+                        stamp: Time::from_us(*t_us),
+                        frame_id: f.radar.clone(),
+                    },
+                    format: "png".into(),
+                    data: &png,
+                };
+                put(&mut w, ch_radar, *t_us, &m.encode())?;
+            }
+            Item::Lidar(i) => {
+                let p = &lidar_files[*i].1;
+                let name = p.display().to_string();
+                let bytes = std::fs::read(p)
+                    .map_err(|err| Error::input(&name, format!("cannot read: {err}")))?;
+                let points = decode_lidar_bin(&bytes, &name)?;
+                let data = lidar_points_to_data(&points);
+                let m = PointCloud2 {
+                    header: Header {
+                        stamp: Time::from_us(*t_us),
+                        frame_id: f.lidar.clone(),
+                    },
+                    height: 1,
+                    width: points.len() as u32,
+                    fields: boreas_point_fields(),
+                    is_bigendian: false,
+                    point_step: BOREAS_POINT_STEP as u32,
+                    row_step: (BOREAS_POINT_STEP * points.len()) as u32,
+                    data: &data,
+                    is_dense: true,
+                };
+                put(&mut w, ch_lidar, *t_us, &m.encode())?;
+            }
+        }
+    }
+    w.finish().map_err(&e)?;
+    drop(w);
+    let bytes = std::fs::metadata(out).map(|m| m.len()).unwrap_or(0);
+    Ok(BagSummary {
+        path: out.display().to_string(),
+        bytes,
+        messages,
+        radar_scans: radar_files.len(),
+        lidar_frames: lidar_files.len(),
+    })
+}
