@@ -14,7 +14,11 @@ use std::io::Read as _;
 use common::Env;
 use serde_json::Value;
 
-async fn fetch(client: &reqwest::Client, url: &str, encoding: Option<&str>) -> (u16, Option<String>, Vec<u8>) {
+async fn fetch(
+    client: &reqwest::Client,
+    url: &str,
+    encoding: Option<&str>,
+) -> (u16, Option<String>, Vec<u8>) {
     let mut req = client.get(url);
     if let Some(e) = encoding {
         req = req.header("accept-encoding", e);
@@ -49,9 +53,10 @@ async fn label_export_is_whole_with_and_without_gzip() {
     assert_eq!(status, 200);
     assert_eq!(ce, None);
     let doc: Value = serde_json::from_slice(&plain).expect("plain export is JSON");
-    let truth: Value =
-        serde_json::from_slice(&std::fs::read(seq_dir.join("groundtruth/radar_boxes.json")).unwrap())
-            .unwrap();
+    let truth: Value = serde_json::from_slice(
+        &std::fs::read(seq_dir.join("groundtruth/radar_boxes.json")).unwrap(),
+    )
+    .unwrap();
     let n_scans = truth["scans"].as_array().unwrap().len();
     assert!(n_scans > 4, "the drive has scans");
     assert_eq!(doc["scans"].as_array().unwrap().len(), n_scans);
@@ -64,7 +69,10 @@ async fn label_export_is_whole_with_and_without_gzip() {
             None => body,
             Some(other) => panic!("unexpected content-encoding {other} for {encoding}"),
         };
-        assert_eq!(decoded, plain, "export with Accept-Encoding: {encoding} differs");
+        assert_eq!(
+            decoded, plain,
+            "export with Accept-Encoding: {encoding} differs"
+        );
     }
     // The server is still healthy after the compressed streams ended.
     let (status, _, _) = fetch(&client, &server.api("/health"), Some("gzip")).await;

@@ -36,7 +36,14 @@ fn ensure_python_mcap() {
         return;
     }
     let out = Command::new("python3")
-        .args(["-m", "pip", "install", "--quiet", "mcap", "mcap-ros2-support"])
+        .args([
+            "-m",
+            "pip",
+            "install",
+            "--quiet",
+            "mcap",
+            "mcap-ros2-support",
+        ])
         .output()
         .expect("python3 -m pip must run (CPython 3.11 + pip are required)");
     assert!(
@@ -44,14 +51,22 @@ fn ensure_python_mcap() {
         "pip install mcap mcap-ros2-support failed: {}",
         String::from_utf8_lossy(&out.stderr)
     );
-    assert!(ok(()), "mcap / mcap_ros2 still not importable after pip install");
+    assert!(
+        ok(()),
+        "mcap / mcap_ros2 still not importable after pip install"
+    );
 }
 
 fn python_bag(drive: &Path, out: &Path, compression: &str) {
     ensure_python_mcap();
     let o = Command::new("python3")
         .arg(repo().join("tests/mcap_from_folder.py"))
-        .args([drive.to_str().unwrap(), out.to_str().unwrap(), "--compression", compression])
+        .args([
+            drive.to_str().unwrap(),
+            out.to_str().unwrap(),
+            "--compression",
+            compression,
+        ])
         .output()
         .expect("run python3");
     assert!(
@@ -169,7 +184,10 @@ async fn post_detections(server: &common::Server, drive: &Path, sid: i64) {
     views.sort();
     assert!(!views.is_empty(), "the simulated drive has detector views");
     for v in views {
-        let mut files: Vec<PathBuf> = std::fs::read_dir(&v).unwrap().map(|e| e.unwrap().path()).collect();
+        let mut files: Vec<PathBuf> = std::fs::read_dir(&v)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .collect();
         files.sort();
         let frames: Vec<Value> = files
             .iter()
@@ -279,7 +297,10 @@ fn python_bag_ingests_like_the_folder_and_labels_the_same() {
                     assert_eq!(r.status().as_u16(), 200, "{kind} {id}");
                     got.push(r.bytes().await.unwrap());
                 }
-                assert_eq!(got[0], got[1], "{kind} #{i}: bag read differs from folder read");
+                assert_eq!(
+                    got[0], got[1],
+                    "{kind} #{i}: bag read differs from folder read"
+                );
             }
         }
         post_detections(&server, &drive, b).await;
@@ -288,7 +309,11 @@ fn python_bag_ingests_like_the_folder_and_labels_the_same() {
     let det = "SELECT s.view, d.frame_timestamp_us, d.class, d.x, d.y, d.z, d.l, d.w, d.h, d.yaw, d.score, \
                d.num_points FROM detections d JOIN detection_sets s ON s.id = d.detection_set_id \
                WHERE s.sequence_id = ? ORDER BY s.view, d.frame_timestamp_us, d.rowid";
-    assert_eq!(rows(&env.db_path(), det, f), rows(&env.db_path(), det, b), "detections");
+    assert_eq!(
+        rows(&env.db_path(), det, f),
+        rows(&env.db_path(), det, b),
+        "detections"
+    );
 
     let (ef, eb) = (label_export(&env, f), label_export(&env, b));
     let n_boxes: usize = ef["scans"]
@@ -310,23 +335,63 @@ fn python_bag_ingests_like_the_folder_and_labels_the_same() {
 #[test]
 fn rust_writer_bag_matches_the_folder() {
     let env = Env::new();
-    let args = ["--seconds", "2", "--seed", "11", "--tiny-lidar", "--scenario", "mixed"];
+    let args = [
+        "--seconds",
+        "2",
+        "--seed",
+        "11",
+        "--tiny-lidar",
+        "--scenario",
+        "mixed",
+    ];
     let folder = env.run_json(&[&["simulate", "--out", "a"][..], &args].concat());
     let bag = env.run_json(
-        &[&["simulate", "--out", "b", "--format", "mcap", "--compression", "zstd"][..], &args].concat(),
+        &[
+            &[
+                "simulate",
+                "--out",
+                "b",
+                "--format",
+                "mcap",
+                "--compression",
+                "zstd",
+            ][..],
+            &args,
+        ]
+        .concat(),
     );
     let bag_path = PathBuf::from(bag["path"].as_str().unwrap());
     assert!(bag_path.is_file() && bag_path.extension().unwrap() == "mcap");
-    assert!(Path::new(bag["truth"].as_str().unwrap()).join("radar_boxes.json").is_file());
+    assert!(
+        Path::new(bag["truth"].as_str().unwrap())
+            .join("radar_boxes.json")
+            .is_file()
+    );
     let f = ingest(&env, Path::new(folder["path"].as_str().unwrap()));
     let b = ingest(&env, &bag_path);
     assert_same_sequence(&env.db_path(), f, b);
     // Uncompressed chunks: slices point straight into the bag.
     let bag2 = env.run_json(
-        &[&["simulate", "--out", "c", "--format", "mcap", "--compression", "none"][..], &args].concat(),
+        &[
+            &[
+                "simulate",
+                "--out",
+                "c",
+                "--format",
+                "mcap",
+                "--compression",
+                "none",
+            ][..],
+            &args,
+        ]
+        .concat(),
     );
-    let c = env.run_json(&["ingest", bag2["path"].as_str().unwrap(), "--name", "uncompressed"])
-        ["sequence_id"]
+    let c = env.run_json(&[
+        "ingest",
+        bag2["path"].as_str().unwrap(),
+        "--name",
+        "uncompressed",
+    ])["sequence_id"]
         .as_i64()
         .unwrap();
     assert_same_sequence(&env.db_path(), f, c);
@@ -342,43 +407,43 @@ fn rust_writer_bag_matches_the_folder() {
 
 /// Rewrite `src` into `dst` message by message; `edit(topic, index in topic,
 /// schema name, data)` may change the schema name and the data.
-fn rewrite_bag(src: &Path, dst: &Path, mut edit: impl FnMut(&str, usize, &mut String, &mut Vec<u8>)) {
+fn rewrite_bag(
+    src: &Path,
+    dst: &Path,
+    mut edit: impl FnMut(&str, usize, &mut String, &mut Vec<u8>),
+) {
+    use radlab_workers::mcap_io::{McapWriter, read_all_messages};
     let bytes = std::fs::read(src).unwrap();
-    let mut w = mcap::WriteOptions::new()
-        .profile("ros2")
-        .create(std::io::BufWriter::new(std::fs::File::create(dst).unwrap()))
-        .unwrap();
+    let mut w = McapWriter::new(
+        std::io::BufWriter::new(std::fs::File::create(dst).unwrap()),
+        "ros2",
+        "radlab tests",
+        radlab_store::bag::Compression::Zstd,
+    )
+    .unwrap();
     let mut channels: BTreeMap<(String, String), u16> = BTreeMap::new();
     let mut counts: BTreeMap<String, usize> = BTreeMap::new();
-    for m in mcap::MessageStream::new(&bytes).unwrap() {
-        let m = m.unwrap();
-        let topic = m.channel.topic.clone();
-        let schema = m.channel.schema.as_ref().unwrap();
-        let (mut name, text) = (schema.name.clone(), schema.data.to_vec());
+    for (topic, schema, text, header, data) in read_all_messages(&bytes).unwrap() {
+        let mut name = schema;
         let idx = counts.entry(topic.clone()).or_default();
-        let mut data = m.data.to_vec();
+        let mut data = data;
         edit(&topic, *idx, &mut name, &mut data);
         *idx += 1;
         let key = (topic.clone(), name.clone());
         let ch = match channels.get(&key) {
             Some(c) => *c,
             None => {
-                let s = w.add_schema(&name, "ros2msg", &text).unwrap();
-                let c = w.add_channel(s, &topic, "cdr", &BTreeMap::new()).unwrap();
+                let s = w.add_schema(&name, "ros2msg", &text);
+                let c = w.add_channel(s, &topic, "cdr");
                 channels.insert(key, c);
                 c
             }
         };
-        w.write_to_known_channel(
-            &mcap::records::MessageHeader {
-                channel_id: ch,
-                sequence: m.sequence,
-                log_time: m.log_time,
-                publish_time: m.publish_time,
-            },
-            &data,
-        )
-        .unwrap();
+        let h = radlab_workers::mcap_io::MessageHeader {
+            channel_id: ch,
+            ..header
+        };
+        w.write_message(&h, &data).unwrap();
     }
     w.finish().unwrap();
 }
@@ -452,7 +517,11 @@ fn bad_bags_name_topic_message_and_field_and_store_nothing() {
         *x ^= 0x5a;
     }
     std::fs::write(&corrupt, &bytes).unwrap();
-    cases.push(("corrupt chunk", corrupt, vec!["corrupt chunk at byte", "last message read: topic"]));
+    cases.push((
+        "corrupt chunk",
+        corrupt,
+        vec!["corrupt chunk at byte", "last message read: topic"],
+    ));
 
     let unknown = env.path().join("unknown-schema.mcap");
     rewrite_bag(&good, &unknown, |topic, _, name, _| {
@@ -463,7 +532,11 @@ fn bad_bags_name_topic_message_and_field_and_store_nothing() {
     cases.push((
         "unknown schema",
         unknown,
-        vec!["topic /lidar/points, message 0", "field schema", "sensor_msgs/msg/LaserScan"],
+        vec![
+            "topic /lidar/points, message 0",
+            "field schema",
+            "sensor_msgs/msg/LaserScan",
+        ],
     ));
 
     let no_z = env.path().join("no-z.mcap");
@@ -475,13 +548,18 @@ fn bad_bags_name_topic_message_and_field_and_store_nothing() {
             *data = c.encode();
         }
     });
-    cases.push(("PointCloud2 without z", no_z, vec!["topic /lidar/points, message 3", "field fields", "`z`"]));
+    cases.push((
+        "PointCloud2 without z",
+        no_z,
+        vec!["topic /lidar/points, message 3", "field fields", "`z`"],
+    ));
 
     let small = env.path().join("small-radar.mcap");
     rewrite_bag(&good, &small, |topic, i, _, data| {
         if topic == "/radar/b_scan_png" && i == 2 {
-            let mut img = radlab_core::ros2::CompressedImage::decode(&mut CdrReader::new(data, "m").unwrap())
-                .unwrap();
+            let mut img =
+                radlab_core::ros2::CompressedImage::decode(&mut CdrReader::new(data, "m").unwrap())
+                    .unwrap();
             let png = small_png();
             img.data = &png;
             *data = img.encode();
@@ -507,7 +585,11 @@ fn bad_bags_name_topic_message_and_field_and_store_nothing() {
     cases.push((
         "timestamps going backwards",
         back,
-        vec!["topic /lidar/points, message 5", "field header.stamp", "going backwards"],
+        vec![
+            "topic /lidar/points, message 5",
+            "field header.stamp",
+            "going backwards",
+        ],
     ));
 
     for (what, path, needles) in cases {
@@ -518,8 +600,15 @@ fn bad_bags_name_topic_message_and_field_and_store_nothing() {
         for n in needles {
             assert!(err.contains(n), "{what}: error lacks {n:?}: {err}");
         }
-        assert!(err.contains(path.to_str().unwrap()), "{what}: error names the bag: {err}");
-        assert_eq!(db_counts(&env.db_path()), before, "{what}: something was stored");
+        assert!(
+            err.contains(path.to_str().unwrap()),
+            "{what}: error names the bag: {err}"
+        );
+        assert_eq!(
+            db_counts(&env.db_path()),
+            before,
+            "{what}: something was stored"
+        );
     }
     // The good bag still ingests.
     ingest(&env, &good);

@@ -38,9 +38,14 @@ fn peak_rss_mb() -> f64 {
 
 async fn ingest_timed(store: &Store, path: &Path, what: &str, bytes: u64) -> f64 {
     let t = Instant::now();
-    let out = ingest_sequence(store, path, &IngestOptions::default(), &|_: f64, _: &str| true)
-        .await
-        .expect("ingest");
+    let out = ingest_sequence(
+        store,
+        path,
+        &IngestOptions::default(),
+        &|_: f64, _: &str| true,
+    )
+    .await
+    .expect("ingest");
     let dt = t.elapsed().as_secs_f64();
     let scans = out.radar_scans + out.lidar_frames;
     println!(
@@ -114,11 +119,17 @@ async fn main() {
         ingest_timed(&store, bag, &format!("mcap ingest ({name})"), bytes).await;
         match Command::new("python3").arg(&script).arg(bag).output() {
             Ok(o) if o.status.success() => {
-                print!("python mcap ({name}): {}", String::from_utf8_lossy(&o.stdout))
+                print!(
+                    "python mcap ({name}): {}",
+                    String::from_utf8_lossy(&o.stdout)
+                )
             }
             Ok(o) => println!(
                 "python mcap ({name}) failed (pip install mcap mcap-ros2-support): {}",
-                String::from_utf8_lossy(&o.stderr).lines().last().unwrap_or("")
+                String::from_utf8_lossy(&o.stderr)
+                    .lines()
+                    .last()
+                    .unwrap_or("")
             ),
             Err(e) => println!("python3 not runnable: {e}"),
         }

@@ -109,6 +109,10 @@ pub enum Command {
         /// Chunk compression of an `mcap` bag.
         #[arg(long, default_value = "zstd")]
         compression: SimCompression,
+        /// `mcap` only: write the drive this many times in a row (shifted in
+        /// time), for a large bag from a short simulation (benchmarks).
+        #[arg(long, default_value_t = 1)]
+        mcap_repeat: usize,
     },
     /// Simulate a short drive, ingest it, run the stages that exist, serve it.
     Demo {
@@ -327,7 +331,10 @@ pub async fn run(cli: Cli) -> Result<()> {
         } => {
             let store = Store::open(&cli.db, &cli.data_dir).await?;
             if map.is_some() && !radlab_workers::ingest::is_mcap_path(&path) {
-                bail!("--map applies to .mcap bags only; {} is not one", path.display());
+                bail!(
+                    "--map applies to .mcap bags only; {} is not one",
+                    path.display()
+                );
             }
             let opts = IngestOptions { name, copy, map };
             let out = ingest_cli_opts(&store, &path, &opts).await?;
@@ -405,12 +412,13 @@ pub async fn run(cli: Cli) -> Result<()> {
             tiny_lidar,
             format,
             compression,
+            mcap_repeat,
         } => {
             let path = simulate_cli(&out, &scenario, seconds, seed, tiny_lidar)?;
             match format {
                 SimFormat::Folder => stdout_json(&serde_json::json!({"path": path})),
                 SimFormat::Mcap => {
-                    let bag = simulate_to_mcap(&path, compression)?;
+                    let bag = simulate_to_mcap(&path, compression, mcap_repeat)?;
                     stdout_json(&serde_json::json!({
                         "path": bag.path, "truth": path.join("groundtruth"),
                         "bytes": bag.bytes, "messages": bag.messages,
@@ -802,8 +810,9 @@ pub async fn ingest_cli(
 pub fn simulate_to_mcap(
     root: &Path,
     compression: SimCompression,
+    repeats: usize,
 ) -> Result<radlab_workers::mcap_write::BagSummary> {
-    use radlab_workers::mcap_write::{BagCompression, write_folder_as_mcap};
+    use radlab_workers::mcap_write::{BagCompression, write_folder_as_mcap_repeated};
     let bag = root.with_extension("mcap");
     let c = match compression {
         SimCompression::Zstd => BagCompression::Zstd,
@@ -811,7 +820,7 @@ pub fn simulate_to_mcap(
         SimCompression::None => BagCompression::None,
     };
     let started = std::time::Instant::now();
-    let summary = write_folder_as_mcap(root, &bag, c)?;
+    let summary = write_folder_as_mcap_repeated(root, &bag, c, repeats)?;
     for d in ["radar", "lidar", "applanix"] {
         let p = root.join(d);
         if p.is_dir() {

@@ -109,8 +109,8 @@ pub fn decompress_chunk(
         Compression::None => out.extend_from_slice(compressed),
         Compression::Zstd => {
             out.reserve(uncompressed_size);
-            let mut d = zstd::stream::read::Decoder::new(compressed)
-                .map_err(|e| format!("zstd: {e}"))?;
+            let mut d =
+                zstd::stream::read::Decoder::new(compressed).map_err(|e| format!("zstd: {e}"))?;
             (&mut d)
                 .take(uncompressed_size as u64 + 1)
                 .read_to_end(out)
@@ -201,10 +201,7 @@ pub async fn get_slice(pool: &SqlitePool, file_id: i64) -> Result<Option<SliceRo
 pub fn read_slice_blocking(s: &SliceRow) -> Result<Vec<u8>> {
     let path = &s.container_location;
     let mut f = std::fs::File::open(path).map_err(|e| Error::io(path.clone(), e))?;
-    let size = f
-        .metadata()
-        .map_err(|e| Error::io(path.clone(), e))?
-        .len() as i64;
+    let size = f.metadata().map_err(|e| Error::io(path.clone(), e))?.len() as i64;
     if size != s.container_size_bytes {
         return Err(Error::FileChanged {
             path: path.clone(),
@@ -243,7 +240,10 @@ pub fn read_slice_blocking(s: &SliceRow) -> Result<Vec<u8>> {
             let mut records = Vec::new();
             decompress_chunk(compression, &compressed, unc as usize, &mut records)
                 .map_err(|e| changed(format!("chunk at byte {off}: {e}")))?;
-            let (a, b) = (s.data_offset as usize, (s.data_offset + s.data_length) as usize);
+            let (a, b) = (
+                s.data_offset as usize,
+                (s.data_offset + s.data_length) as usize,
+            );
             if b > records.len() {
                 return Err(changed(format!(
                     "message data [{a}, {b}) lies outside the chunk's {} bytes",

@@ -128,7 +128,11 @@ pub async fn set_sequence_calibration(
 
 /// Record a file's hash once it is known (an MCAP bag is hashed while its
 /// messages are ingested, in one pass).
-pub async fn set_file_hash(conn: &mut SqliteConnection, file_id: i64, blake3_hex: &str) -> Result<()> {
+pub async fn set_file_hash(
+    conn: &mut SqliteConnection,
+    file_id: i64,
+    blake3_hex: &str,
+) -> Result<()> {
     sqlx::query("UPDATE files SET blake3 = ? WHERE id = ?")
         .bind(blake3_hex)
         .bind(file_id)

@@ -28,7 +28,6 @@ use std::fs::File;
 use std::io::{BufReader, Read};
 use std::path::Path;
 
-use mcap::records::{Record, op};
 use radlab_core::boreas::{
     MiscCalibration, PoseSample, PoseTrack, RadarDecodeOptions, decode_radar_png,
 };
@@ -41,11 +40,11 @@ use radlab_store::sequences::{self, CalibrationRecord, NewRadarScan, isometry_to
 use radlab_store::{Store, files, now_us};
 
 use crate::ingest::{IngestOptions, IngestOutcome, Progress};
+use crate::mcap_io::{self, ChunkHeader, op};
 use crate::mcap_map::{TopicMap, parse_topic_map};
 use crate::{Error, Result};
 
-/// MCAP magic (MCAP specification, "Magic").
-const MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
+const MAGIC: &[u8; 8] = mcap_io::MAGIC;
 /// Refuse records larger than this (a corrupt length field would otherwise
 /// ask for an absurd allocation).
 const MAX_RECORD_BYTES: u64 = 1 << 31;
@@ -224,7 +223,7 @@ struct Reader {
 }
 
 impl Reader {
-    fn chunk_error(&self, offset: u64, header: &mcap::records::ChunkHeader, m: String) -> Error {
+    fn chunk_error(&self, offset: u64, header: &ChunkHeader, m: String) -> Error {
         Error::input(
             &self.bag_name,
             format!(
@@ -251,20 +250,24 @@ impl Reader {
     ) -> Result<()> {
         match opcode {
             op::SCHEMA | op::CHANNEL | op::METADATA => {
-                let rec = mcap::parse_record(opcode, body).map_err(|e| {
+                let bad = |e: String| {
                     Error::input(
                         &self.bag_name,
                         format!("record {opcode:#04x} near byte {bag_pos}: {e}"),
                     )
-                })?;
-                match rec {
-                    Record::Schema { header, .. } => {
-                        self.schemas.insert(header.id, (header.name, header.encoding));
+                };
+                match opcode {
+                    op::SCHEMA => {
+                        let sch = mcap_io::Schema::parse(body).map_err(bad)?;
+                        self.schemas.insert(sch.id, (sch.name, sch.encoding));
                     }
-                    Record::Channel(c) => {
+                    op::CHANNEL => {
+                        let c = mcap_io::Channel::parse(body).map_err(bad)?;
                         let (schema, _) =
                             self.schemas.get(&c.schema_id).cloned().unwrap_or_default();
                         let role = self.roles.get(&c.topic).copied();
+                        // A channel defined again (in another chunk) keeps its count
+                        // and last stamp.
                         let count = self
                             .channels
                             .values()
@@ -272,6 +275,7 @@ impl Reader {
                             .map(|o| o.count)
                             .max()
                             .unwrap_or(0);
+                        let last_stamp_us = self.channels.get(&c.id).and_then(|o| o.last_stamp_us);
                         self.channels.insert(
                             c.id,
                             ChannelInfo {
@@ -280,34 +284,47 @@ impl Reader {
                                 encoding: c.message_encoding,
                                 role,
                                 count,
-                                last_stamp_us: None,
+                                last_stamp_us,
                             },
                         );
                     }
-                    Record::Metadata(m) if m.name == MISC_CALIBRATION_METADATA => {
-                        let source = format!("{}: metadata `{}`", self.bag_name, m.name);
-                        let mut c = MiscCalibration::default();
-                        for (key, slot) in [
-                            ("radar_offset", &mut c.radar_offset_m),
-                            ("radar_doppler_beta", &mut c.radar_doppler_beta_s),
-                            ("wheel_radius", &mut c.wheel_radius_m),
-                        ] {
-                            if let Some(v) = m.metadata.get(key) {
-                                *slot = v.trim().parse::<f64>().ok().filter(|v| v.is_finite()).ok_or_else(
-                                    || Error::input(&source, format!("key {key}: `{v}` is not a finite number")),
-                                )?;
+                    _ => {
+                        let m = mcap_io::Metadata::parse(body).map_err(bad)?;
+                        if m.name == MISC_CALIBRATION_METADATA {
+                            let source = format!("{}: metadata `{}`", self.bag_name, m.name);
+                            let mut c = MiscCalibration::default();
+                            for (key, slot) in [
+                                ("radar_offset", &mut c.radar_offset_m),
+                                ("radar_doppler_beta", &mut c.radar_doppler_beta_s),
+                                ("wheel_radius", &mut c.wheel_radius_m),
+                            ] {
+                                if let Some(v) = m.metadata.get(key) {
+                                    *slot = v
+                                        .trim()
+                                        .parse::<f64>()
+                                        .ok()
+                                        .filter(|x| x.is_finite())
+                                        .ok_or_else(|| {
+                                            Error::input(
+                                                &source,
+                                                format!("key {key}: `{v}` is not a finite number"),
+                                            )
+                                        })?;
+                                }
                             }
+                            self.misc_metadata = Some((c, source));
                         }
-                        self.misc_metadata = Some((c, source));
                     }
-                    _ => {}
                 }
             }
             op::MESSAGE => {
                 if body.len() < MESSAGE_DATA_START - 9 {
                     return Err(Error::input(
                         &self.bag_name,
-                        format!("message record near byte {bag_pos} is {} bytes, too short", body.len()),
+                        format!(
+                            "message record near byte {bag_pos} is {} bytes, too short",
+                            body.len()
+                        ),
                     ));
                 }
                 let channel_id = u16::from_le_bytes([body[0], body[1]]);
@@ -317,7 +334,9 @@ impl Reader {
                 let Some(ch) = self.channels.get_mut(&channel_id) else {
                     return Err(Error::input(
                         &self.bag_name,
-                        format!("bag message {bag_index} (near byte {bag_pos}) is on channel {channel_id}, which no Channel record defined"),
+                        format!(
+                            "bag message {bag_index} (near byte {bag_pos}) is on channel {channel_id}, which no Channel record defined"
+                        ),
                     ));
                 };
                 let index = ch.count;
@@ -330,7 +349,8 @@ impl Reader {
                     self.bag_name, ch.topic
                 );
                 self.last = Some(source.clone());
-                let field_err = |field: &str, m: String| Error::input(format!("{source} (field {field})"), m);
+                let field_err =
+                    |field: &str, m: String| Error::input(format!("{source} (field {field})"), m);
                 if ch.schema != role.schema() {
                     let hint = if ch.schema.to_ascii_lowercase().contains("navtech")
                         || ch.schema.contains("FftData")
@@ -375,12 +395,14 @@ impl Reader {
                     if got != want {
                         return Err(field_err(
                             field,
-                            format!("frame `{got}`, expected `{want}` (set [frames] in the topics map)"),
+                            format!(
+                                "frame `{got}`, expected `{want}` (set [frames] in the topics map)"
+                            ),
                         ));
                     }
                     Ok(())
                 };
-                let loc = loc(MESSAGE_DATA_START - 9);
+                let loc = loc(MESSAGE_DATA_START);
                 let loc = Loc {
                     data_length: data.len() as i64,
                     ..loc
@@ -398,7 +420,11 @@ impl Reader {
                         let t_us = img.header.stamp.to_us();
                         check_stamp(ch, t_us)?;
                         let topic = ch.topic.clone();
-                        let scan = decode_radar_png(img.data, &format!("{source} (field data)"), &self.decode)?;
+                        let scan = decode_radar_png(
+                            img.data,
+                            &format!("{source} (field data)"),
+                            &self.decode,
+                        )?;
                         out(ReadScan {
                             topic,
                             t_us,
@@ -462,7 +488,8 @@ impl Reader {
                     Role::TfStatic => {
                         let m = TfMessage::decode(&mut r)?;
                         for (i, t) in m.transforms.into_iter().enumerate() {
-                            self.transforms.push((t, format!("{source} (field transforms[{i}])")));
+                            self.transforms
+                                .push((t, format!("{source} (field transforms[{i}])")));
                         }
                     }
                 }
@@ -497,32 +524,42 @@ impl Reader {
         let mut body = Vec::new();
         let mut records = Vec::new();
         let mut saw_footer = false;
+        // After DataEnd: the summary section (repeated schemas, channels,
+        // indexes), hashed but not interpreted.
+        let mut in_summary = false;
         while let Some((opcode, len)) = br.record_header()? {
             let record_start = br.pos - 9;
             br.body(len, &mut body)?;
             let body_start = br.pos - len;
             match opcode {
+                op::FOOTER => {
+                    saw_footer = true;
+                    break;
+                }
+                op::DATA_END => in_summary = true,
+                _ if in_summary => {}
                 op::CHUNK => {
-                    let rec = mcap::parse_record(op::CHUNK, &body).map_err(|e| {
+                    let header = ChunkHeader::parse(&body).map_err(|e| {
                         Error::input(
                             &self.bag_name,
                             format!("corrupt chunk at byte {record_start}: {e}"),
                         )
                     })?;
-                    let Record::Chunk { header, data } = rec else {
-                        unreachable!("parse_record(CHUNK) yields a chunk")
-                    };
-                    let records_offset = body_start + (len - data.len() as u64);
+                    let data = &body[header.records_at..header.records_at + header.records_len];
+                    let records_offset = body_start + header.records_at as u64;
                     let Some(compression) = Compression::from_mcap(&header.compression) else {
                         return Err(self.chunk_error(
                             record_start,
                             &header,
-                            format!("unknown compression `{}` (radlab reads zstd, lz4 and none)", header.compression),
+                            format!(
+                                "unknown compression `{}` (radlab reads zstd, lz4 and none)",
+                                header.compression
+                            ),
                         ));
                     };
                     bag::decompress_chunk(
                         compression,
-                        &data,
+                        data,
                         header.uncompressed_size as usize,
                         &mut records,
                     )
@@ -544,24 +581,44 @@ impl Reader {
                     let mut p = 0usize;
                     while p < records.len() {
                         if p + 9 > records.len() {
-                            return Err(self.chunk_error(record_start, &header, format!("truncated record header at offset {p} of the records")));
+                            return Err(self.chunk_error(
+                                record_start,
+                                &header,
+                                format!("truncated record header at offset {p} of the records"),
+                            ));
                         }
                         let opc = records[p];
-                        let l = u64::from_le_bytes(records[p + 1..p + 9].try_into().expect("8 bytes")) as usize;
-                        let end = p.checked_add(9).and_then(|s| s.checked_add(l)).filter(|e| *e <= records.len());
+                        let l =
+                            u64::from_le_bytes(records[p + 1..p + 9].try_into().expect("8 bytes"))
+                                as usize;
+                        let end = p
+                            .checked_add(9)
+                            .and_then(|s| s.checked_add(l))
+                            .filter(|e| *e <= records.len());
                         let Some(end) = end else {
-                            return Err(self.chunk_error(record_start, &header, format!("record at offset {p} of the records runs past the chunk's end")));
+                            return Err(self.chunk_error(
+                                record_start,
+                                &header,
+                                format!(
+                                    "record at offset {p} of the records runs past the chunk's end"
+                                ),
+                            ));
                         };
                         let rec_start = p;
                         let loc = |data_in_rec: usize| match compression {
                             Compression::None => Loc {
                                 chunk: None,
                                 compression,
-                                data_offset: records_offset as i64 + (rec_start + data_in_rec) as i64,
+                                data_offset: records_offset as i64
+                                    + (rec_start + data_in_rec) as i64,
                                 data_length: 0,
                             },
                             _ => Loc {
-                                chunk: Some((records_offset as i64, compressed_len, header.uncompressed_size as i64)),
+                                chunk: Some((
+                                    records_offset as i64,
+                                    compressed_len,
+                                    header.uncompressed_size as i64,
+                                )),
                                 compression,
                                 data_offset: (rec_start + data_in_rec) as i64,
                                 data_length: 0,
@@ -571,10 +628,6 @@ impl Reader {
                         self.record(opc, rec_body, loc, br.pos, out)?;
                         p = end;
                     }
-                }
-                op::FOOTER => {
-                    saw_footer = true;
-                    break;
                 }
                 _ => {
                     let loc = |data_in_rec: usize| Loc {
@@ -590,7 +643,10 @@ impl Reader {
         if !saw_footer {
             return Err(Error::input(
                 &self.bag_name,
-                format!("byte {}: the file ends without a footer (truncated bag?)", br.pos),
+                format!(
+                    "byte {}: the file ends without a footer (truncated bag?)",
+                    br.pos
+                ),
             ));
         }
         let (blake3, bytes_read) = br.finish()?;
@@ -642,9 +698,9 @@ pub async fn ingest_mcap(
     opts: &IngestOptions,
     progress: &dyn Progress,
 ) -> Result<IngestOutcome> {
-    let bag_path = path.canonicalize().map_err(|e| {
-        Error::input(path.display().to_string(), format!("cannot open bag: {e}"))
-    })?;
+    let bag_path = path
+        .canonicalize()
+        .map_err(|e| Error::input(path.display().to_string(), format!("cannot open bag: {e}")))?;
     let bag_str = bag_path.display().to_string();
     let bag_file_name = bag_path
         .file_name()
@@ -658,9 +714,8 @@ pub async fn ingest_mcap(
     });
     let map = match &opts.map {
         Some(m) => {
-            let text = std::fs::read_to_string(m).map_err(|e| {
-                Error::input(m.display().to_string(), format!("cannot read: {e}"))
-            })?;
+            let text = std::fs::read_to_string(m)
+                .map_err(|e| Error::input(m.display().to_string(), format!("cannot read: {e}")))?;
             parse_topic_map(&text, &m.display().to_string())?
         }
         None => TopicMap::default(),
@@ -718,9 +773,15 @@ pub async fn ingest_mcap(
         radar_doppler_beta_s: 0.0,
         wheel_radius_m: 0.0,
     };
-    let sequence_id =
-        sequences::insert_sequence(&mut tx, &name, &bag_str, opts.copy, &placeholder, created_us)
-            .await?;
+    let sequence_id = sequences::insert_sequence(
+        &mut tx,
+        &name,
+        &bag_str,
+        opts.copy,
+        &placeholder,
+        created_us,
+    )
+    .await?;
     // The bag itself: size now, hash once it has been read.
     let bag_file_id = sequences::insert_file(
         &mut tx,
@@ -737,9 +798,7 @@ pub async fn ingest_mcap(
     let reader_path = bag_path.clone();
     let reader_thread = std::thread::spawn(move || {
         reader.run(&reader_path, &mut |s| {
-            sender
-                .blocking_send(s)
-                .map_err(|_| Error::Cancelled)
+            sender.blocking_send(s).map_err(|_| Error::Cancelled)
         })
     });
 
@@ -755,6 +814,7 @@ pub async fn ingest_mcap(
         })
     };
     while let Some(s) = receiver.recv().await {
+        let bag_pos = s.bag_pos;
         let step = async {
             let rel_path = format!("{bag_file_name}#{}/{}", s.topic, s.t_us);
             let (storage, location) = match s.bytes {
@@ -823,7 +883,7 @@ pub async fn ingest_mcap(
         let done = (radar_n + lidar_n) as u64;
         if done.is_multiple_of(16)
             && !progress.report(
-                0.95 * s.bag_pos as f64 / size_bytes.max(1) as f64,
+                0.95 * bag_pos as f64 / size_bytes.max(1) as f64,
                 &format!("{radar_n} radar scans, {lidar_n} lidar frames"),
             )
         {
@@ -859,7 +919,9 @@ pub async fn ingest_mcap(
         if poses.is_empty() {
             return Err(Error::input(
                 &bag_str,
-                format!("topic {odom_topic}: no messages, but the sensor has data, so its poses are required"),
+                format!(
+                    "topic {odom_topic}: no messages, but the sensor has data, so its poses are required"
+                ),
             ));
         }
         let track = PoseTrack::new(poses, &format!("{bag_str}: topic {odom_topic}"))?;
@@ -868,7 +930,9 @@ pub async fn ingest_mcap(
                 let (a, b) = track.span_us();
                 return Err(Error::input(
                     format!("{source} (field header.stamp)"),
-                    format!("sensor timestamp {t_us} us is outside the pose span [{a}, {b}] of topic {odom_topic}"),
+                    format!(
+                        "sensor timestamp {t_us} us is outside the pose span [{a}, {b}] of topic {odom_topic}"
+                    ),
                 ));
             }
         }
@@ -886,10 +950,20 @@ pub async fn ingest_mcap(
     let radar_track = check_cover(end.radar_poses, &radar_stamps, &topics.radar_odom)?;
     let lidar_track = check_cover(end.lidar_poses, &lidar_stamps, &topics.lidar_odom)?;
     let f = &map.frames;
-    let t_applanix_lidar =
-        find_transform(&end.transforms, &f.applanix, &f.lidar, &bag_str, &topics.tf_static)?;
-    let t_radar_lidar =
-        find_transform(&end.transforms, &f.radar, &f.lidar, &bag_str, &topics.tf_static)?;
+    let t_applanix_lidar = find_transform(
+        &end.transforms,
+        &f.applanix,
+        &f.lidar,
+        &bag_str,
+        &topics.tf_static,
+    )?;
+    let t_radar_lidar = find_transform(
+        &end.transforms,
+        &f.radar,
+        &f.lidar,
+        &bag_str,
+        &topics.tf_static,
+    )?;
     let misc = end.misc_metadata.map(|m| m.0).unwrap_or_default();
     let c = &map.calibration;
     let calibration = CalibrationRecord {

@@ -21,6 +21,7 @@ pub mod evaluate;
 pub mod ingest;
 pub mod ingest_mcap;
 pub mod label_stages;
+pub mod mcap_io;
 pub mod mcap_map;
 pub mod mcap_write;
 pub mod pipeline;

@@ -100,10 +100,7 @@ pub fn parse_topic_map(text: &str, source_name: &str) -> Result<TopicMap> {
                 format!(" (line {line})")
             })
             .unwrap_or_default();
-        Error::input(
-            format!("{source_name}{at}"),
-            e.message().to_string(),
-        )
+        Error::input(format!("{source_name}{at}"), e.message().to_string())
     })?;
     let c = &map.calibration;
     for (key, v) in [
@@ -114,11 +111,20 @@ pub fn parse_topic_map(text: &str, source_name: &str) -> Result<TopicMap> {
         if let Some(v) = v
             && !v.is_finite()
         {
-            return Err(Error::input(source_name, format!("{key}: {v} is not finite")));
+            return Err(Error::input(
+                source_name,
+                format!("{key}: {v} is not finite"),
+            ));
         }
     }
     let t = &map.topics;
-    let all = [&t.lidar, &t.radar, &t.lidar_odom, &t.radar_odom, &t.tf_static];
+    let all = [
+        &t.lidar,
+        &t.radar,
+        &t.lidar_odom,
+        &t.radar_odom,
+        &t.tf_static,
+    ];
     for (i, a) in all.iter().enumerate() {
         if a.is_empty() {
             return Err(Error::input(source_name, "topics: a topic name is empty"));

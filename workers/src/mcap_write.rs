@@ -6,15 +6,13 @@
 //! `nav_msgs/msg/Odometry` (twist in the body frame), the calibration as
 //! `/tf_static` and the scalar calibrations as the `misc_calibrations`
 //! metadata record. Messages are written in time order, one file at a time
-//! (streaming: at most one scan in memory), chunked and compressed by the
-//! `mcap` crate's writer.
+//! (streaming: at most one scan in memory), chunked and compressed by
+//! [`crate::mcap_io::McapWriter`].
 
-use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::Path;
 
-use mcap::records::{MessageHeader, Metadata};
 use radlab_core::boreas::{
     decode_lidar_bin, parse_misc_calibrations, parse_pose_csv, parse_transform_txt,
 };
@@ -26,8 +24,10 @@ use radlab_core::ros2::{
 
 use crate::ingest::{list_timestamped, read_text};
 use crate::ingest_mcap::MISC_CALIBRATION_METADATA;
+use crate::mcap_io::{McapWriter, MessageHeader};
 use crate::mcap_map::TopicMap;
 use crate::{Error, Result};
+use radlab_store::bag::Compression;
 
 /// Chunk compression of the written bag.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -47,8 +47,13 @@ pub struct BagSummary {
     pub lidar_frames: usize,
 }
 
-fn mcap_err(path: &Path) -> impl Fn(mcap::McapError) -> Error + '_ {
-    move |e| Error::input(path.display().to_string(), format!("MCAP writer: {e}"))
+fn io_err(path: &Path) -> impl Fn(std::io::Error) -> Error + '_ {
+    move |e| {
+        Error::input(
+            path.display().to_string(),
+            format!("cannot write the bag: {e}"),
+        )
+    }
 }
 
 #[derive(PartialEq, Eq, PartialOrd, Ord)]
@@ -65,6 +70,20 @@ pub fn write_folder_as_mcap(
     root: &Path,
     out: &Path,
     compression: BagCompression,
+) -> Result<BagSummary> {
+    write_folder_as_mcap_repeated(root, out, compression, 1)
+}
+
+/// As [`write_folder_as_mcap`], with the whole drive written `repeats` times
+/// one after the other (each copy's message stamps and poses shifted by the
+/// drive's span plus 1 s; the radar PNGs' own row timestamps are not
+/// rewritten). For benchmarks that need a bag of many GB from a short
+/// simulation.
+pub fn write_folder_as_mcap_repeated(
+    root: &Path,
+    out: &Path,
+    compression: BagCompression,
+    repeats: usize,
 ) -> Result<BagSummary> {
     if out.exists() {
         return Err(Error::input(
@@ -94,63 +113,124 @@ pub fn write_folder_as_mcap(
         if !p.is_file() {
             return Ok(Vec::new());
         }
-        Ok(parse_pose_csv(&read_text(&p)?, &format!("applanix/{sensor}_poses.csv"))?)
+        Ok(parse_pose_csv(
+            &read_text(&p)?,
+            &format!("applanix/{sensor}_poses.csv"),
+        )?)
     };
     let (lidar_poses, radar_poses) = (poses("lidar")?, poses("radar")?);
     let list = |dir: &str, ext: &str| -> Result<Vec<(i64, std::path::PathBuf)>> {
         let d = root.join(dir);
-        if d.is_dir() { list_timestamped(&d, ext) } else { Ok(Vec::new()) }
+        if d.is_dir() {
+            list_timestamped(&d, ext)
+        } else {
+            Ok(Vec::new())
+        }
     };
     let (radar_files, lidar_files) = (list("radar", "png")?, list("lidar", "bin")?);
 
     let mut items: Vec<(i64, Item)> = Vec::new();
-    items.extend(lidar_poses.iter().enumerate().map(|(i, p)| (p.t_us, Item::LidarPose(i))));
-    items.extend(radar_poses.iter().enumerate().map(|(i, p)| (p.t_us, Item::RadarPose(i))));
-    items.extend(radar_files.iter().enumerate().map(|(i, (t, _))| (*t, Item::Radar(i))));
-    items.extend(lidar_files.iter().enumerate().map(|(i, (t, _))| (*t, Item::Lidar(i))));
+    items.extend(
+        lidar_poses
+            .iter()
+            .enumerate()
+            .map(|(i, p)| (p.t_us, Item::LidarPose(i))),
+    );
+    items.extend(
+        radar_poses
+            .iter()
+            .enumerate()
+            .map(|(i, p)| (p.t_us, Item::RadarPose(i))),
+    );
+    items.extend(
+        radar_files
+            .iter()
+            .enumerate()
+            .map(|(i, (t, _))| (*t, Item::Radar(i))),
+    );
+    items.extend(
+        lidar_files
+            .iter()
+            .enumerate()
+            .map(|(i, (t, _))| (*t, Item::Lidar(i))),
+    );
     items.sort();
     let first_us = items.first().map(|i| i.0).unwrap_or(0);
+    let last_us = items.last().map(|i| i.0).unwrap_or(0);
+    let period_us = last_us - first_us + 1_000_000;
 
     let file = File::create(out)
         .map_err(|e| Error::input(out.display().to_string(), format!("cannot create: {e}")))?;
-    let e = mcap_err(out);
-    let mut w = mcap::WriteOptions::new()
-        .profile("ros2")
-        .library(concat!("radlab ", env!("CARGO_PKG_VERSION")))
-        .compression(match compression {
-            BagCompression::Zstd => Some(mcap::Compression::Zstd),
-            BagCompression::Lz4 => Some(mcap::Compression::Lz4),
-            BagCompression::None => None,
-        })
-        .create(BufWriter::with_capacity(1 << 20, file))
-        .map_err(&e)?;
-    let none = BTreeMap::new();
-    let mut channel = |w: &mut mcap::Writer<_>, schema: &str, text: String, topic: &str| {
-        let s = w.add_schema(schema, "ros2msg", text.as_bytes()).map_err(&e)?;
-        w.add_channel(s, topic, "cdr", &none).map_err(&e)
-    };
-    let ch_tf = channel(&mut w, TfMessage::SCHEMA, schema_text::tf_message(), &t.tf_static)?;
-    let ch_radar = channel(&mut w, CompressedImage::SCHEMA, schema_text::compressed_image(), &t.radar)?;
-    let ch_lidar = channel(&mut w, PointCloud2::SCHEMA, schema_text::point_cloud2(), &t.lidar)?;
-    let ch_lodom = channel(&mut w, Odometry::SCHEMA, schema_text::odometry(), &t.lidar_odom)?;
-    let ch_rodom = channel(&mut w, Odometry::SCHEMA, schema_text::odometry(), &t.radar_odom)?;
-    let e = mcap_err(out);
-
-    w.write_metadata(&Metadata {
-        name: MISC_CALIBRATION_METADATA.into(),
-        metadata: [
-            ("radar_offset".to_string(), format!("{}", misc.radar_offset_m)),
-            ("radar_doppler_beta".to_string(), format!("{}", misc.radar_doppler_beta_s)),
-            ("wheel_radius".to_string(), format!("{}", misc.wheel_radius_m)),
+    let e = io_err(out);
+    let mut w = McapWriter::new(
+        BufWriter::with_capacity(1 << 20, file),
+        "ros2",
+        concat!("radlab ", env!("CARGO_PKG_VERSION")),
+        match compression {
+            BagCompression::Zstd => Compression::Zstd,
+            BagCompression::Lz4 => Compression::Lz4,
+            BagCompression::None => Compression::None,
+        },
+    )
+    .map_err(&e)?;
+    w.write_metadata(
+        MISC_CALIBRATION_METADATA,
+        &[
+            (
+                "radar_offset".to_string(),
+                format!("{}", misc.radar_offset_m),
+            ),
+            (
+                "radar_doppler_beta".to_string(),
+                format!("{}", misc.radar_doppler_beta_s),
+            ),
+            (
+                "wheel_radius".to_string(),
+                format!("{}", misc.wheel_radius_m),
+            ),
         ]
         .into_iter()
         .collect(),
-    })
+    )
     .map_err(&e)?;
+    let mut channel = |w: &mut McapWriter<_>, schema: &str, text: String, topic: &str| {
+        let s = w.add_schema(schema, "ros2msg", text.as_bytes());
+        w.add_channel(s, topic, "cdr")
+    };
+    let ch_tf = channel(
+        &mut w,
+        TfMessage::SCHEMA,
+        schema_text::tf_message(),
+        &t.tf_static,
+    );
+    let ch_radar = channel(
+        &mut w,
+        CompressedImage::SCHEMA,
+        schema_text::compressed_image(),
+        &t.radar,
+    );
+    let ch_lidar = channel(
+        &mut w,
+        PointCloud2::SCHEMA,
+        schema_text::point_cloud2(),
+        &t.lidar,
+    );
+    let ch_lodom = channel(
+        &mut w,
+        Odometry::SCHEMA,
+        schema_text::odometry(),
+        &t.lidar_odom,
+    );
+    let ch_rodom = channel(
+        &mut w,
+        Odometry::SCHEMA,
+        schema_text::odometry(),
+        &t.radar_odom,
+    );
     let mut messages = 0u64;
-    let mut put = |w: &mut mcap::Writer<_>, channel_id: u16, t_us: i64, data: &[u8]| {
+    let mut put = |w: &mut McapWriter<_>, channel_id: u16, t_us: i64, data: &[u8]| {
         let t_ns = (t_us.max(0) as u64) * 1000;
-        w.write_to_known_channel(
+        w.write_message(
             &MessageHeader {
                 channel_id,
                 sequence: messages as u32,
@@ -171,64 +251,76 @@ pub fn write_folder_as_mcap(
         ],
     };
     put(&mut w, ch_tf, first_us, &tf.encode())?;
-    for (t_us, item) in &items {
-        match item {
-            Item::LidarPose(i) => {
-                let m = Odometry::from_pose_sample(&lidar_poses[*i], "enu", &f.lidar);
-                put(&mut w, ch_lodom, *t_us, &m.encode())?;
-            }
-            Item::RadarPose(i) => {
-                let m = Odometry::from_pose_sample(&radar_poses[*i], "enu", &f.radar);
-                put(&mut w, ch_rodom, *t_us, &m.encode())?;
-            }
-            Item::Radar(i) => {
-                let p = &radar_files[*i].1;
-                let png = std::fs::read(p).map_err(|err| {
-                    Error::input(p.display().to_string(), format!("cannot read: {err}"))
-                })?;
-                let m = CompressedImage {
-                    header: Header {
-                        stamp: Time::from_us(*t_us),
-                        frame_id: f.radar.clone(),
-                    },
-                    format: "png".into(),
-                    data: &png,
-                };
-                put(&mut w, ch_radar, *t_us, &m.encode())?;
-            }
-            Item::Lidar(i) => {
-                let p = &lidar_files[*i].1;
-                let name = p.display().to_string();
-                let bytes = std::fs::read(p)
-                    .map_err(|err| Error::input(&name, format!("cannot read: {err}")))?;
-                let points = decode_lidar_bin(&bytes, &name)?;
-                let data = lidar_points_to_data(&points);
-                let m = PointCloud2 {
-                    header: Header {
-                        stamp: Time::from_us(*t_us),
-                        frame_id: f.lidar.clone(),
-                    },
-                    height: 1,
-                    width: points.len() as u32,
-                    fields: boreas_point_fields(),
-                    is_bigendian: false,
-                    point_step: BOREAS_POINT_STEP as u32,
-                    row_step: (BOREAS_POINT_STEP * points.len()) as u32,
-                    data: &data,
-                    is_dense: true,
-                };
-                put(&mut w, ch_lidar, *t_us, &m.encode())?;
+    for r in 0..repeats.max(1) {
+        let shift = r as i64 * period_us;
+        for (t_us, item) in &items {
+            let t_us = &(t_us + shift);
+            match item {
+                Item::LidarPose(i) => {
+                    let p = shifted(&lidar_poses[*i], shift);
+                    let m = Odometry::from_pose_sample(&p, "enu", &f.lidar);
+                    put(&mut w, ch_lodom, *t_us, &m.encode())?;
+                }
+                Item::RadarPose(i) => {
+                    let p = shifted(&radar_poses[*i], shift);
+                    let m = Odometry::from_pose_sample(&p, "enu", &f.radar);
+                    put(&mut w, ch_rodom, *t_us, &m.encode())?;
+                }
+                Item::Radar(i) => {
+                    let p = &radar_files[*i].1;
+                    let png = std::fs::read(p).map_err(|err| {
+                        Error::input(p.display().to_string(), format!("cannot read: {err}"))
+                    })?;
+                    let m = CompressedImage {
+                        header: Header {
+                            stamp: Time::from_us(*t_us),
+                            frame_id: f.radar.clone(),
+                        },
+                        format: "png".into(),
+                        data: &png,
+                    };
+                    put(&mut w, ch_radar, *t_us, &m.encode())?;
+                }
+                Item::Lidar(i) => {
+                    let p = &lidar_files[*i].1;
+                    let name = p.display().to_string();
+                    let bytes = std::fs::read(p)
+                        .map_err(|err| Error::input(&name, format!("cannot read: {err}")))?;
+                    let points = decode_lidar_bin(&bytes, &name)?;
+                    let data = lidar_points_to_data(&points);
+                    let m = PointCloud2 {
+                        header: Header {
+                            stamp: Time::from_us(*t_us),
+                            frame_id: f.lidar.clone(),
+                        },
+                        height: 1,
+                        width: points.len() as u32,
+                        fields: boreas_point_fields(),
+                        is_bigendian: false,
+                        point_step: BOREAS_POINT_STEP as u32,
+                        row_step: (BOREAS_POINT_STEP * points.len()) as u32,
+                        data: &data,
+                        is_dense: true,
+                    };
+                    put(&mut w, ch_lidar, *t_us, &m.encode())?;
+                }
             }
         }
     }
-    w.finish().map_err(&e)?;
-    drop(w);
-    let bytes = std::fs::metadata(out).map(|m| m.len()).unwrap_or(0);
+    let (mut bw, bytes) = w.finish().map_err(&e)?;
+    std::io::Write::flush(&mut bw).map_err(&e)?;
+    drop(bw);
     Ok(BagSummary {
         path: out.display().to_string(),
         bytes,
         messages,
-        radar_scans: radar_files.len(),
-        lidar_frames: lidar_files.len(),
+        radar_scans: radar_files.len() * repeats.max(1),
+        lidar_frames: lidar_files.len() * repeats.max(1),
     })
+}
+
+fn shifted(p: &radlab_core::boreas::PoseSample, shift_us: i64) -> radlab_core::boreas::PoseSample {
+    let mut p = p.clone();
+    p.t_us += shift_us;
+    p
 }

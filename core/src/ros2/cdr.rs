@@ -19,14 +19,14 @@ pub struct CdrReader<'a> {
     buf: &'a [u8],
     pos: usize,
     little: bool,
-    source: &'a str,
+    source: String,
 }
 
 impl<'a> CdrReader<'a> {
     /// Starts reading `buf` (the whole serialised message, header included).
     /// `source` names the message in errors (for example
     /// `drive.mcap: topic /lidar/points, message 12`).
-    pub fn new(buf: &'a [u8], source: &'a str) -> Result<Self> {
+    pub fn new(buf: &'a [u8], source: &str) -> Result<Self> {
         if buf.len() < 4 {
             return Err(Error::format(
                 source,
@@ -51,18 +51,18 @@ impl<'a> CdrReader<'a> {
             buf,
             pos: 4,
             little,
-            source,
+            source: source.to_string(),
         })
     }
 
     /// The name of the message in errors.
-    pub fn source(&self) -> &'a str {
-        self.source
+    pub fn source(&self) -> &str {
+        &self.source
     }
 
     /// A format error at `field`.
     pub fn error(&self, field: &str, message: impl Into<String>) -> Error {
-        Error::format(self.source, Some(format!("field {field}")), message)
+        Error::format(&self.source, Some(format!("field {field}")), message)
     }
 
     fn align(&mut self, n: usize) {

@@ -21,5 +21,7 @@ pub mod msgs;
 pub mod pointcloud;
 
 pub use cdr::{CdrReader, CdrWriter};
-pub use msgs::{CompressedImage, Header, Odometry, PointCloud2, PointField, TfMessage, Time, TransformStamped};
+pub use msgs::{
+    CompressedImage, Header, Odometry, PointCloud2, PointField, TfMessage, Time, TransformStamped,
+};
 pub use pointcloud::{LidarFieldLayout, pointcloud_to_lidar_points};

@@ -237,9 +237,8 @@ impl Odometry {
     /// A quaternion whose norm is not 1 within 1e-6 or a non-finite value is
     /// an error naming the field.
     pub fn to_pose_sample(&self, source: &str) -> Result<PoseSample> {
-        let field_err = |field: &str, m: String| {
-            Error::format(source, Some(format!("field {field}")), m)
-        };
+        let field_err =
+            |field: &str, m: String| Error::format(source, Some(format!("field {field}")), m);
         for (name, v) in [
             ("pose.pose.position", &self.position[..]),
             ("pose.pose.orientation", &self.orientation_xyzw[..]),
@@ -253,14 +252,14 @@ impl Odometry {
         let rotation = unit_quaternion(&self.orientation_xyzw)
             .map_err(|m| field_err("pose.pose.orientation", m))?;
         let [x, y, z] = self.position;
-        let T_enu_sensor = Isometry3::from_parts(Translation3::new(x, y, z), rotation);
+        let t_enu_sensor = Isometry3::from_parts(Translation3::new(x, y, z), rotation);
         let [vx, vy, vz] = self.linear_mps;
         let [wx, wy, wz] = self.angular_radps;
         Ok(PoseSample {
             t_us: self.header.stamp.to_us(),
             v_enu_mps: rotation * Vector3::new(vx, vy, vz),
             w_sensor_radps: Vector3::new(wx, wy, wz),
-            T_enu_sensor,
+            T_enu_sensor: t_enu_sensor,
         })
     }
 
@@ -385,7 +384,8 @@ impl TfMessage {
 /// `ros2msg` schema texts (the concatenated `.msg` definitions, dependencies
 /// after `=====` separator lines, as `ros2 bag record` writes them).
 pub mod schema_text {
-    const SEP: &str = "================================================================================\n";
+    const SEP: &str =
+        "================================================================================\n";
 
     fn join(main: &str, deps: &[(&str, &str)]) -> String {
         let mut s = main.to_string();
@@ -440,7 +440,10 @@ pub mod schema_text {
                     "geometry_msgs/PoseWithCovariance",
                     "Pose pose\nfloat64[36] covariance\n",
                 ),
-                ("geometry_msgs/Pose", "Point position\nQuaternion orientation\n"),
+                (
+                    "geometry_msgs/Pose",
+                    "Point position\nQuaternion orientation\n",
+                ),
                 POINT,
                 QUATERNION,
                 (
@@ -502,7 +505,9 @@ mod tests {
         let q = back.to_pose_sample("o").unwrap();
         assert_eq!(q.t_us, p.t_us);
         assert!((q.v_enu_mps - p.v_enu_mps).norm() < 1e-12);
-        assert!((q.T_enu_sensor.translation.vector - p.T_enu_sensor.translation.vector).norm() < 1e-15);
+        assert!(
+            (q.T_enu_sensor.translation.vector - p.T_enu_sensor.translation.vector).norm() < 1e-15
+        );
         // A truncated message names the field it was reading.
         let e = Odometry::decode(&mut CdrReader::new(&bytes[..300], "o").unwrap())
             .unwrap_err()
@@ -517,7 +522,12 @@ mod tests {
             UnitQuaternion::from_euler_angles(0.0, 0.0, 0.5),
         );
         let m = TfMessage {
-            transforms: vec![TransformStamped::from_isometry("applanix", "lidar", &t, Time::default())],
+            transforms: vec![TransformStamped::from_isometry(
+                "applanix",
+                "lidar",
+                &t,
+                Time::default(),
+            )],
         };
         let b = m.encode();
         let back = TfMessage::decode(&mut CdrReader::new(&b, "tf").unwrap()).unwrap();
@@ -525,11 +535,17 @@ mod tests {
         let got = back.transforms[0].isometry("tf", "transforms[0]").unwrap();
         assert!((got.to_homogeneous() - t.to_homogeneous()).abs().max() < 1e-15);
         let img = CompressedImage {
-            header: Header { stamp: Time::from_us(5), frame_id: "radar".into() },
+            header: Header {
+                stamp: Time::from_us(5),
+                frame_id: "radar".into(),
+            },
             format: "png".into(),
             data: &[1, 2, 3],
         };
         let b = img.encode();
-        assert_eq!(CompressedImage::decode(&mut CdrReader::new(&b, "i").unwrap()).unwrap(), img);
+        assert_eq!(
+            CompressedImage::decode(&mut CdrReader::new(&b, "i").unwrap()).unwrap(),
+            img
+        );
     }
 }

@@ -47,11 +47,17 @@ fn field_names(fields: &[PointField]) -> String {
 impl LidarFieldLayout {
     /// Reads the layout of `cloud`; `source` names the message in errors.
     pub fn of(cloud: &PointCloud2<'_>, source: &str) -> Result<Self> {
-        let err = |field: String, m: String| Error::format(source, Some(format!("field {field}")), m);
+        let err =
+            |field: String, m: String| Error::format(source, Some(format!("field {field}")), m);
         let step = cloud.point_step as usize;
         let find = |names: &[&str], float_only: bool| -> Result<Option<(usize, u8, String)>> {
             for name in names {
-                if let Some((i, f)) = cloud.fields.iter().enumerate().find(|(_, f)| f.name == *name) {
+                if let Some((i, f)) = cloud
+                    .fields
+                    .iter()
+                    .enumerate()
+                    .find(|(_, f)| f.name == *name)
+                {
                     let Some(size) = datatype::size(f.datatype) else {
                         return Err(err(
                             format!("fields[{i}].datatype"),
@@ -61,7 +67,10 @@ impl LidarFieldLayout {
                     if float_only && !matches!(f.datatype, datatype::FLOAT32 | datatype::FLOAT64) {
                         return Err(err(
                             format!("fields[{i}].datatype"),
-                            format!("`{name}` has datatype {}, expected FLOAT32 (7) or FLOAT64 (8)", f.datatype),
+                            format!(
+                                "`{name}` has datatype {}, expected FLOAT32 (7) or FLOAT64 (8)",
+                                f.datatype
+                            ),
                         ));
                     }
                     if f.offset as usize + size > step {
@@ -242,7 +251,10 @@ mod tests {
 
     fn cloud(fields: Vec<PointField>, step: u32, data: &[u8], n: u32) -> PointCloud2<'_> {
         PointCloud2 {
-            header: Header { stamp: Time::from_us(1_000_000), frame_id: "lidar".into() },
+            header: Header {
+                stamp: Time::from_us(1_000_000),
+                frame_id: "lidar".into(),
+            },
             height: 1,
             width: n,
             fields,
@@ -280,12 +292,42 @@ mod tests {
         // Ouster-like: x y z f32 at 0/4/8, t u32 ns at 12, reflectivity u16 at 16,
         // ring u8 at 18, step 20, big-endian.
         let fields = vec![
-            PointField { name: "x".into(), offset: 0, datatype: datatype::FLOAT32, count: 1 },
-            PointField { name: "y".into(), offset: 4, datatype: datatype::FLOAT32, count: 1 },
-            PointField { name: "z".into(), offset: 8, datatype: datatype::FLOAT32, count: 1 },
-            PointField { name: "t".into(), offset: 12, datatype: datatype::UINT32, count: 1 },
-            PointField { name: "reflectivity".into(), offset: 16, datatype: datatype::UINT16, count: 1 },
-            PointField { name: "ring".into(), offset: 18, datatype: datatype::UINT8, count: 1 },
+            PointField {
+                name: "x".into(),
+                offset: 0,
+                datatype: datatype::FLOAT32,
+                count: 1,
+            },
+            PointField {
+                name: "y".into(),
+                offset: 4,
+                datatype: datatype::FLOAT32,
+                count: 1,
+            },
+            PointField {
+                name: "z".into(),
+                offset: 8,
+                datatype: datatype::FLOAT32,
+                count: 1,
+            },
+            PointField {
+                name: "t".into(),
+                offset: 12,
+                datatype: datatype::UINT32,
+                count: 1,
+            },
+            PointField {
+                name: "reflectivity".into(),
+                offset: 16,
+                datatype: datatype::UINT16,
+                count: 1,
+            },
+            PointField {
+                name: "ring".into(),
+                offset: 18,
+                datatype: datatype::UINT8,
+                count: 1,
+            },
         ];
         let mut data = vec![0u8; 40];
         for (i, c) in data.chunks_exact_mut(20).enumerate() {
@@ -302,7 +344,10 @@ mod tests {
         assert_eq!(dropped, 1);
         assert_eq!(pts.len(), 1);
         let p = pts[0];
-        assert_eq!((p.x, p.y, p.z, p.intensity, p.laser_id), (1.5, 2.0, 3.0, 700.0, 9.0));
+        assert_eq!(
+            (p.x, p.y, p.z, p.intensity, p.laser_id),
+            (1.5, 2.0, 3.0, 700.0, 9.0)
+        );
         assert!((p.t_s - 0.05).abs() < 1e-7);
     }
 
@@ -311,10 +356,16 @@ mod tests {
         let mut fields = boreas_point_fields();
         fields.retain(|f| f.name != "z");
         let data = vec![0u8; 64];
-        let e = pointcloud_to_lidar_points(&cloud(fields, 32, &data, 2), "bag: topic /lidar/points, message 3")
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("message 3") && e.contains("field fields") && e.contains("`z`"), "{e}");
+        let e = pointcloud_to_lidar_points(
+            &cloud(fields, 32, &data, 2),
+            "bag: topic /lidar/points, message 3",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains("message 3") && e.contains("field fields") && e.contains("`z`"),
+            "{e}"
+        );
         let e = pointcloud_to_lidar_points(&cloud(boreas_point_fields(), 32, &data[..40], 2), "m")
             .unwrap_err()
             .to_string();

@@ -2,11 +2,11 @@
 //! for the viewer.
 
 use axum::Json;
-use futures::StreamExt as _;
 use axum::body::Bytes;
 use axum::extract::{Path, Query, State};
 use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
+use futures::StreamExt as _;
 use nalgebra::Point3;
 use radlab_core::geometry::frames::boreas_lidar_box_to;
 use radlab_core::labels::{LabelDocument, LabelFrame};
