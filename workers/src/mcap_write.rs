@@ -193,7 +193,7 @@ pub fn write_folder_as_mcap_repeated(
         .collect(),
     )
     .map_err(&e)?;
-    let mut channel = |w: &mut McapWriter<_>, schema: &str, text: String, topic: &str| {
+    let channel = |w: &mut McapWriter<_>, schema: &str, text: String, topic: &str| {
         let s = w.add_schema(schema, "ros2msg", text.as_bytes());
         w.add_channel(s, topic, "cdr")
     };
