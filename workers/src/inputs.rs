@@ -6,6 +6,7 @@
 //! Bottom layer with [`crate::context`] and [`crate::params`]: stages
 //! import it; it imports no stage.
 
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use radlab_core::boreas::{PoseTrack, RadarDecodeOptions, RadarScan, decode_radar_png};
@@ -155,3 +156,41 @@ where
         .map(|t| t.expect("every item processed"))
         .collect())
 }
+
+// --- files of a sequence directory -------------------------------------------
+
+/// The text of `path`; the error names the file.
+pub fn read_text(path: &Path) -> Result<String> {
+    std::fs::read_to_string(path)
+        .map_err(|e| Error::input(path.display().to_string(), format!("cannot read: {e}")))
+}
+
+/// Sorted `(timestamp_us, path)` of the files in `dir` with extension `ext`;
+/// every stem must be an integer microsecond timestamp.
+pub fn list_timestamped(dir: &Path, ext: &str) -> Result<Vec<(i64, PathBuf)>> {
+    let mut out = Vec::new();
+    let entries = std::fs::read_dir(dir)
+        .map_err(|e| Error::input(dir.display().to_string(), format!("cannot list: {e}")))?;
+    for entry in entries {
+        let entry = entry
+            .map_err(|e| Error::input(dir.display().to_string(), format!("cannot list: {e}")))?;
+        let path = entry.path();
+        if path.extension().and_then(|e| e.to_str()) != Some(ext) || !path.is_file() {
+            continue;
+        }
+        let stem = path
+            .file_stem()
+            .and_then(|s| s.to_str())
+            .unwrap_or_default();
+        let t_us: i64 = stem.parse().map_err(|_| {
+            Error::input(
+                path.display().to_string(),
+                "file name is not a microsecond timestamp (expected <us>.".to_string() + ext + ")",
+            )
+        })?;
+        out.push((t_us, path));
+    }
+    out.sort();
+    Ok(out)
+}
+

@@ -143,6 +143,9 @@ pub struct IngestParams {
     pub name: Option<String>,
     #[serde(default)]
     pub copy: bool,
+    /// MCAP bags only: the topics map file (default topics otherwise).
+    #[serde(default)]
+    pub map: Option<std::path::PathBuf>,
 }
 
 /// `clone-version` (stage `review-copy`): copy a version into a `manual`

@@ -1,5 +1,6 @@
 //! The workers crate's module graph is a DAG, in three layers:
-//! bottom (`error`, `params`, `context`, `inputs`, `pipeline`, `diff`),
+//! bottom (`error`, `params`, `context`, `inputs`, `pipeline`, `diff`, the
+//! MCAP codecs `mcap_io`, `mcap_map`, `mcap_write`),
 //! the stage modules (which import only the bottom layer), and the top
 //! (`stages`, the registry; `runner`; `scheduler`). The graph is read from
 //! the `crate::<module>` paths in each source file.
@@ -9,19 +10,27 @@ use std::path::Path;
 
 fn graph() -> BTreeMap<String, BTreeSet<String>> {
     let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
-    let mut modules = BTreeSet::new();
+    // A module is `src/<m>.rs`, or `src/<m>/` with every file below it.
+    let mut modules: BTreeMap<String, String> = BTreeMap::new();
     for e in std::fs::read_dir(&src).unwrap() {
         let p = e.unwrap().path();
-        if p.extension().is_some_and(|x| x == "rs") {
-            let stem = p.file_stem().unwrap().to_str().unwrap().to_string();
-            if stem != "lib" {
-                modules.insert(stem);
+        let stem = p.file_stem().unwrap().to_str().unwrap().to_string();
+        if p.is_dir() {
+            let mut text = String::new();
+            for f in std::fs::read_dir(&p).unwrap() {
+                let f = f.unwrap().path();
+                if f.extension().is_some_and(|x| x == "rs") {
+                    text.push_str(&std::fs::read_to_string(&f).unwrap());
+                    text.push('\n');
+                }
             }
+            modules.insert(stem, text);
+        } else if p.extension().is_some_and(|x| x == "rs") && stem != "lib" {
+            modules.insert(stem, std::fs::read_to_string(&p).unwrap());
         }
     }
     let mut g = BTreeMap::new();
-    for m in &modules {
-        let text = std::fs::read_to_string(src.join(format!("{m}.rs"))).unwrap();
+    for (m, text) in &modules {
         // Code only: doc comments may name any module.
         let text: String = text
             .lines()
@@ -29,7 +38,7 @@ fn graph() -> BTreeMap<String, BTreeSet<String>> {
             .collect::<Vec<_>>()
             .join("\n");
         let mut deps = BTreeSet::new();
-        for other in &modules {
+        for other in modules.keys() {
             if other != m
                 && (text.contains(&format!("crate::{other}::"))
                     || text.contains(&format!("crate::{other};"))
@@ -112,6 +121,9 @@ fn only_the_registry_lists_job_kinds() {
     ] {
         for e in std::fs::read_dir(&src).unwrap() {
             let p = e.unwrap().path();
+            if p.is_dir() {
+                continue;
+            }
             let file = p.file_name().unwrap().to_str().unwrap().to_string();
             if file == "params.rs" {
                 continue;

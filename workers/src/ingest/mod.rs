@@ -9,6 +9,8 @@
 //! - **Idempotent**: the canonical directory path identifies the sequence;
 //!   ingesting it again returns the stored sequence.
 
+pub mod mcap;
+
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -32,6 +34,8 @@ pub struct IngestOptions {
     pub name: Option<String>,
     /// Copy files into the blob store instead of referencing them in place.
     pub copy: bool,
+    /// MCAP only: the topics map file (default topics otherwise).
+    pub map: Option<PathBuf>,
 }
 
 /// What an ingest produced.
@@ -85,39 +89,7 @@ pub fn check_allowed_root(path: &Path, roots: &[PathBuf]) -> Result<PathBuf> {
     })
 }
 
-fn read_text(path: &Path) -> Result<String> {
-    std::fs::read_to_string(path)
-        .map_err(|e| Error::input(path.display().to_string(), format!("cannot read: {e}")))
-}
-
-/// Sorted `(timestamp_us, path)` of the files in `dir` with extension `ext`;
-/// every stem must be an integer microsecond timestamp.
-fn list_timestamped(dir: &Path, ext: &str) -> Result<Vec<(i64, PathBuf)>> {
-    let mut out = Vec::new();
-    let entries = std::fs::read_dir(dir)
-        .map_err(|e| Error::input(dir.display().to_string(), format!("cannot list: {e}")))?;
-    for entry in entries {
-        let entry = entry
-            .map_err(|e| Error::input(dir.display().to_string(), format!("cannot list: {e}")))?;
-        let path = entry.path();
-        if path.extension().and_then(|e| e.to_str()) != Some(ext) || !path.is_file() {
-            continue;
-        }
-        let stem = path
-            .file_stem()
-            .and_then(|s| s.to_str())
-            .unwrap_or_default();
-        let t_us: i64 = stem.parse().map_err(|_| {
-            Error::input(
-                path.display().to_string(),
-                "file name is not a microsecond timestamp (expected <us>.".to_string() + ext + ")",
-            )
-        })?;
-        out.push((t_us, path));
-    }
-    out.sort();
-    Ok(out)
-}
+pub(crate) use crate::inputs::{list_timestamped, read_text};
 
 fn rel(root: &Path, path: &Path) -> String {
     path.strip_prefix(root)
@@ -261,13 +233,48 @@ fn label_scans(frames: Vec<(i64, Vec<BoreasLabel>)>) -> Vec<LabelScan> {
         .collect()
 }
 
-/// Ingest the sequence directory `path` into `store`.
+/// The outcome of ingesting an already stored sequence again.
+pub(crate) async fn existing_outcome(
+    store: &Store,
+    existing: sequences::SequenceRow,
+) -> Result<IngestOutcome> {
+    let counts = sequences::sequence_counts(&store.pool, existing.id).await?;
+    let versions = labels::list_label_versions(&store.pool, existing.id).await?;
+    Ok(IngestOutcome {
+        sequence_id: existing.id,
+        name: existing.name,
+        created: false,
+        radar_scans: counts.radar_scans as usize,
+        lidar_frames: counts.lidar_frames as usize,
+        label_versions: versions
+            .iter()
+            .filter(|v| v.kind == labels::VersionKind::LidarReference)
+            .map(|v| v.id)
+            .collect(),
+        detection_sets: counts.detection_sets as usize,
+    })
+}
+
+/// Whether `path` names an MCAP bag (a file ending `.mcap`).
+pub fn is_mcap_path(path: &Path) -> bool {
+    path.is_file()
+        && path
+            .extension()
+            .and_then(|e| e.to_str())
+            .is_some_and(|e| e.eq_ignore_ascii_case("mcap"))
+}
+
+/// Ingest the sequence directory (or MCAP bag, see
+/// [`mcap`]) `path` into `store`.
 pub async fn ingest_sequence(
     store: &Store,
     path: &Path,
     opts: &IngestOptions,
     progress: &dyn Progress,
 ) -> Result<IngestOutcome> {
+    if is_mcap_path(path) {
+        return mcap::ingest_mcap(store, path, opts, progress).await;
+    }
     let root = path.canonicalize().map_err(|e| {
         Error::input(
             path.display().to_string(),
@@ -285,21 +292,7 @@ pub async fn ingest_sequence(
     });
 
     if let Some(existing) = sequences::find_sequence_by_root(&store.pool, &root_str).await? {
-        let counts = sequences::sequence_counts(&store.pool, existing.id).await?;
-        let versions = labels::list_label_versions(&store.pool, existing.id).await?;
-        return Ok(IngestOutcome {
-            sequence_id: existing.id,
-            name: existing.name,
-            created: false,
-            radar_scans: counts.radar_scans as usize,
-            lidar_frames: counts.lidar_frames as usize,
-            label_versions: versions
-                .iter()
-                .filter(|v| v.kind == labels::VersionKind::LidarReference)
-                .map(|v| v.id)
-                .collect(),
-            detection_sets: counts.detection_sets as usize,
-        });
+        return existing_outcome(store, existing).await;
     }
 
     // Layout and small files first: fail fast, before any writing.
@@ -611,6 +604,7 @@ pub async fn run_job(
     let opts = IngestOptions {
         name: p.name,
         copy: p.copy,
+        map: p.map,
     };
     let progress = |f: f64, m: &str| ctx.progress(f, m);
     let out = ingest_sequence(&ctx.store, &p.path, &opts, &progress).await?;
