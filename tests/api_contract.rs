@@ -189,6 +189,8 @@ fn raw_chunked(server: &Server, head: &str, chunk: &[u8], chunks: usize) -> (u16
 /// added without an OpenAPI entry fails here).
 fn router_routes() -> BTreeSet<String> {
     let src = include_str!("../server/src/api/mod.rs");
+    // The unit tests at the end build routers of their own.
+    let src = src.split("#[cfg(test)]").next().unwrap();
     let mut out = BTreeSet::new();
     for part in src.split(".route(").skip(1) {
         let start = part.find('"').unwrap() + 1;
