@@ -83,7 +83,7 @@ fn rows(db: &Path, sql: &str, sid: i64) -> Vec<Vec<Value>> {
         .build()
         .unwrap();
     rt.block_on(async {
-        use sqlx::{Column, Row, TypeInfo, ValueRef};
+        use sqlx::{Row, TypeInfo, ValueRef};
         let pool = sqlx::SqlitePool::connect(&format!("sqlite://{}", db.display()))
             .await
             .unwrap();
