@@ -360,7 +360,7 @@ fn rust_writer_bag_matches_the_folder() {
         ]
         .concat(),
     );
-    let bag_path = PathBuf::from(bag["path"].as_str().unwrap());
+    let bag_path = env.path().join(bag["path"].as_str().unwrap());
     assert!(bag_path.is_file() && bag_path.extension().unwrap() == "mcap");
     assert!(
         Path::new(bag["truth"].as_str().unwrap())
@@ -520,7 +520,11 @@ fn bad_bags_name_topic_message_and_field_and_store_nothing() {
     cases.push((
         "corrupt chunk",
         corrupt,
-        vec!["corrupt chunk at byte", "last message read: topic"],
+        vec![
+            "corrupt chunk at byte",
+            "last message read:",
+            "topic /radar/b_scan_png",
+        ],
     ));
 
     let unknown = env.path().join("unknown-schema.mcap");
