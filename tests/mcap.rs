@@ -363,7 +363,8 @@ fn rust_writer_bag_matches_the_folder() {
     let bag_path = env.path().join(bag["path"].as_str().unwrap());
     assert!(bag_path.is_file() && bag_path.extension().unwrap() == "mcap");
     assert!(
-        Path::new(bag["truth"].as_str().unwrap())
+        env.path()
+            .join(bag["truth"].as_str().unwrap())
             .join("radar_boxes.json")
             .is_file()
     );
