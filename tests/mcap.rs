@@ -369,7 +369,10 @@ fn rust_writer_bag_matches_the_folder() {
             .is_file()
     );
     let f = ingest(&env, Path::new(folder["path"].as_str().unwrap()));
-    let b = ingest(&env, &bag_path);
+    let b =
+        env.run_json(&["ingest", bag_path.to_str().unwrap(), "--name", "zstd-bag"])["sequence_id"]
+            .as_i64()
+            .unwrap();
     assert_same_sequence(&env.db_path(), f, b);
     // Uncompressed chunks: slices point straight into the bag.
     let bag2 = env.run_json(
