@@ -83,7 +83,7 @@ fn rows(db: &Path, sql: &str, sid: i64) -> Vec<Vec<Value>> {
         .build()
         .unwrap();
     rt.block_on(async {
-        use sqlx::{Column, Row, TypeInfo, ValueRef};
+        use sqlx::{Row, TypeInfo, ValueRef};
         let pool = sqlx::SqlitePool::connect(&format!("sqlite://{}", db.display()))
             .await
             .unwrap();
@@ -360,15 +360,19 @@ fn rust_writer_bag_matches_the_folder() {
         ]
         .concat(),
     );
-    let bag_path = PathBuf::from(bag["path"].as_str().unwrap());
+    let bag_path = env.path().join(bag["path"].as_str().unwrap());
     assert!(bag_path.is_file() && bag_path.extension().unwrap() == "mcap");
     assert!(
-        Path::new(bag["truth"].as_str().unwrap())
+        env.path()
+            .join(bag["truth"].as_str().unwrap())
             .join("radar_boxes.json")
             .is_file()
     );
     let f = ingest(&env, Path::new(folder["path"].as_str().unwrap()));
-    let b = ingest(&env, &bag_path);
+    let b =
+        env.run_json(&["ingest", bag_path.to_str().unwrap(), "--name", "zstd-bag"])["sequence_id"]
+            .as_i64()
+            .unwrap();
     assert_same_sequence(&env.db_path(), f, b);
     // Uncompressed chunks: slices point straight into the bag.
     let bag2 = env.run_json(
@@ -520,7 +524,11 @@ fn bad_bags_name_topic_message_and_field_and_store_nothing() {
     cases.push((
         "corrupt chunk",
         corrupt,
-        vec!["corrupt chunk at byte", "last message read: topic"],
+        vec![
+            "corrupt chunk at byte",
+            "last message read:",
+            "topic /radar/b_scan_png",
+        ],
     ));
 
     let unknown = env.path().join("unknown-schema.mcap");
