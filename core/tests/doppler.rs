@@ -8,8 +8,6 @@
 
 #![allow(clippy::needless_range_loop)]
 
-use std::path::PathBuf;
-
 use nalgebra::{Point3, Vector2};
 use radlab_core::boreas::radar::{self, RadarDecodeOptions, RadarScan};
 use radlab_core::doppler::correlate::{FilteredScan, normalized_xcorr_direct};

@@ -4,7 +4,6 @@
 
 use std::collections::BTreeMap;
 use std::hash::{Hash, Hasher};
-use std::path::PathBuf;
 
 use radlab_core::boreas::radar::{self, RadarDecodeOptions, RadarScan};
 use radlab_core::labels::{LabelBox, LabelDocument};

@@ -15,7 +15,18 @@ use crate::{Error, Result, now_us};
 /// The status of a job: the one list of statuses. The schema's CHECK on
 /// `jobs.status` is tested equal to [`JobStatus::ALL`]
 /// (`store/tests/schema.rs`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, serde::Deserialize, sqlx::Type, utoipa::ToSchema)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Hash,
+    Serialize,
+    serde::Deserialize,
+    sqlx::Type,
+    utoipa::ToSchema,
+)]
 #[serde(rename_all = "lowercase")]
 #[sqlx(rename_all = "lowercase")]
 pub enum JobStatus {

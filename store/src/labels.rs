@@ -17,7 +17,17 @@ use crate::{CODE_VERSION, Error, Result};
 /// on `label_versions.kind` is tested equal to [`VersionKind::ALL`]
 /// (`store/tests/schema.rs`).
 #[derive(
-    Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, serde::Deserialize, utoipa::ToSchema,
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Hash,
+    PartialOrd,
+    Ord,
+    Serialize,
+    serde::Deserialize,
+    utoipa::ToSchema,
 )]
 #[serde(rename_all = "kebab-case")]
 pub enum VersionKind {

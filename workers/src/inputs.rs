@@ -193,4 +193,3 @@ pub fn list_timestamped(dir: &Path, ext: &str) -> Result<Vec<(i64, PathBuf)>> {
     out.sort();
     Ok(out)
 }
-

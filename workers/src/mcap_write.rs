@@ -23,8 +23,8 @@ use radlab_core::ros2::{
 };
 
 use crate::inputs::{list_timestamped, read_text};
-use crate::mcap_map::MISC_CALIBRATION_METADATA;
 use crate::mcap_io::{McapWriter, MessageHeader};
+use crate::mcap_map::MISC_CALIBRATION_METADATA;
 use crate::mcap_map::TopicMap;
 use crate::{Error, Result};
 use radlab_store::bag::Compression;

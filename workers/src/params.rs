@@ -339,13 +339,15 @@ impl Serialize for VehicleMethodChoice {
 impl<'de> Deserialize<'de> for VehicleMethodChoice {
     fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
         let s = String::deserialize(d)?;
-        SectorMethod::parse(&s).map(VehicleMethodChoice).ok_or_else(|| {
-            let names: Vec<&str> = SectorMethod::ALL.iter().map(|m| m.as_str()).collect();
-            serde::de::Error::custom(format!(
-                "unknown vehicle_method {s:?} (known: {})",
-                names.join(", ")
-            ))
-        })
+        SectorMethod::parse(&s)
+            .map(VehicleMethodChoice)
+            .ok_or_else(|| {
+                let names: Vec<&str> = SectorMethod::ALL.iter().map(|m| m.as_str()).collect();
+                serde::de::Error::custom(format!(
+                    "unknown vehicle_method {s:?} (known: {})",
+                    names.join(", ")
+                ))
+            })
     }
 }
 

@@ -13,7 +13,7 @@ use serde_json::{Value, json};
 
 use super::AppState;
 use super::extract::{ApiJson, ApiPath, ApiQuery};
-use super::types::{CreateJob, JobDto, JobList, JobStatusDto, JobsQuery, Page, try_all};
+use super::types::{CreateJob, JobDto, JobList, JobsQuery, Page, try_all};
 use crate::error::{ApiError, ApiResult, ErrorBody};
 
 #[utoipa::path(post, path = "/api/v1/jobs", request_body = CreateJob,

@@ -108,8 +108,8 @@ use crate::error::{ErrorBody, ErrorDetail};
         types::CreateEvaluation,
         types::EvaluationDto,
         types::EvaluationSummary,
-        types::EvaluationList,,
-        crate::auth::Me
+        types::EvaluationList,
+        crate::auth::Me,
     ))
 )]
 pub struct ApiDoc;
