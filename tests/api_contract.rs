@@ -381,7 +381,8 @@ fn bodies_over_the_route_limit_are_413_at_once_with_or_without_content_length() 
     let chunk = vec![b' '; 16 * 1024];
     for path in ["/api/v1/sequences", "/api/v1/jobs", "/api/v1/schedules"] {
         let head = format!(
-            "POST {path} HTTP/1.1\r\nhost: x\r\ncontent-type: application/json\r\ntransfer-encoding: chunked\r\n\r\n"
+            "POST {path} HTTP/1.1\r\nhost: 127.0.0.1\r\nauthorization: Bearer {}\r\ncontent-type: application/json\r\ntransfer-encoding: chunked\r\n\r\n",
+            server.token
         );
         let (status, text) = raw_chunked(&server, &head, &chunk, 256);
         assert_eq!(status, 413, "{path}: {text}");
@@ -403,7 +404,8 @@ fn bodies_over_the_route_limit_are_413_at_once_with_or_without_content_length() 
         let body = vec![b' '; 1024 * 1024];
         write!(
             s,
-            "POST {path} HTTP/1.1\r\nhost: x\r\ncontent-type: application/json\r\ncontent-length: {}\r\nconnection: close\r\n\r\n",
+            "POST {path} HTTP/1.1\r\nhost: 127.0.0.1\r\nauthorization: Bearer {}\r\ncontent-type: application/json\r\ncontent-length: {}\r\nconnection: close\r\n\r\n",
+            server.token,
             body.len()
         )
         .unwrap();
@@ -425,7 +427,8 @@ fn bodies_over_the_route_limit_are_413_at_once_with_or_without_content_length() 
         s.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
         write!(
             s,
-            "POST {path} HTTP/1.1\r\nhost: x\r\ncontent-type: application/json\r\ncontent-length: {}\r\nconnection: close\r\n\r\n",
+            "POST {path} HTTP/1.1\r\nhost: 127.0.0.1\r\nauthorization: Bearer {}\r\ncontent-type: application/json\r\ncontent-length: {}\r\nconnection: close\r\n\r\n",
+            server.token,
             600u64 * 1024 * 1024
         )
         .unwrap();
@@ -608,6 +611,7 @@ fn every_json_response_matches_its_schema() {
     // Every GET with a JSON answer.
     for (p, url) in [
         ("/health", "/health".to_string()),
+        ("/me", "/me".to_string()),
         ("/openapi.json", "/openapi.json".to_string()),
         ("/sequences", "/sequences".to_string()),
         ("/sequences/{id}", format!("/sequences/{sid}")),

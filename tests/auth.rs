@@ -269,9 +269,11 @@ fn read_only_tokens_list_and_export_but_create_nothing_and_writes_have_authors()
             scalar(&env, "SELECT COUNT(*) FROM label_versions"),
             versions_before
         );
+        // No body: the server refuses before reading one, and a client still
+        // writing a body may see the connection close first.
         let r = ro
             .post(server.api("/jobs"))
-            .json(&json!({"kind": "noop", "params": {}}))
+            .header("content-type", "application/json")
             .send()
             .await
             .unwrap();

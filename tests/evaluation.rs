@@ -22,7 +22,7 @@ fn perturb(truth: &Value) -> Value {
         let boxes = s["boxes"].as_array_mut().unwrap();
         boxes.retain(|_| {
             k += 1;
-            k % 7 != 0
+            !k.is_multiple_of(7)
         });
         for b in boxes.iter_mut() {
             b["x"] = json!(b["x"].as_f64().unwrap() + 0.25);

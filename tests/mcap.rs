@@ -174,7 +174,7 @@ fn assert_same_sequence(db: &Path, f: i64, b: i64) {
 /// Post the folder's detector views to the bag sequence (a bag carries no
 /// detections), through the API, as a detector would.
 async fn post_detections(server: &common::Server, drive: &Path, sid: i64) {
-    let client = reqwest::Client::new();
+    let client = server.client();
     let det = drive.join("detections");
     let mut views: Vec<PathBuf> = std::fs::read_dir(&det)
         .unwrap()
@@ -263,7 +263,7 @@ fn python_bag_ingests_like_the_folder_and_labels_the_same() {
     let server = env.serve(&[]);
     let rt = tokio::runtime::Runtime::new().unwrap();
     rt.block_on(async {
-        let client = reqwest::Client::new();
+        let client = server.client();
         for kind in ["radar-scans", "lidar-frames"] {
             let mut ids = Vec::new();
             for sid in [f, b] {

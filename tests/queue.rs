@@ -229,8 +229,7 @@ fn kill_9_mid_job_ten_times_loses_nothing_duplicates_nothing_leaves_no_half_vers
         {
             panic!("a job ended without success: {f}");
         }
-        let done = states.iter().all(|j| j["status"] == "succeeded");
-        done
+        states.iter().all(|j| j["status"] == "succeeded")
     });
     let st = sigterm_and_wait(w);
     assert!(st.success(), "worker exit {st:?}");

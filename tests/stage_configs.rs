@@ -140,7 +140,14 @@ async fn bad_params_are_refused_over_http_naming_the_field() {
     let (_dir, sid) = env.ingest_sim();
     let server = env.serve_workers(0, &[]);
     let client = server.client();
-    let before = common::db_counts(&env.db_path());
+    let db = env.db_path();
+    let counts = move || {
+        let db = db.clone();
+        std::thread::spawn(move || common::db_counts(&db))
+            .join()
+            .unwrap()
+    };
+    let before = counts();
     let cases = [
         (
             "/jobs",
@@ -192,9 +199,5 @@ async fn bad_params_are_refused_over_http_naming_the_field() {
         let msg = v["error"]["message"].as_str().unwrap_or_default();
         assert!(msg.contains(field), "{path} {body}: {v}");
     }
-    assert_eq!(
-        common::db_counts(&env.db_path()),
-        before,
-        "a refused request wrote rows"
-    );
+    assert_eq!(counts(), before, "a refused request wrote rows");
 }

@@ -4,7 +4,6 @@
 //! tests/data/real (see `tests/support/paths.rs`).
 
 use std::hint::black_box;
-use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use radlab_core::boreas::{

@@ -6,7 +6,6 @@
 //! estimates per second on simulated truth boxes.
 
 use std::hint::black_box;
-use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use radlab_core::boreas::radar::{RadarDecodeOptions, RadarScan, decode_radar_png};

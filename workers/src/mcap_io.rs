@@ -514,7 +514,7 @@ mod tests {
                     log_time: i as u64,
                     publish_time: 0,
                 };
-                w.write_message(&h, &vec![i as u8; 30]).unwrap();
+                w.write_message(&h, &[i as u8; 30]).unwrap();
             }
             let (bytes, n) = w.finish().unwrap();
             assert_eq!(n as usize, bytes.len());

@@ -139,6 +139,10 @@ pub fn parse_topic_map(text: &str, source_name: &str) -> Result<TopicMap> {
     Ok(map)
 }
 
+/// The metadata record radlab writes with the Boreas scalar calibrations
+/// (keys as in `misc_calibrations.yaml`).
+pub const MISC_CALIBRATION_METADATA: &str = "misc_calibrations";
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -168,7 +172,3 @@ mod tests {
         assert!(e.contains("two sensors"), "{e}");
     }
 }
-
-/// The metadata record radlab writes with the Boreas scalar calibrations
-/// (keys as in `misc_calibrations.yaml`).
-pub const MISC_CALIBRATION_METADATA: &str = "misc_calibrations";

@@ -86,8 +86,18 @@ fn workers_modules_form_a_dag() {
 #[test]
 fn stage_modules_import_only_the_bottom_layer() {
     let g = graph();
-    let bottom: BTreeSet<&str> =
-        ["error", "params", "context", "inputs", "pipeline", "diff"].into();
+    let bottom: BTreeSet<&str> = [
+        "error",
+        "params",
+        "context",
+        "inputs",
+        "pipeline",
+        "diff",
+        "mcap_io",
+        "mcap_map",
+        "mcap_write",
+    ]
+    .into();
     let top: BTreeSet<&str> = ["stages", "runner", "scheduler"].into();
     for (m, deps) in &g {
         if top.contains(m.as_str()) {

@@ -400,7 +400,7 @@ impl VehicleDopplerEstimator {
                 vec![],
             ));
         }
-        let (c0, c1) = ((k0 - w0) as i64, (k1 - w0) as i64);
+        let (c0, c1) = (k0 - w0, k1 - w0);
         let first = self.pass(scan, b, &sec, c0, c1, None);
         if p.method == SectorMethod::Paper {
             return Ok(first);

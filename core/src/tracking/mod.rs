@@ -775,7 +775,7 @@ fn velocity_update(t: &mut LiveTrack, axis: [f64; 2], z: f64, r: f64, gate: Opti
     let h = Vector4::new(0.0, 0.0, axis[0], axis[1]);
     let ph = t.p * h;
     let s = h.dot(&ph) + r;
-    if !(s > 0.0) {
+    if s.is_nan() || s <= 0.0 {
         return false;
     }
     let nu = z - h.dot(&t.s);

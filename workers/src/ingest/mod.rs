@@ -117,6 +117,7 @@ enum ReadKind {
 
 /// Read one sensor file: hash it, decode it fully (so a corrupt file fails
 /// the ingest, not a later stage), and check its pose coverage.
+#[allow(clippy::too_many_arguments)]
 fn read_sensor_file(
     root: &Path,
     path: &Path,
@@ -543,7 +544,7 @@ pub async fn ingest_sequence(
             }
         }
         done += 1;
-        if done % 16 == 0
+        if done.is_multiple_of(16)
             && !progress.report(
                 0.95 * done as f64 / total_files,
                 &format!("{done} of {} files", total_files as usize),
