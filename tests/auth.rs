@@ -212,7 +212,26 @@ fn read_only_tokens_list_and_export_but_create_nothing_and_writes_have_authors()
         "--expires-in-days",
         "2",
     ]);
-    let ro = client_with_token(ro["token"].as_str().unwrap());
+    // A fresh connection per request: the server refuses a read-only write
+    // before reading its body and then closes the connection, so a pooled
+    // connection would fail the next request with a broken pipe (a known
+    // defect, listed under issue 20).
+    let ro = {
+        let mut h = reqwest::header::HeaderMap::new();
+        h.insert(
+            reqwest::header::AUTHORIZATION,
+            reqwest::header::HeaderValue::from_str(&format!(
+                "Bearer {}",
+                ro["token"].as_str().unwrap()
+            ))
+            .unwrap(),
+        );
+        reqwest::Client::builder()
+            .default_headers(h)
+            .pool_max_idle_per_host(0)
+            .build()
+            .unwrap()
+    };
     let server = env.serve_workers(0, &[]);
     let admin = server.client();
     let doc = std::fs::read(seq_dir.join("groundtruth/radar_boxes.json")).unwrap();
