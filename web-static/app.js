@@ -56,7 +56,10 @@ async function loadImage(img, path, errorEl) {
       errorEl.textContent = body.error ? body.error.message : `HTTP ${r.status}`;
       return;
     }
-    img.src = URL.createObjectURL(await r.blob());
+    const url = URL.createObjectURL(await r.blob());
+    // Free the blob once shown: stepping through a drive makes one per scan.
+    img.addEventListener("load", () => URL.revokeObjectURL(url), { once: true });
+    img.src = url;
   } catch (e) {
     errorEl.textContent = e.message;
   }
@@ -83,7 +86,9 @@ function showSignIn(message) {
   const input = el("input", { id: "token-input", type: "password", autocomplete: "off", placeholder: "rl_…", size: "60" });
   const form = el("form", { id: "sign-in" },
     el("h2", { text: "Sign in" }),
-    el("p", { class: "muted", text: "Paste an API token (an admin makes one with `radlab token create --user NAME`, or `radlab user add NAME --role ROLE`)." }),
+    el("p", { class: "muted" }, "Paste an API token (an admin makes one with ",
+      el("code", { text: "radlab token create --user NAME" }), " or ",
+      el("code", { text: "radlab user add NAME --role ROLE" }), ")."),
     input, " ", el("button", { id: "sign-in-button", type: "submit", text: "sign in" }),
     el("p", { id: "sign-in-error", class: "error", text: message || "" }));
   form.addEventListener("submit", (e) => {
