@@ -51,10 +51,18 @@ fn expected_role(method: &str, path: &str) -> Option<&'static str> {
     let seg: Vec<&str> = p.split('/').collect();
     let last = seg.last().copied().unwrap_or("");
     Some(match (method, seg.get(1).copied(), last) {
-        ("POST", Some("label-versions"), "drafts" | "interpolate" | "comments") => "annotator",
+        (
+            "POST",
+            Some("label-versions"),
+            "drafts" | "interpolate" | "comments" | "undo" | "split" | "merge" | "doppler-hint",
+        ) => "annotator",
         ("PATCH", Some("label-versions"), _) if p.contains("/scans/") => "annotator",
         ("POST", Some("label-versions"), "publish") => "reviewer",
-        ("PUT", Some("label-versions"), _) if p.contains("/reviews/") => "reviewer",
+        ("PUT", Some("label-versions"), _)
+            if p.contains("/reviews/") || p.contains("/track-reviews/") =>
+        {
+            "reviewer"
+        }
         _ => "admin",
     })
 }

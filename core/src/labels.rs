@@ -97,6 +97,13 @@ pub struct LabelBox {
     pub doppler: Option<DopplerEstimate>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub source: Option<String>,
+    /// Stable id of the box within a version lineage (a draft keeps its
+    /// parent's ids); absent for pipeline output, whose boxes get derived ids.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub box_id: Option<String>,
+    /// An annotator's keyframe: interpolation runs between keyframes.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub keyframe: Option<bool>,
 }
 
 impl LabelDocument {

@@ -20,6 +20,7 @@
 //! - [`tracking`]: the parameterised multi-object tracker (lidar offline, radar online).
 //! - [`lidar_ops`]: lidar scan deskewing and multi-sweep accumulation.
 
+pub mod annotate;
 pub mod boreas;
 pub mod doppler;
 pub mod error;

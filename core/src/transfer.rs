@@ -173,6 +173,21 @@ pub struct ScanTransfer {
     pub skipped: usize,
 }
 
+/// A world box pose and velocity in the radar frame at the same instant:
+/// centre `(x, y, z)`, yaw of the length axis from +x toward +y, velocity
+/// in radar axes: `T_R = T_enu_radar⁻¹ · T_enu_box`, `v_R = C_enu_radarᵀ v_enu`.
+pub fn in_radar_frame(
+    T_enu_radar: &Isometry3<f64>,
+    T_enu_box: &Isometry3<f64>,
+    v_enu_mps: &Vector3<f64>,
+) -> ([f64; 3], f64, [f64; 3]) {
+    let T_r_box = T_enu_radar.inverse() * T_enu_box;
+    let axis = T_r_box.rotation * Vector3::x();
+    let v = T_enu_radar.rotation.inverse() * v_enu_mps;
+    let c = T_r_box.translation.vector;
+    ([c.x, c.y, c.z], axis.y.atan2(axis.x), [v.x, v.y, v.z])
+}
+
 fn radar_box(
     track: &RefinedTrack,
     T_enu_radar: &Isometry3<f64>,
@@ -180,26 +195,25 @@ fn radar_box(
     source: &str,
 ) -> LabelBox {
     let st = track.trajectory.box_at_unbounded(t_us);
-    let T_r_box = T_enu_radar.inverse() * st.T_enu_box;
-    let axis = T_r_box.rotation * Vector3::x();
-    let v = T_enu_radar.rotation.inverse() * st.velocity_enu_mps;
-    let c = T_r_box.translation.vector;
+    let (c, yaw, v) = in_radar_frame(T_enu_radar, &st.T_enu_box, &st.velocity_enu_mps);
     LabelBox {
         track_id: Some(track.track_id.clone()),
         class: track.class.clone(),
-        x: c.x,
-        y: c.y,
-        z: Some(c.z),
-        yaw: axis.y.atan2(axis.x),
+        x: c[0],
+        y: c[1],
+        z: Some(c[2]),
+        yaw,
         l: track.l,
         w: track.w,
         h: Some(track.h),
-        vx: Some(v.x),
-        vy: Some(v.y),
+        vx: Some(v[0]),
+        vy: Some(v[1]),
         score: Some(track.score),
         t_us: Some(t_us),
         doppler: None,
         source: Some(source.to_string()),
+        box_id: None,
+        keyframe: None,
     }
 }
 
@@ -226,6 +240,22 @@ pub fn crossing_time_us(
         let q = r.T_enu_sensor.inverse() * Point3::from(p);
         Ok(q.y.atan2(q.x))
     };
+    crossing_time_between(scan, (o0, o1), azimuth_at, cfg.fixed_point_iterations).map(Some)
+}
+
+/// t* (µs) of a target whose azimuth in the radar frame at time `t` is
+/// `azimuth_at(t)`, within the window `[o0, o1]` of one scan: the beam
+/// times at the target's azimuth at both ends, averaged (the paper's
+/// estimate), or on the azimuth seam the self-consistent end; then
+/// `fixed_point_iterations` refinements `t <- beam(az(t))`. The one
+/// definition of t*: the transfer stage and manual annotation both use it.
+pub fn crossing_time_between(
+    scan: &ScanTiming<'_>,
+    (o0, o1): (i64, i64),
+    azimuth_at: impl Fn(i64) -> Result<f64>,
+    fixed_point_iterations: usize,
+) -> Result<i64> {
+    let (s0, s1) = scan.span_us();
     let b0 = scan.beam_time_us(azimuth_at(o0)?);
     let b1 = scan.beam_time_us(azimuth_at(o1)?);
     let half = 0.5 * (s1 - s0) as f64;
@@ -237,10 +267,10 @@ pub fn crossing_time_us(
         };
         if resid(b0)? <= resid(b1)? { b0 } else { b1 }
     };
-    for _ in 0..cfg.fixed_point_iterations {
+    for _ in 0..fixed_point_iterations {
         t = scan.beam_time_us(azimuth_at(t.round() as i64)?);
     }
-    Ok(Some(t.round() as i64))
+    Ok(t.round() as i64)
 }
 
 /// Transfers every (kept) track overlapping `scan` into its radar frame at t*.

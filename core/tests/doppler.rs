@@ -718,6 +718,8 @@ fn sector_covers_the_box_with_a_one_metre_buffer() {
         t_us: None,
         doppler: None,
         source: None,
+        box_id: None,
+        keyframe: None,
     };
     let s = sector_of_box(&b, 1.0).unwrap();
     // Every box point moved by up to 0.99 m in range and in cross-range

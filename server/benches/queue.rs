@@ -124,6 +124,8 @@ async fn export_throughput(scans: usize, per_scan: usize) {
                     t_us: None,
                     doppler: None,
                     source: None,
+                    box_id: None,
+                    keyframe: None,
                 })
                 .collect(),
         })

@@ -74,6 +74,26 @@ pub const ROUTE_ROLES: &[(&str, &str, Access)] = &[
         "/label-versions/{id}/comments",
         Access::Role(Role::Annotator),
     ),
+    (
+        "POST",
+        "/label-versions/{id}/edits/{edit_id}/undo",
+        Access::Role(Role::Annotator),
+    ),
+    (
+        "POST",
+        "/label-versions/{id}/tracks/{track_id}/split",
+        Access::Role(Role::Annotator),
+    ),
+    (
+        "POST",
+        "/label-versions/{id}/tracks/{track_id}/merge",
+        Access::Role(Role::Annotator),
+    ),
+    (
+        "POST",
+        "/label-versions/{id}/scans/{timestamp_us}/doppler-hint",
+        Access::Role(Role::Annotator),
+    ),
     // reviewer: review states, publishing
     (
         "POST",
@@ -83,6 +103,11 @@ pub const ROUTE_ROLES: &[(&str, &str, Access)] = &[
     (
         "PUT",
         "/label-versions/{id}/reviews/{timestamp_us}",
+        Access::Role(Role::Reviewer),
+    ),
+    (
+        "PUT",
+        "/label-versions/{id}/track-reviews/{track_id}",
         Access::Role(Role::Reviewer),
     ),
     // admin (the default for writes, listed for the reader): ingest, jobs,

@@ -30,6 +30,14 @@ pub enum ConflictKind {
     EgoNotEstimated,
     /// The sequence has no radar poses.
     NoRadarPoses,
+    /// An edit based on a stale scan state (the body carries the current one).
+    EditConflict,
+    /// An edit of a published (immutable) version.
+    VersionPublished,
+    /// An undo whose boxes changed since the edit, or an edit undone already.
+    UndoConflict,
+    /// A merge of two tracks with a box on the same scan.
+    TrackOverlap,
 }
 
 /// Which 422 it is.
@@ -73,6 +81,8 @@ pub enum ApiError {
     PayloadTooLarge(String),
     /// 415: a JSON route got another content type.
     UnsupportedMediaType(String),
+    /// 428: a conditional request (an edit) without `If-Match`.
+    PreconditionRequired(String),
     /// 422 with its kind.
     Unprocessable(UnprocessableKind, String),
     /// 500: `cause` is logged with the request id, never answered.
@@ -80,7 +90,7 @@ pub enum ApiError {
 }
 
 /// Every `(status, code)` an error response can carry.
-pub const CODES: [(u16, &str); 21] = [
+pub const CODES: [(u16, &str); 26] = [
     (400, "bad_request"),
     (401, "unauthenticated"),
     (403, "forbidden"),
@@ -95,8 +105,13 @@ pub const CODES: [(u16, &str); 21] = [
     (409, "ego_not_estimated"),
     (409, "no_radar_poses"),
     (409, "file_changed"),
+    (409, "edit_conflict"),
+    (409, "version_published"),
+    (409, "undo_conflict"),
+    (409, "track_overlap"),
     (413, "payload_too_large"),
     (415, "unsupported_media_type"),
+    (428, "precondition_required"),
     (422, "unprocessable"),
     (422, "invalid_format"),
     (422, "invalid_value"),
@@ -164,12 +179,19 @@ impl ApiError {
                     C::EgoRejected => "ego_rejected",
                     C::EgoNotEstimated => "ego_not_estimated",
                     C::NoRadarPoses => "no_radar_poses",
+                    C::EditConflict => "edit_conflict",
+                    C::VersionPublished => "version_published",
+                    C::UndoConflict => "undo_conflict",
+                    C::TrackOverlap => "track_overlap",
                 },
             ),
             ApiError::FileChanged(_) => (StatusCode::CONFLICT, "file_changed"),
             ApiError::PayloadTooLarge(_) => (StatusCode::PAYLOAD_TOO_LARGE, "payload_too_large"),
             ApiError::UnsupportedMediaType(_) => {
                 (StatusCode::UNSUPPORTED_MEDIA_TYPE, "unsupported_media_type")
+            }
+            ApiError::PreconditionRequired(_) => {
+                (StatusCode::PRECONDITION_REQUIRED, "precondition_required")
             }
             ApiError::Unprocessable(kind, _) => (
                 StatusCode::UNPROCESSABLE_ENTITY,
@@ -206,6 +228,7 @@ impl ApiError {
             | ApiError::FileChanged(message)
             | ApiError::PayloadTooLarge(message)
             | ApiError::UnsupportedMediaType(message)
+            | ApiError::PreconditionRequired(message)
             | ApiError::Unprocessable(_, message) => message.clone(),
             ApiError::Internal { .. } => "internal server error; the cause is in the server log \
                                           under this request id"

@@ -129,6 +129,26 @@ pub struct LabelVersion {
     pub creator: String,
     pub created_us: i64,
     pub stats: serde_json::Value,
+    /// `draft` (editable, stores only its edits) or `published` (immutable).
+    pub edit_state: EditState,
+    pub published_us: Option<i64>,
+}
+
+/// Whether a version can still be edited.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize, utoipa::ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum EditState {
+    Draft,
+    Published,
+}
+
+impl EditState {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            EditState::Draft => "draft",
+            EditState::Published => "published",
+        }
+    }
 }
 
 #[derive(FromRow)]
@@ -144,6 +164,8 @@ struct VersionDbRow {
     creator: String,
     created_us: i64,
     stats_json: String,
+    edit_state: String,
+    published_us: Option<i64>,
 }
 
 impl TryFrom<VersionDbRow> for LabelVersion {
@@ -175,11 +197,17 @@ impl TryFrom<VersionDbRow> for LabelVersion {
             creator: r.creator,
             created_us: r.created_us,
             stats: serde_json::from_str(&r.stats_json).map_err(|e| corrupt("stats_json", e))?,
+            edit_state: if r.edit_state == "draft" {
+                EditState::Draft
+            } else {
+                EditState::Published
+            },
+            published_us: r.published_us,
         })
     }
 }
 
-fn frame_str(f: LabelFrame) -> &'static str {
+pub(crate) fn frame_str(f: LabelFrame) -> &'static str {
     match f {
         LabelFrame::Radar => "radar",
         LabelFrame::Lidar => "lidar",
@@ -255,7 +283,7 @@ pub async fn insert_label_version(
     Ok(id)
 }
 
-async fn insert_box(
+pub(crate) async fn insert_box(
     conn: &mut SqliteConnection,
     version: i64,
     frame_ts: i64,
@@ -264,8 +292,8 @@ async fn insert_box(
 ) -> Result<()> {
     sqlx::query(
         "INSERT INTO label_boxes (label_version_id, frame_timestamp_us, ordinal, track_id, class, x, y, z, yaw, l, w, h, \
-         vx, vy, score, t_us, doppler_v_long, doppler_pairs_used, doppler_pairs_total, source, doppler_v_long_std) \
-         VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+         vx, vy, score, t_us, doppler_v_long, doppler_pairs_used, doppler_pairs_total, source, doppler_v_long_std, \
+         box_id, keyframe) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
     )
     .bind(version)
     .bind(frame_ts)
@@ -288,6 +316,8 @@ async fn insert_box(
     .bind(b.doppler.map(|d| d.pairs_total as i64))
     .bind(&b.source)
     .bind(b.doppler.and_then(|d| d.v_long_std))
+    .bind(&b.box_id)
+    .bind(b.keyframe.map(i64::from))
     .execute(&mut *conn)
     .await?;
     Ok(())
@@ -295,7 +325,7 @@ async fn insert_box(
 
 /// Every read sees only `ready` versions: a `building` one is invisible.
 const VERSION_COLS: &str = "SELECT id, kind, sequence_id, frame, parents_json, job_id, params_json, code_version, creator, \
-                            created_us, stats_json FROM label_versions WHERE state = 'ready'";
+                            created_us, stats_json, edit_state, published_us FROM label_versions WHERE state = 'ready'";
 
 pub async fn get_label_version(pool: &SqlitePool, id: i64) -> Result<LabelVersion> {
     let row: VersionDbRow =
@@ -321,7 +351,7 @@ pub async fn list_label_versions(pool: &SqlitePool, sequence_id: i64) -> Result<
 }
 
 #[derive(FromRow)]
-struct BoxDbRow {
+pub(crate) struct BoxDbRow {
     frame_timestamp_us: i64,
     track_id: Option<String>,
     class: String,
@@ -341,10 +371,12 @@ struct BoxDbRow {
     doppler_pairs_total: Option<i64>,
     source: Option<String>,
     doppler_v_long_std: Option<f64>,
+    box_id: Option<String>,
+    keyframe: Option<i64>,
 }
 
 impl BoxDbRow {
-    fn into_box(self) -> (i64, LabelBox) {
+    pub(crate) fn into_box(self) -> (i64, LabelBox) {
         let doppler = match (self.doppler_pairs_used, self.doppler_pairs_total) {
             (Some(u), Some(t)) => Some(DopplerEstimate {
                 v_long: self.doppler_v_long,
@@ -372,13 +404,16 @@ impl BoxDbRow {
                 t_us: self.t_us,
                 doppler,
                 source: self.source,
+                box_id: self.box_id,
+                keyframe: self.keyframe.map(|k| k != 0),
             },
         )
     }
 }
 
-const BOX_COLS: &str = "SELECT frame_timestamp_us, track_id, class, x, y, z, yaw, l, w, h, vx, vy, score, t_us, \
-                        doppler_v_long, doppler_pairs_used, doppler_pairs_total, source, doppler_v_long_std FROM label_boxes";
+pub(crate) const BOX_COLS: &str = "SELECT frame_timestamp_us, track_id, class, x, y, z, yaw, l, w, h, vx, vy, score, t_us, \
+                        doppler_v_long, doppler_pairs_used, doppler_pairs_total, source, doppler_v_long_std, box_id, keyframe \
+                        FROM label_boxes";
 
 /// The boxes of one scan / frame of a version, in their stored order.
 pub async fn boxes_for_frame(
@@ -574,10 +609,10 @@ pub async fn copy_scans(
     Ok(sqlx::query(
         "INSERT INTO label_boxes (label_version_id, frame_timestamp_us, ordinal, track_id, class, x, y, z, yaw, l, w, h, \
          vx, vy, score, t_us, doppler_v_long, doppler_pairs_used, doppler_pairs_total, source, num_points, \
-         doppler_v_long_std) \
+         doppler_v_long_std, box_id, keyframe) \
          SELECT ?1, frame_timestamp_us, ordinal, track_id, class, x, y, z, yaw, l, w, h, \
          vx, vy, score, t_us, doppler_v_long, doppler_pairs_used, doppler_pairs_total, source, num_points, \
-         doppler_v_long_std \
+         doppler_v_long_std, box_id, keyframe \
          FROM label_boxes WHERE label_version_id = ?2 AND frame_timestamp_us BETWEEN ?3 AND ?4",
     )
     .bind(to)

@@ -662,3 +662,51 @@ pub async fn load_detections(pool: &SqlitePool, sequence_id: i64) -> Result<Vec<
     .fetch_all(pool)
     .await?)
 }
+
+/// The radar scan of `sequence_id` with file timestamp `timestamp_us`, if any.
+pub async fn radar_scan_at(
+    pool: &SqlitePool,
+    sequence_id: i64,
+    timestamp_us: i64,
+) -> Result<Option<RadarScanRow>> {
+    Ok(sqlx::query_as(sqlx::AssertSqlSafe(format!(
+        "{SCAN_COLS} WHERE sequence_id = ? AND timestamp_us = ?"
+    )))
+    .bind(sequence_id)
+    .bind(timestamp_us)
+    .fetch_optional(pool)
+    .await?)
+}
+
+/// The radar scans of `sequence_id` with timestamps in `[first_us, last_us]`, in time order.
+pub async fn radar_scans_between(
+    pool: &SqlitePool,
+    sequence_id: i64,
+    first_us: i64,
+    last_us: i64,
+) -> Result<Vec<RadarScanRow>> {
+    Ok(sqlx::query_as(sqlx::AssertSqlSafe(format!(
+        "{SCAN_COLS} WHERE sequence_id = ? AND timestamp_us BETWEEN ? AND ? ORDER BY timestamp_us"
+    )))
+    .bind(sequence_id)
+    .bind(first_us)
+    .bind(last_us)
+    .fetch_all(pool)
+    .await?)
+}
+
+/// Whether `sequence_id` has a lidar frame at `timestamp_us`.
+pub async fn has_lidar_frame_at(
+    pool: &SqlitePool,
+    sequence_id: i64,
+    timestamp_us: i64,
+) -> Result<bool> {
+    Ok(sqlx::query_scalar::<_, i64>(
+        "SELECT COUNT(*) FROM lidar_frames WHERE sequence_id = ? AND timestamp_us = ?",
+    )
+    .bind(sequence_id)
+    .bind(timestamp_us)
+    .fetch_one(pool)
+    .await?
+        > 0)
+}

@@ -306,6 +306,8 @@ mod tests {
             t_us: None,
             doppler: None,
             source: None,
+            box_id: None,
+            keyframe: None,
         }
     }
 

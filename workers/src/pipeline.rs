@@ -53,6 +53,8 @@ fn det_to_label(d: &DetBox, track_id: Option<String>, velocity: Option<[f64; 2]>
         t_us: None,
         doppler: None,
         source: Some("auto".into()),
+        box_id: None,
+        keyframe: None,
     }
 }
 
@@ -234,6 +236,8 @@ pub fn refine(
                 t_us: None,
                 doppler: None,
                 source: Some("auto".into()),
+                box_id: None,
+                keyframe: None,
             });
         }
     }

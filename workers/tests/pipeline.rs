@@ -114,6 +114,8 @@ fn pipeline_labels_a_simulated_highway_drive() {
                     t_us: None,
                     doppler: None,
                     source: None,
+                    box_id: None,
+                    keyframe: None,
                 })
                 .collect(),
         });

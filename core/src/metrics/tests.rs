@@ -422,6 +422,8 @@ mod documents {
             t_us: None,
             doppler: None,
             source: None,
+            box_id: None,
+            keyframe: None,
         }
     }
 

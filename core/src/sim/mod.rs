@@ -399,6 +399,8 @@ pub fn simulate(config: &SimConfig, sink: &mut dyn SimSink) -> Result<SimSummary
                     t_us: Some(tl),
                     doppler: None,
                     source: None,
+                    box_id: None,
+                    keyframe: None,
                 });
                 if l.num_points.unwrap_or(0) > 0 {
                     det_truth.push(detections::TruthForDetection {

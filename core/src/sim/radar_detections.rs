@@ -215,6 +215,8 @@ pub fn detect_radar(
             t_us: b.t_us,
             doppler: None,
             source: None,
+            box_id: None,
+            keyframe: None,
         });
     }
     let near: Vec<(f64, f64)> = clutter_xy
@@ -255,6 +257,8 @@ pub fn detect_radar(
             t_us,
             doppler: None,
             source: None,
+            box_id: None,
+            keyframe: None,
         });
     }
     out
@@ -298,6 +302,8 @@ mod tests {
             t_us: Some(5),
             doppler: None,
             source: None,
+            box_id: None,
+            keyframe: None,
         }
     }
 

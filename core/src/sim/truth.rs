@@ -91,6 +91,8 @@ pub fn to_radar_box(v: &Vehicle, b: &SensorBox, t_us: i64) -> LabelBox {
         t_us: Some(t_us),
         doppler: None,
         source: None,
+        box_id: None,
+        keyframe: None,
     }
 }
 

@@ -482,6 +482,8 @@ pub fn track_radar_with(
                     t_us: Some(t_us),
                     doppler,
                     source: Some("auto".to_string()),
+                    box_id: None,
+                    keyframe: None,
                 },
             ));
         }
@@ -602,6 +604,8 @@ mod tests {
                             v_long_std: None,
                         }),
                         source: None,
+                        box_id: None,
+                        keyframe: None,
                     }],
                 }
             })
@@ -895,7 +899,7 @@ mod tests {
             let b = LabelBox {
                 track_id: None, class: "Car".into(), x, y, z: Some(z), yaw,
                 l: 4.0, w: 2.0, h: Some(1.5), vx: None, vy: None, score: None,
-                t_us: None, doppler: None, source: None,
+                t_us: None, doppler: None, source: None, box_id: None, keyframe: None,
             };
             for (r, p, tol) in [(0.0, 0.0, 1e-9), (roll, pitch, 2e-3)] {
                 let T = radar_pose([500.0, -300.0, 2.0], heading, r, p);

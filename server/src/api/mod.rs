@@ -9,6 +9,8 @@ mod labels;
 pub mod middleware;
 mod openapi;
 mod points;
+mod review;
+pub mod review_types;
 mod runs;
 mod sensors;
 mod sequences;
@@ -24,7 +26,7 @@ use std::time::Duration;
 use axum::extract::{DefaultBodyLimit, State};
 use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
-use axum::routing::{get, post};
+use axum::routing::{get, post, put};
 use axum::{Json, Router};
 use radlab_core::boreas::{CartesianGrid, CartesianParams, PoseTrack};
 use radlab_store::Store;
@@ -51,7 +53,12 @@ struct Caches {
     grids: Mutex<HashMap<(u64, usize), Arc<CartesianGrid>>>,
     /// Pose tracks by (sequence, sensor): sequences never change once stored.
     poses: Mutex<HashMap<(i64, String), Arc<PoseTrack>>>,
+    /// Radar scan row timing (timestamps, azimuths) by scan id: scans are immutable.
+    timings: Mutex<HashMap<i64, Arc<(Vec<i64>, Vec<f64>)>>>,
 }
+
+/// Scans whose row timing is kept (about 10 KB each).
+const TIMING_CACHE_SCANS: usize = 4096;
 
 impl AppState {
     pub fn new(store: Store, ingest_roots: Vec<PathBuf>) -> Self {
@@ -72,6 +79,27 @@ impl AppState {
             .entry(key)
             .or_insert_with(|| Arc::new(CartesianGrid::new(&params)))
             .clone()
+    }
+
+    fn cached_timing(&self, scan_id: i64) -> Option<Arc<(Vec<i64>, Vec<f64>)>> {
+        self.caches
+            .timings
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .get(&scan_id)
+            .cloned()
+    }
+
+    fn cache_timing(&self, scan_id: i64, t: Arc<(Vec<i64>, Vec<f64>)>) {
+        let mut m = self
+            .caches
+            .timings
+            .lock()
+            .unwrap_or_else(|p| p.into_inner());
+        if m.len() >= TIMING_CACHE_SCANS {
+            m.clear();
+        }
+        m.insert(scan_id, t);
     }
 
     async fn pose_track(&self, sequence_id: i64, sensor: &str) -> ApiResult<Arc<PoseTrack>> {
@@ -193,6 +221,55 @@ pub fn router(state: AppState) -> Router {
         .route("/lidar-frames/{id}", get(sensors::get_lidar_frame))
         .route("/lidar-frames/{id}/points", get(points::lidar_points))
         .route("/label-versions/{id}", get(labels::get_one))
+        .route("/label-versions/{id}/drafts", post(review::create_draft))
+        .route("/label-versions/{id}/publish", post(review::publish))
+        .route("/label-versions/{id}/scans", get(review::list_scans))
+        .route(
+            "/label-versions/{id}/scans/{timestamp_us}",
+            get(review::get_scan).patch(review::patch_scan),
+        )
+        .route(
+            "/label-versions/{id}/scans/{timestamp_us}/doppler-hint",
+            post(review::doppler_hint),
+        )
+        .route("/label-versions/{id}/history", get(review::history))
+        .route(
+            "/label-versions/{id}/edits/{edit_id}/undo",
+            post(review::undo),
+        )
+        .route(
+            "/label-versions/{id}/tracks/{track_id}",
+            get(review::get_track),
+        )
+        .route(
+            "/label-versions/{id}/tracks/{track_id}/interpolate",
+            post(review::interpolate),
+        )
+        .route(
+            "/label-versions/{id}/tracks/{track_id}/split",
+            post(review::split),
+        )
+        .route(
+            "/label-versions/{id}/tracks/{track_id}/merge",
+            post(review::merge),
+        )
+        .route("/label-versions/{id}/reviews", get(review::list_reviews))
+        .route(
+            "/label-versions/{id}/reviews/{timestamp_us}",
+            put(review::put_review),
+        )
+        .route(
+            "/label-versions/{id}/track-reviews",
+            get(review::list_track_reviews),
+        )
+        .route(
+            "/label-versions/{id}/track-reviews/{track_id}",
+            put(review::put_track_review),
+        )
+        .route(
+            "/label-versions/{id}/comments",
+            get(review::list_comments).post(review::add_comment),
+        )
         .route("/label-versions/{id}/export", get(labels::export))
         .route(
             "/label-versions/{id}/evaluations",

@@ -13,7 +13,7 @@ use crate::error::{ErrorBody, ErrorDetail};
 #[openapi(
     info(
         title = "radlab",
-        description = "Spinning-radar dataset preparation and label management. Conventions: times in us since the epoch, metres, radians, m/s. Every error response is {\"error\": {\"code\", \"message\", \"field\"?}} (schema ErrorBody) with one of the codes: bad_request (400), unauthenticated (401), forbidden and path_not_allowed (403), not_found (404), method_not_allowed (405), timeout (408), conflict, released, cancelled, ego_rejected, ego_not_estimated, no_radar_poses and file_changed (409), payload_too_large (413), unsupported_media_type (415), unprocessable, invalid_format, invalid_value and invalid_detections (422), internal (500, with the request id that is also in the x-request-id header). Request bodies are limited to 64 KiB, except label imports and detections (512 MiB)."
+        description = "Spinning-radar dataset preparation and label management. Conventions: times in us since the epoch, metres, radians, m/s. Every error response is {\"error\": {\"code\", \"message\", \"field\"?}} (schema ErrorBody) with one of the codes: bad_request (400), unauthenticated (401), forbidden and path_not_allowed (403), not_found (404), method_not_allowed (405), timeout (408), conflict, released, cancelled, ego_rejected, ego_not_estimated, no_radar_poses, file_changed, edit_conflict (with the current scan state in `current`), version_published, undo_conflict and track_overlap (409), payload_too_large (413), unsupported_media_type (415), precondition_required (428), unprocessable, invalid_format, invalid_value and invalid_detections (422), internal (500, with the request id that is also in the x-request-id header). Request bodies are limited to 64 KiB, except label imports and detections (512 MiB)."
     ),
     paths(
         super::health,
@@ -117,5 +117,12 @@ pub struct ApiDoc;
 #[utoipa::path(get, path = "/api/v1/openapi.json",
     responses((status = 200, description = "this document (OpenAPI 3.1)", content_type = "application/json", body = Object)))]
 pub async fn openapi_json() -> Json<utoipa::openapi::OpenApi> {
-    Json(ApiDoc::openapi())
+    Json(document())
+}
+
+/// The whole document: the core routes and review and annotation.
+pub fn document() -> utoipa::openapi::OpenApi {
+    let mut doc = ApiDoc::openapi();
+    doc.merge(super::review::ReviewDoc::openapi());
+    doc
 }

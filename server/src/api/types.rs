@@ -619,6 +619,12 @@ pub struct LabelBoxDto {
     /// auto, manual, interpolated or proposal.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub source: Option<String>,
+    /// Stable id within a version lineage.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub box_id: Option<String>,
+    /// An annotator's keyframe.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub keyframe: Option<bool>,
 }
 
 impl From<LabelBox> for LabelBoxDto {
@@ -639,6 +645,8 @@ impl From<LabelBox> for LabelBoxDto {
             t_us: b.t_us,
             doppler: b.doppler.map(Into::into),
             source: b.source,
+            box_id: b.box_id,
+            keyframe: b.keyframe,
         }
     }
 }
@@ -728,6 +736,9 @@ pub struct LabelVersionDto {
     /// Summary counts (scans, boxes, per class).
     #[schema(value_type = Object)]
     pub stats: Value,
+    /// `draft` (editable: PATCH its scans) or `published` (immutable).
+    pub state: radlab_store::labels::EditState,
+    pub published_us: Option<i64>,
 }
 
 impl From<LabelVersion> for LabelVersionDto {
@@ -744,6 +755,8 @@ impl From<LabelVersion> for LabelVersionDto {
             creator: v.creator,
             created_us: v.created_us,
             stats: v.stats,
+            state: v.edit_state,
+            published_us: v.published_us,
         }
     }
 }

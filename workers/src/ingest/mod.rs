@@ -228,6 +228,8 @@ fn label_scans(frames: Vec<(i64, Vec<BoreasLabel>)>) -> Vec<LabelScan> {
                     t_us: None,
                     doppler: None,
                     source: Some("reference".into()),
+                    box_id: None,
+                    keyframe: None,
                 })
                 .collect(),
         })
