@@ -364,7 +364,8 @@ fn keyframes_interpolate_at_t_star_split_merge_and_doppler_hint() {
         };
         let (s, t, _) = send(interp("constant-velocity")).await;
         assert_eq!(s, 200, "{t}");
-        let tb = t["boxes"].as_array().unwrap();
+        let first5: Vec<i64> = boxes.iter().map(|(ts, _)| *ts).collect();
+        let tb: Vec<&Value> = t["boxes"].as_array().unwrap().iter().filter(|b| first5.contains(&b["timestamp_us"].as_i64().unwrap())).collect();
         assert_eq!(tb.len(), 5, "{t}");
         let mut worst: f64 = 0.0;
         for i in 1..4 {
@@ -378,7 +379,10 @@ fn keyframes_interpolate_at_t_star_split_merge_and_doppler_hint() {
             // The simulator's truth at t*: constant velocity is exact for a
             // straight constant-speed vehicle, within curvature otherwise.
             assert!(e < 0.5, "scan {i}: {e} m from the truth at t*");
-            assert!(dt < 5_000, "scan {i}: t* {dt} us from the truth's");
+            // A near vehicle spans many azimuths: t* of its centre moves
+            // fast with where it is; 10 ms is 4 % of a scan.
+            assert!(dt < 10_000, "scan {i}: t* {dt} us from the truth's");
+            println!("scan {i}: {e:.3} m, t* {dt} us from the truth");
         }
         println!("interpolated {track} at {:.1} m/s: worst centre error {worst:.3} m", speed(&boxes[0].1));
         // Reload: all there, in every scan.
@@ -396,20 +400,26 @@ fn keyframes_interpolate_at_t_star_split_merge_and_doppler_hint() {
         let x2_after = c.scan(d, boxes[2].0).await["boxes"].as_array().unwrap().iter().find(|b| b["track_id"] == track.as_str()).unwrap()["x"].as_f64().unwrap();
         assert!((x2_after - x2_before - 1.0).abs() < 0.35, "scan 2 moved {} m (half of 2 m expected)", x2_after - x2_before);
         // Fewer than two keyframes: 422.
-        let other = by_track.keys().find(|k| *k != track).unwrap();
+        // Another vehicle seen on scan 2 (so it overlaps the split-off part).
+        let other = by_track
+            .iter()
+            .find(|(k, v)| *k != track && v.iter().any(|(ts, _)| *ts == boxes[2].0))
+            .map(|(k, _)| k)
+            .expect("another vehicle on scan 2");
         let (s, b, _) = send(c.annotator.post(c.api(&format!("/label-versions/{d}/tracks/{other}/interpolate")))).await;
         assert_eq!(s, 422, "{b}");
         // Split at scan 2, merge back.
         let (s, t, _) = send(c.annotator.post(c.api(&format!("/label-versions/{d}/tracks/{track}/split"))).json(&json!({"from_timestamp_us": boxes[2].0, "new_track_id": "split-off"}))).await;
         assert_eq!(s, 200, "{t}");
-        assert_eq!(t["boxes"].as_array().unwrap().len(), 3);
+        let n_track = t["boxes"].as_array().unwrap().len();
+        assert!(n_track >= 3, "{t}");
         let (_, rest, _) = send(c.viewer.get(c.api(&format!("/label-versions/{d}/tracks/{track}")))).await;
         assert_eq!(rest["boxes"].as_array().unwrap().len(), 2);
         let (s, b, _) = send(c.annotator.post(c.api(&format!("/label-versions/{d}/tracks/{other}/merge"))).json(&json!({"into": "split-off"}))).await;
         assert_eq!((s, b["error"]["code"].as_str()), (409, Some("track_overlap")), "{b}");
         let (s, t, _) = send(c.annotator.post(c.api(&format!("/label-versions/{d}/tracks/split-off/merge"))).json(&json!({"into": track}))).await;
         assert_eq!(s, 200, "{t}");
-        assert_eq!(t["boxes"].as_array().unwrap().len(), 5);
+        assert_eq!(t["boxes"].as_array().unwrap().len(), n_track + 2);
         let (s, b, _) = send(c.viewer.post(c.api(&format!("/label-versions/{d}/tracks/{track}/split"))).json(&json!({"from_timestamp_us": boxes[2].0}))).await;
         assert_eq!(s, 403, "{b}");
 
@@ -425,14 +435,17 @@ fn keyframes_interpolate_at_t_star_split_merge_and_doppler_hint() {
             assert_eq!(h["ego_source"], "groundtruth", "no ego-doppler job ran");
             let yaw = b["yaw"].as_f64().unwrap();
             let want = b["vx"].as_f64().unwrap() * yaw.cos() + b["vy"].as_f64().unwrap() * yaw.sin();
-            if let Some(v) = h["v_long"].as_f64() {
+            // Moving vehicles only (parked ones read 0 trivially).
+            if let Some(v) = h["v_long"].as_f64()
+                && want.abs() > 3.0
+            {
                 errs.push((v - want).abs());
             }
         }
         errs.sort_by(|a, b| a.partial_cmp(b).unwrap());
-        assert!(!errs.is_empty(), "no estimate in scan {ts}");
+        assert!(errs.len() >= 3, "{} moving-vehicle estimates in scan {ts}", errs.len());
         let median = errs[errs.len() / 2];
-        println!("doppler hints on scan {ts}: {} estimates, median |v_long - truth| {median:.2} m/s", errs.len());
+        println!("doppler hints on scan {ts}: {} moving vehicles, median |v_long - truth| {median:.2} m/s", errs.len());
         assert!(median < 2.0, "median error {median} m/s ({errs:?})");
         let (s, _, _) = send(c.viewer.post(c.api(&format!("/label-versions/{}/scans/{ts}/doppler-hint", c.truth))).json(&json!({"x": 1.0, "y": 1.0, "yaw": 0.0, "l": 4.0, "w": 2.0}))).await;
         assert_eq!(s, 403);

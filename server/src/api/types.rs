@@ -591,8 +591,11 @@ impl From<DopplerEstimate> for DopplerEstimateDto {
 }
 
 /// One radlab-json box. Velocities are absolute (over ground), in the axes
-/// of the document's frame at the box's own time `t_us`.
+/// of the document's frame at the box's own time `t_us`. (Parsed only as
+/// the box of an edit, where an unknown key is refused; imports read the
+/// document with the core parser, which keeps and ignores unknown keys.)
 #[derive(Debug, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
 pub struct LabelBoxDto {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub track_id: Option<String>,
