@@ -180,7 +180,7 @@ fn drafts_edits_conflicts_undo_reviews_and_publish() {
         // A viewer cannot edit; a published version cannot be edited.
         let (s, _) = c.patch(&c.viewer, d, ts, Some(&etag0), add.clone()).await;
         assert_eq!(s, 403);
-        let (s, b) = c.patch(&c.annotator, c.truth, ts, Some(&parent_scan["etag"].as_str().unwrap().to_string()), add.clone()).await;
+        let (s, b) = c.patch(&c.annotator, c.truth, ts, parent_scan["etag"].as_str(), add.clone()).await;
         assert_eq!((s, b["error"]["code"].as_str()), (409, Some("version_published")), "{b}");
         // 422s name ops[i] and the field.
         let (s, b) = c.patch(&c.annotator, d, ts, Some(&etag0), json!([{"op": "update", "box_id": "nope", "set": {"x": 1.0}}])).await;
@@ -386,8 +386,8 @@ fn keyframes_interpolate_at_t_star_split_merge_and_doppler_hint() {
         }
         println!("interpolated {track} at {:.1} m/s: worst centre error {worst:.3} m", speed(&boxes[0].1));
         // Reload: all there, in every scan.
-        for i in 1..4 {
-            let s = c.scan(d, boxes[i].0).await;
+        for (ts, _) in &boxes[1..4] {
+            let s = c.scan(d, *ts).await;
             let b = s["boxes"].as_array().unwrap().iter().find(|b| b["track_id"] == track.as_str()).unwrap();
             assert_eq!(b["source"], "interpolated");
         }

@@ -389,8 +389,8 @@ mod tests {
                 vec![k0.clone(), k4.clone()]
             };
             let path = WorldPath::fit(&kfs, method).unwrap();
-            for k in 1..4 {
-                let timing = ScanTiming::new(&scans[k].0, &scans[k].1).unwrap();
+            for (k, (rows, az)) in scans.iter().enumerate().take(4).skip(1) {
+                let timing = ScanTiming::new(rows, az).unwrap();
                 let got = place_in_scan(&path, &timing, &poses).unwrap();
                 let want = truth_in(k);
                 let e = (got.x - want.x).hypot(got.y - want.y);
@@ -425,7 +425,7 @@ mod tests {
             centre_enu: Vector3::zeros(),
             yaw_enu_rad: 0.0,
         };
-        assert!(WorldPath::fit(&[k.clone()], InterpolationMethod::Auto).is_err());
+        assert!(WorldPath::fit(std::slice::from_ref(&k), InterpolationMethod::Auto).is_err());
         assert!(WorldPath::fit(&[k.clone(), k.clone()], InterpolationMethod::Auto).is_err());
         let k2 = WorldKeyframe {
             t_us: 10,

@@ -576,7 +576,7 @@ pub async fn apply_edit(
                 (box_id.clone(), Some(b))
             }
             EditOp::Delete { box_id } => {
-                if !slots.get(box_id).is_some_and(|p| p.b.is_some()) {
+                if slots.get(box_id).is_none_or(|p| p.b.is_none()) {
                     return Err(bad("box_id", format!("no box {box_id:?} in scan {ts}")));
                 }
                 (box_id.clone(), None)

@@ -54,8 +54,11 @@ struct Caches {
     /// Pose tracks by (sequence, sensor): sequences never change once stored.
     poses: Mutex<HashMap<(i64, String), Arc<PoseTrack>>>,
     /// Radar scan row timing (timestamps, azimuths) by scan id: scans are immutable.
-    timings: Mutex<HashMap<i64, Arc<(Vec<i64>, Vec<f64>)>>>,
+    timings: Mutex<HashMap<i64, Arc<RowTiming>>>,
 }
+
+/// A radar scan's per-row timestamps (µs) and azimuths (rad).
+pub(crate) type RowTiming = (Vec<i64>, Vec<f64>);
 
 /// Scans whose row timing is kept (about 10 KB each).
 const TIMING_CACHE_SCANS: usize = 4096;
@@ -81,7 +84,7 @@ impl AppState {
             .clone()
     }
 
-    fn cached_timing(&self, scan_id: i64) -> Option<Arc<(Vec<i64>, Vec<f64>)>> {
+    fn cached_timing(&self, scan_id: i64) -> Option<Arc<RowTiming>> {
         self.caches
             .timings
             .lock()
@@ -90,7 +93,7 @@ impl AppState {
             .cloned()
     }
 
-    fn cache_timing(&self, scan_id: i64, t: Arc<(Vec<i64>, Vec<f64>)>) {
+    fn cache_timing(&self, scan_id: i64, t: Arc<RowTiming>) {
         let mut m = self
             .caches
             .timings
