@@ -327,14 +327,7 @@ pub fn progress_bar(what: &str) -> ProgressBar {
 }
 
 fn ingest_roots() -> Vec<PathBuf> {
-    match std::env::var("RADLAB_INGEST_ROOTS") {
-        Ok(v) if !v.trim().is_empty() => v
-            .split(':')
-            .filter(|s| !s.is_empty())
-            .map(PathBuf::from)
-            .collect(),
-        _ => vec![std::env::current_dir().unwrap_or_else(|_| PathBuf::from("."))],
-    }
+    radlab_workers::ingest::ingest_roots_from_env()
 }
 
 async fn shutdown_signal() {
@@ -477,7 +470,12 @@ pub async fn run(cli: Cli) -> Result<()> {
                     path.display()
                 );
             }
-            let opts = IngestOptions { name, copy, map };
+            let opts = IngestOptions {
+                name,
+                copy,
+                map,
+                ..IngestOptions::default()
+            };
             let out = ingest_cli_opts(&store, &path, &opts).await?;
             stdout_json(&serde_json::to_value(&out)?);
             Ok(())
@@ -958,7 +956,7 @@ pub async fn ingest_cli(
     let opts = IngestOptions {
         name,
         copy,
-        map: None,
+        ..IngestOptions::default()
     };
     ingest_cli_opts(store, path, &opts).await
 }

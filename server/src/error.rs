@@ -69,6 +69,9 @@ pub enum ApiError {
     Conflict(ConflictKind, String),
     /// 409: a sequence file changed since ingest.
     FileChanged(String),
+    /// 410: a sequence file is gone since ingest (named relative to the
+    /// sequence root).
+    FileMissing(String),
     /// 413: the request body passed the route's limit.
     PayloadTooLarge(String),
     /// 415: a JSON route got another content type.
@@ -80,7 +83,7 @@ pub enum ApiError {
 }
 
 /// Every `(status, code)` an error response can carry.
-pub const CODES: [(u16, &str); 21] = [
+pub const CODES: [(u16, &str); 22] = [
     (400, "bad_request"),
     (401, "unauthenticated"),
     (403, "forbidden"),
@@ -95,6 +98,7 @@ pub const CODES: [(u16, &str); 21] = [
     (409, "ego_not_estimated"),
     (409, "no_radar_poses"),
     (409, "file_changed"),
+    (410, "file_missing"),
     (413, "payload_too_large"),
     (415, "unsupported_media_type"),
     (422, "unprocessable"),
@@ -167,6 +171,7 @@ impl ApiError {
                 },
             ),
             ApiError::FileChanged(_) => (StatusCode::CONFLICT, "file_changed"),
+            ApiError::FileMissing(_) => (StatusCode::GONE, "file_missing"),
             ApiError::PayloadTooLarge(_) => (StatusCode::PAYLOAD_TOO_LARGE, "payload_too_large"),
             ApiError::UnsupportedMediaType(_) => {
                 (StatusCode::UNSUPPORTED_MEDIA_TYPE, "unsupported_media_type")
@@ -204,6 +209,7 @@ impl ApiError {
             | ApiError::Timeout(message)
             | ApiError::Conflict(_, message)
             | ApiError::FileChanged(message)
+            | ApiError::FileMissing(message)
             | ApiError::PayloadTooLarge(message)
             | ApiError::UnsupportedMediaType(message)
             | ApiError::Unprocessable(_, message) => message.clone(),
@@ -308,6 +314,7 @@ impl From<radlab_store::Error> for ApiError {
             E::NotFound { .. } => ApiError::NotFound(e.to_string()),
             E::Conflict(_) => ApiError::Conflict(ConflictKind::Exists, e.to_string()),
             E::FileChanged { .. } => ApiError::FileChanged(e.to_string()),
+            E::FileMissing { .. } => ApiError::FileMissing(e.to_string()),
             E::Core(_) => ApiError::unprocessable(e.to_string()),
             E::Io { .. } | E::Db(_) | E::Migrate(_) | E::Blob(_) | E::Corrupt { .. } => {
                 ApiError::internal(e)
@@ -391,6 +398,7 @@ mod tests {
             ApiError::conflict(C::EgoNotEstimated, "m"),
             ApiError::conflict(C::NoRadarPoses, "m"),
             ApiError::FileChanged("m".into()),
+            ApiError::FileMissing("m".into()),
             ApiError::PayloadTooLarge("m".into()),
             ApiError::UnsupportedMediaType("m".into()),
             ApiError::Unprocessable(U::Unprocessable, "m".into()),

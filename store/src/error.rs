@@ -16,6 +16,9 @@ pub enum Error {
     /// A stored file no longer matches what was ingested.
     #[error("file {path} changed since ingest ({detail}); re-ingest the sequence")]
     FileChanged { path: String, detail: String },
+    /// A stored file is gone (deleted in place, or its blob removed).
+    #[error("file {path} is missing ({detail}); restore it or re-ingest the sequence")]
+    FileMissing { path: String, detail: String },
     #[error("I/O error on {path}: {source}")]
     Io {
         path: String,

@@ -36,6 +36,52 @@ pub struct IngestOptions {
     pub copy: bool,
     /// MCAP only: the topics map file (default topics otherwise).
     pub map: Option<PathBuf>,
+    /// When not empty, the sequence directory and every file read from it
+    /// must resolve (after `..` and symlinks) below one of these roots,
+    /// checked when the file is read; empty: no restriction (a local
+    /// `radlab ingest`).
+    pub allowed_roots: Vec<PathBuf>,
+}
+
+/// The ingest roots of this process: `RADLAB_INGEST_ROOTS` (colon
+/// separated), or the working directory when it is unset or empty.
+pub fn ingest_roots_from_env() -> Vec<PathBuf> {
+    match std::env::var("RADLAB_INGEST_ROOTS") {
+        Ok(v) if !v.trim().is_empty() => v
+            .split(':')
+            .filter(|s| !s.is_empty())
+            .map(PathBuf::from)
+            .collect(),
+        _ => vec![std::env::current_dir().unwrap_or_else(|_| PathBuf::from("."))],
+    }
+}
+
+/// The allowed roots, canonicalised once (a root that does not exist allows
+/// nothing).
+fn canonical_roots(roots: &[PathBuf]) -> Vec<PathBuf> {
+    roots.iter().filter_map(|r| r.canonicalize().ok()).collect()
+}
+
+/// Resolve `path`, a file of the sequence directory `root`, and check that
+/// it stays below one of `roots` (canonical; empty: no check). Returns the
+/// canonical path, which is what is read and stored. The error names the
+/// file relative to the sequence directory.
+fn resolve_sequence_file(root: &Path, path: &Path, roots: &[PathBuf]) -> Result<PathBuf> {
+    let name = rel(root, path);
+    let canonical = path
+        .canonicalize()
+        .map_err(|e| Error::input(&name, format!("cannot open: {e}")))?;
+    if roots.is_empty() || roots.iter().any(|r| canonical.starts_with(r)) {
+        return Ok(canonical);
+    }
+    Err(Error::PathNotAllowed {
+        path: format!("{name} (a symlink in the sequence directory that leaves the allowed roots)"),
+        roots: roots
+            .iter()
+            .map(|r| r.display().to_string())
+            .collect::<Vec<_>>()
+            .join(":"),
+    })
 }
 
 /// What an ingest produced.
@@ -127,10 +173,12 @@ fn read_sensor_file(
     track: &PoseTrack,
     decode: &RadarDecodeOptions,
     keep_bytes: bool,
+    roots: &[PathBuf],
 ) -> Result<ReadFile> {
-    let name = path.display().to_string();
+    let canonical = resolve_sequence_file(root, path, roots)?;
+    let name = rel(root, path);
     let bytes =
-        std::fs::read(path).map_err(|e| Error::input(&name, format!("cannot read: {e}")))?;
+        std::fs::read(&canonical).map_err(|e| Error::input(&name, format!("cannot read: {e}")))?;
     let blake3 = files::hash_hex(&bytes);
     if !track.contains(t_us) {
         let (a, b) = track.span_us();
@@ -162,8 +210,8 @@ fn read_sensor_file(
         }
     };
     Ok(ReadFile {
-        rel_path: rel(root, path),
-        abs_path: name,
+        rel_path: name,
+        abs_path: canonical.display().to_string(),
         t_us,
         size_bytes: bytes.len() as i64,
         blake3,
@@ -178,6 +226,7 @@ fn read_label_folder(
     dir: &Path,
     frames: Option<&BTreeSet<i64>>,
     want_score: bool,
+    roots: &[PathBuf],
 ) -> Result<Vec<(i64, Vec<BoreasLabel>)>> {
     let mut out = Vec::new();
     for (t_us, path) in list_timestamped(dir, "txt")? {
@@ -190,7 +239,10 @@ fn read_label_folder(
                 format!("no lidar frame has timestamp {t_us} us (lidar/{t_us}.bin missing)"),
             ));
         }
-        let labels = parse_label_file(&read_text(&path)?, &name)?;
+        let labels = parse_label_file(
+            &read_text(&resolve_sequence_file(root, &path, roots)?)?,
+            &name,
+        )?;
         if want_score
             && let Some((i, _)) = labels.iter().enumerate().find(|(_, l)| l.score.is_none())
         {
@@ -273,6 +325,12 @@ pub async fn ingest_sequence(
     opts: &IngestOptions,
     progress: &dyn Progress,
 ) -> Result<IngestOutcome> {
+    // The roots are checked again here, when the job runs, not only when it
+    // was queued: the directory may have been swapped for a symlink since.
+    let roots = canonical_roots(&opts.allowed_roots);
+    if !opts.allowed_roots.is_empty() {
+        check_allowed_root(path, &opts.allowed_roots)?;
+    }
     if is_mcap_path(path) {
         return mcap::ingest_mcap(store, path, opts, progress).await;
     }
@@ -282,6 +340,8 @@ pub async fn ingest_sequence(
             format!("cannot open sequence directory: {e}"),
         )
     })?;
+    // Every small file is resolved and checked like the sensor files.
+    let read_text = |p: &Path| read_text(&resolve_sequence_file(&root, p, &roots)?);
     if !root.is_dir() {
         return Err(Error::input(root.display().to_string(), "not a directory"));
     }
@@ -378,6 +438,7 @@ pub async fn ingest_sequence(
                 &d,
                 has_lidar.then_some(&lidar_stamps),
                 false,
+                &roots,
             )?)
         } else {
             None
@@ -399,192 +460,219 @@ pub async fn ingest_sequence(
                 .unwrap_or_default();
             detection_views.push((
                 view,
-                read_label_folder(&root, &v, has_lidar.then_some(&lidar_stamps), true)?,
+                read_label_folder(&root, &v, has_lidar.then_some(&lidar_stamps), true, &roots)?,
             ));
         }
     }
 
-    // Everything else happens in one transaction.
-    let total_files = (radar_files.len() + lidar_files.len()).max(1) as f64;
-    let mut tx = store
-        .pool
-        .begin()
-        .await
-        .map_err(radlab_store::Error::from)?;
-    let created_us = now_us();
-    let sequence_id = sequences::insert_sequence(
-        &mut tx,
-        &name,
-        &root_str,
-        opts.copy,
-        &calibration,
-        created_us,
-    )
-    .await?;
-    if let Some(t) = &radar_track {
-        sequences::insert_poses(&mut tx, sequence_id, "radar", t.samples()).await?;
-    }
-    if let Some(t) = &lidar_track {
-        sequences::insert_poses(&mut tx, sequence_id, "lidar", t.samples()).await?;
-    }
-
-    // Reader thread -> bounded channel -> this writer.
-    let (sender, mut receiver) = tokio::sync::mpsc::channel::<Result<ReadFile>>(4);
-    let decode = RadarDecodeOptions {
-        resolution_m: None,
-        range_offset_m: misc.radar_offset_m,
-    };
-    // Several reader threads share the work (decode dominates); each sends
-    // its results to the single writer below.
-    let readers = std::thread::available_parallelism()
-        .map(|n| n.get())
-        .unwrap_or(1)
-        .clamp(1, 4);
-    let work: Arc<Vec<(usize, i64, PathBuf, bool)>> = Arc::new(
-        radar_files
-            .iter()
-            .enumerate()
-            .map(|(i, (t, p))| (i, *t, p.clone(), true))
-            .chain(
-                lidar_files
-                    .iter()
-                    .enumerate()
-                    .map(|(i, (t, p))| (i, *t, p.clone(), false)),
-            )
-            .collect(),
-    );
-    let next = Arc::new(AtomicUsize::new(0));
-    let stop = Arc::new(AtomicBool::new(false));
-    let reader_threads: Vec<_> = (0..readers)
-        .map(|_| {
-            let (root, work, next, stop, sender) = (
-                root.clone(),
-                work.clone(),
-                next.clone(),
-                stop.clone(),
-                sender.clone(),
-            );
-            let (radar_track, lidar_track) = (radar_track.clone(), lidar_track.clone());
-            let keep = opts.copy;
-            std::thread::spawn(move || {
-                while !stop.load(Ordering::Relaxed) {
-                    let i = next.fetch_add(1, Ordering::Relaxed);
-                    let Some((idx, t_us, path, radar)) = work.get(i) else {
-                        return;
-                    };
-                    let track = if *radar {
-                        radar_track.as_ref()
-                    } else {
-                        lidar_track.as_ref()
-                    };
-                    let Some(track) = track else { continue };
-                    let r = read_sensor_file(
-                        &root,
-                        path,
-                        *t_us,
-                        *idx as i64,
-                        *radar,
-                        track,
-                        &decode,
-                        keep,
-                    );
-                    let failed = r.is_err();
-                    if sender.blocking_send(r).is_err() || failed {
-                        stop.store(true, Ordering::Relaxed);
-                        return;
-                    }
-                }
-            })
-        })
-        .collect();
-    drop(sender);
-    let mut done = 0usize;
-    let mut spans: Vec<i64> = Vec::new();
-    let mut outcome = Ok(());
-    while let Some(item) = receiver.recv().await {
-        let f = match item {
-            Ok(f) => f,
-            Err(e) => {
-                outcome = Err(e);
-                break;
-            }
-        };
-        let (storage, location) = match f.bytes {
-            Some(bytes) => ("blob", store.put_blob(&f.blake3, bytes).await?),
-            None => ("in-place", f.abs_path.clone()),
-        };
-        let file_id = sequences::insert_file(
+    // Everything else happens in one transaction. Blobs this ingest
+    // created (`--copy`) are removed again if it fails (a full disk, a
+    // bad file, cancellation), unless another sequence refers to them.
+    let mut new_blobs: Vec<String> = Vec::new();
+    let written = async {
+        let total_files = (radar_files.len() + lidar_files.len()).max(1) as f64;
+        let mut tx = store
+            .pool
+            .begin()
+            .await
+            .map_err(radlab_store::Error::from)?;
+        let created_us = now_us();
+        let sequence_id = sequences::insert_sequence(
             &mut tx,
-            sequence_id,
-            &f.rel_path,
-            storage,
-            &location,
-            f.size_bytes,
-            &f.blake3,
+            &name,
+            &root_str,
+            opts.copy,
+            &calibration,
+            created_us,
         )
         .await?;
-        match f.kind {
-            ReadKind::Radar(mut s) => {
-                s.file_id = file_id;
-                spans.push(s.first_row_us.min(f.t_us));
-                spans.push(s.last_row_us.max(f.t_us));
-                sequences::insert_radar_scan(&mut tx, sequence_id, &s).await?;
-            }
-            ReadKind::Lidar { idx, num_points } => {
-                spans.push(f.t_us);
-                sequences::insert_lidar_frame(
-                    &mut tx,
-                    sequence_id,
-                    idx,
-                    f.t_us,
-                    file_id,
-                    num_points,
-                )
-                .await?;
-            }
+        if let Some(t) = &radar_track {
+            sequences::insert_poses(&mut tx, sequence_id, "radar", t.samples()).await?;
         }
-        done += 1;
-        if done.is_multiple_of(16)
-            && !progress.report(
-                0.95 * done as f64 / total_files,
-                &format!("{done} of {} files", total_files as usize),
-            )
-        {
-            outcome = Err(Error::Cancelled);
-            break;
+        if let Some(t) = &lidar_track {
+            sequences::insert_poses(&mut tx, sequence_id, "lidar", t.samples()).await?;
         }
-    }
-    drop(receiver);
-    stop.store(true, Ordering::Relaxed);
-    for t in reader_threads {
-        t.join()
-            .map_err(|_| Error::Internal("ingest reader thread panicked".into()))?;
-    }
-    outcome?;
 
-    let mut label_versions = Vec::new();
-    if let Some(frames) = label_frames {
-        let scans = label_scans(frames);
-        let v = labels::NewLabelVersion {
-            sequence_id,
-            kind: labels::VersionKind::LidarReference,
-            frame: LabelFrame::Lidar,
-            parents: &[],
-            job_id: None,
-            params: serde_json::json!({"source": "labels_detection"}),
-            creator: "ingest",
-            created_us,
+        // Reader thread -> bounded channel -> this writer.
+        let (sender, mut receiver) = tokio::sync::mpsc::channel::<Result<ReadFile>>(4);
+        let decode = RadarDecodeOptions {
+            resolution_m: None,
+            range_offset_m: misc.radar_offset_m,
         };
-        label_versions.push(labels::insert_label_version(&mut tx, &v, &scans).await?);
+        // Several reader threads share the work (decode dominates); each sends
+        // its results to the single writer below.
+        let readers = std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1)
+            .clamp(1, 4);
+        let work: Arc<Vec<(usize, i64, PathBuf, bool)>> = Arc::new(
+            radar_files
+                .iter()
+                .enumerate()
+                .map(|(i, (t, p))| (i, *t, p.clone(), true))
+                .chain(
+                    lidar_files
+                        .iter()
+                        .enumerate()
+                        .map(|(i, (t, p))| (i, *t, p.clone(), false)),
+                )
+                .collect(),
+        );
+        let next = Arc::new(AtomicUsize::new(0));
+        let stop = Arc::new(AtomicBool::new(false));
+        let reader_threads: Vec<_> = (0..readers)
+            .map(|_| {
+                let (root, work, next, stop, sender) = (
+                    root.clone(),
+                    work.clone(),
+                    next.clone(),
+                    stop.clone(),
+                    sender.clone(),
+                );
+                let (radar_track, lidar_track) = (radar_track.clone(), lidar_track.clone());
+                let keep = opts.copy;
+                let roots = roots.clone();
+                std::thread::spawn(move || {
+                    while !stop.load(Ordering::Relaxed) {
+                        let i = next.fetch_add(1, Ordering::Relaxed);
+                        let Some((idx, t_us, path, radar)) = work.get(i) else {
+                            return;
+                        };
+                        let track = if *radar {
+                            radar_track.as_ref()
+                        } else {
+                            lidar_track.as_ref()
+                        };
+                        let Some(track) = track else { continue };
+                        let r = read_sensor_file(
+                            &root,
+                            path,
+                            *t_us,
+                            *idx as i64,
+                            *radar,
+                            track,
+                            &decode,
+                            keep,
+                            &roots,
+                        );
+                        let failed = r.is_err();
+                        if sender.blocking_send(r).is_err() || failed {
+                            stop.store(true, Ordering::Relaxed);
+                            return;
+                        }
+                    }
+                })
+            })
+            .collect();
+        drop(sender);
+        let mut done = 0usize;
+        let mut spans: Vec<i64> = Vec::new();
+        let mut outcome = Ok(());
+        while let Some(item) = receiver.recv().await {
+            let f = match item {
+                Ok(f) => f,
+                Err(e) => {
+                    outcome = Err(e);
+                    break;
+                }
+            };
+            let (storage, location) = match f.bytes {
+                Some(bytes) => {
+                    let (key, created) = store.put_blob_new(&f.blake3, bytes).await?;
+                    if created {
+                        new_blobs.push(key.clone());
+                    }
+                    ("blob", key)
+                }
+                None => ("in-place", f.abs_path.clone()),
+            };
+            let file_id = sequences::insert_file(
+                &mut tx,
+                sequence_id,
+                &f.rel_path,
+                storage,
+                &location,
+                f.size_bytes,
+                &f.blake3,
+            )
+            .await?;
+            match f.kind {
+                ReadKind::Radar(mut s) => {
+                    s.file_id = file_id;
+                    spans.push(s.first_row_us.min(f.t_us));
+                    spans.push(s.last_row_us.max(f.t_us));
+                    sequences::insert_radar_scan(&mut tx, sequence_id, &s).await?;
+                }
+                ReadKind::Lidar { idx, num_points } => {
+                    spans.push(f.t_us);
+                    sequences::insert_lidar_frame(
+                        &mut tx,
+                        sequence_id,
+                        idx,
+                        f.t_us,
+                        file_id,
+                        num_points,
+                    )
+                    .await?;
+                }
+            }
+            done += 1;
+            if done.is_multiple_of(16)
+                && !progress.report(
+                    0.95 * done as f64 / total_files,
+                    &format!("{done} of {} files", total_files as usize),
+                )
+            {
+                outcome = Err(Error::Cancelled);
+                break;
+            }
+        }
+        drop(receiver);
+        stop.store(true, Ordering::Relaxed);
+        for t in reader_threads {
+            t.join()
+                .map_err(|_| Error::Internal("ingest reader thread panicked".into()))?;
+        }
+        outcome?;
+
+        let mut label_versions = Vec::new();
+        if let Some(frames) = label_frames {
+            let scans = label_scans(frames);
+            let v = labels::NewLabelVersion {
+                sequence_id,
+                kind: labels::VersionKind::LidarReference,
+                frame: LabelFrame::Lidar,
+                parents: &[],
+                job_id: None,
+                params: serde_json::json!({"source": "labels_detection"}),
+                creator: "ingest",
+                created_us,
+            };
+            label_versions.push(labels::insert_label_version(&mut tx, &v, &scans).await?);
+        }
+        let detection_sets = detection_views.len();
+        for (view, frames) in &detection_views {
+            sequences::insert_detection_set(&mut tx, sequence_id, view, frames, created_us).await?;
+        }
+        if let (Some(a), Some(b)) = (spans.iter().min(), spans.iter().max()) {
+            sequences::set_sequence_span(&mut tx, sequence_id, *a, *b).await?;
+        }
+        tx.commit().await.map_err(radlab_store::Error::from)?;
+        Ok::<_, Error>((sequence_id, label_versions, detection_sets))
     }
-    let detection_sets = detection_views.len();
-    for (view, frames) in &detection_views {
-        sequences::insert_detection_set(&mut tx, sequence_id, view, frames, created_us).await?;
-    }
-    if let (Some(a), Some(b)) = (spans.iter().min(), spans.iter().max()) {
-        sequences::set_sequence_span(&mut tx, sequence_id, *a, *b).await?;
-    }
-    tx.commit().await.map_err(radlab_store::Error::from)?;
+    .await;
+    let (sequence_id, label_versions, detection_sets) = match written {
+        Ok(w) => w,
+        Err(e) => {
+            if let Err(c) = store.delete_unreferenced_blobs(&new_blobs).await {
+                tracing::warn!(
+                    "failed ingest: cannot remove its {} new blobs: {c}",
+                    new_blobs.len()
+                );
+            }
+            return Err(e);
+        }
+    };
     progress.report(1.0, "ingested");
     Ok(IngestOutcome {
         sequence_id,
@@ -606,6 +694,7 @@ pub async fn run_job(
         name: p.name,
         copy: p.copy,
         map: p.map,
+        allowed_roots: ingest_roots_from_env(),
     };
     let progress = |f: f64, m: &str| ctx.progress(f, m);
     let out = ingest_sequence(&ctx.store, &p.path, &opts, &progress).await?;
