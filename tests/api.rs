@@ -330,13 +330,25 @@ async fn large_label_import_is_accepted() {
     let env = Env::new();
     let (_, sid) = env.ingest_sim();
     let server = env.serve(&[]);
-    let boxes: Vec<Value> = (0..200)
-        .map(|k| serde_json::json!({"class": "Car", "x": k as f64, "y": 1.0, "yaw": 0.0, "l": 4.5, "w": 1.9, "score": 0.9, "track_id": format!("t{k}")}))
+    // The scans must be the sequence's radar scans (issue 20).
+    let (_, listed) = get_json(
+        &server.client(),
+        &server.api(&format!("/sequences/{sid}/radar-scans?limit=10000")),
+    )
+    .await;
+    let stamps: Vec<i64> = listed["items"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s["timestamp_us"].as_i64().unwrap())
         .collect();
-    let scans: Vec<Value> = (0..200)
-        .map(
-            |i| serde_json::json!({"timestamp_us": 1_000_000 + 250_000 * i as i64, "boxes": boxes}),
-        )
+    let per_scan = 40_000 / stamps.len();
+    let boxes: Vec<Value> = (0..per_scan)
+        .map(|k| serde_json::json!({"class": "Car", "x": (k % 200) as f64, "y": 1.0, "yaw": 0.0, "l": 4.5, "w": 1.9, "score": 0.9, "track_id": format!("t{k}")}))
+        .collect();
+    let scans: Vec<Value> = stamps
+        .iter()
+        .map(|t| serde_json::json!({"timestamp_us": t, "boxes": boxes}))
         .collect();
     let doc = serde_json::json!({"format": "radlab-json", "version": 1, "frame": "radar", "scans": scans});
     let body = serde_json::to_vec(&doc).unwrap();
@@ -352,5 +364,5 @@ async fn large_label_import_is_accepted() {
     let status = r.status().as_u16();
     let v: Value = r.json().await.unwrap();
     assert_eq!(status, 201, "{v}");
-    assert_eq!(v["stats"]["num_boxes"], 40_000, "{v}");
+    assert_eq!(v["stats"]["num_boxes"], per_scan * stamps.len(), "{v}");
 }

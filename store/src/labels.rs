@@ -255,6 +255,73 @@ pub async fn insert_label_version(
     Ok(id)
 }
 
+/// Rows per multi-row `INSERT` of an import's boxes: 21 bound values a row,
+/// far below SQLite's 32,766 variables a statement.
+const IMPORT_BOX_CHUNK: usize = 512;
+
+/// [`insert_label_version`] for a large import: the version row and its
+/// scans as there, the boxes in multi-row inserts of [`IMPORT_BOX_CHUNK`]
+/// rows (the same statement text for every full chunk, so it is prepared
+/// once), the same columns and ordinals as [`insert_label_version`]. Call
+/// inside a transaction.
+pub async fn insert_imported_label_version(
+    conn: &mut SqliteConnection,
+    v: &NewLabelVersion<'_>,
+    mut scans: Vec<LabelScan>,
+) -> Result<i64> {
+    let stats = summarise(&scans);
+    // The scans without their boxes go through the one version insert.
+    let boxes: Vec<(i64, Vec<LabelBox>)> = scans
+        .iter_mut()
+        .map(|s| (s.timestamp_us, std::mem::take(&mut s.boxes)))
+        .collect();
+    let id = insert_label_version(conn, v, &scans).await?;
+    sqlx::query("UPDATE label_versions SET stats_json = ? WHERE id = ?")
+        .bind(stats.to_string())
+        .bind(id)
+        .execute(&mut *conn)
+        .await?;
+    let rows: Vec<(i64, i64, &LabelBox)> = boxes
+        .iter()
+        .flat_map(|(t_us, bs)| {
+            bs.iter()
+                .enumerate()
+                .map(move |(ordinal, b)| (*t_us, ordinal as i64, b))
+        })
+        .collect();
+    for chunk in rows.chunks(IMPORT_BOX_CHUNK) {
+        let mut qb = sqlx::QueryBuilder::<sqlx::Sqlite>::new(
+            "INSERT INTO label_boxes (label_version_id, frame_timestamp_us, ordinal, track_id, class, x, y, z, yaw, l, w, h, \
+             vx, vy, score, t_us, doppler_v_long, doppler_pairs_used, doppler_pairs_total, source, doppler_v_long_std) ",
+        );
+        qb.push_values(chunk, |mut row, (frame_ts, ordinal, b)| {
+            row.push_bind(id)
+                .push_bind(*frame_ts)
+                .push_bind(*ordinal)
+                .push_bind(b.track_id.as_deref())
+                .push_bind(b.class.as_str())
+                .push_bind(b.x)
+                .push_bind(b.y)
+                .push_bind(b.z)
+                .push_bind(b.yaw)
+                .push_bind(b.l)
+                .push_bind(b.w)
+                .push_bind(b.h)
+                .push_bind(b.vx)
+                .push_bind(b.vy)
+                .push_bind(b.score)
+                .push_bind(b.t_us)
+                .push_bind(b.doppler.and_then(|d| d.v_long))
+                .push_bind(b.doppler.map(|d| d.pairs_used as i64))
+                .push_bind(b.doppler.map(|d| d.pairs_total as i64))
+                .push_bind(b.source.as_deref())
+                .push_bind(b.doppler.and_then(|d| d.v_long_std));
+        });
+        qb.build().execute(&mut *conn).await?;
+    }
+    Ok(id)
+}
+
 async fn insert_box(
     conn: &mut SqliteConnection,
     version: i64,

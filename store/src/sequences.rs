@@ -184,6 +184,19 @@ pub async fn get_sequence(pool: &SqlitePool, id: i64) -> Result<SequenceRow> {
         })
 }
 
+/// The sequence named exactly `name` (a name that looks like a number is
+/// still a name).
+pub async fn find_sequence_by_name(pool: &SqlitePool, name: &str) -> Result<SequenceRow> {
+    sqlx::query_as(sqlx::AssertSqlSafe(format!("{SEQ_COLS} WHERE name = ?")))
+        .bind(name)
+        .fetch_optional(pool)
+        .await?
+        .ok_or(Error::NotFound {
+            what: "sequence named",
+            id: format!("{name:?}"),
+        })
+}
+
 /// Resolve a sequence given as an id or a name.
 pub async fn resolve_sequence(pool: &SqlitePool, id_or_name: &str) -> Result<SequenceRow> {
     if let Ok(id) = id_or_name.parse::<i64>()
@@ -531,6 +544,19 @@ pub async fn lidar_frame_timestamps(
 ) -> Result<Vec<i64>> {
     Ok(sqlx::query_scalar(
         "SELECT timestamp_us FROM lidar_frames WHERE sequence_id = ? ORDER BY timestamp_us",
+    )
+    .bind(sequence_id)
+    .fetch_all(&mut *conn)
+    .await?)
+}
+
+/// Timestamps of all radar scans of a sequence (for validating imports).
+pub async fn radar_scan_timestamps(
+    conn: &mut SqliteConnection,
+    sequence_id: i64,
+) -> Result<Vec<i64>> {
+    Ok(sqlx::query_scalar(
+        "SELECT timestamp_us FROM radar_scans WHERE sequence_id = ? ORDER BY timestamp_us",
     )
     .bind(sequence_id)
     .fetch_all(&mut *conn)

@@ -8,6 +8,7 @@ use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use futures::StreamExt as _;
 use nalgebra::Point3;
+use radlab_core::fusion::BoxClass;
 use radlab_core::geometry::frames::boreas_lidar_box_to;
 use radlab_core::labels::{LabelBox, LabelDocument, LabelFrame};
 use radlab_store::{labels, now_us, sequences as seqs};
@@ -19,7 +20,7 @@ use super::types::{
     ExportQuery, ImportQuery, LabelDocumentDto, LabelFrameDto, LabelVersionDto, LabelVersionList,
     ScanBoxes, ScanBoxesQuery,
 };
-use crate::error::{ApiError, ApiResult, ErrorBody};
+use crate::error::{ApiError, ApiResult, ErrorBody, UnprocessableKind};
 
 #[utoipa::path(get, path = "/api/v1/sequences/{id}/label-versions", params(("id" = i64, Path, description = "sequence id")),
     responses((status = 200, description = "the sequence's label versions", body = LabelVersionList),
@@ -92,7 +93,7 @@ pub async fn export(
               (status = 400, description = "an unknown kind", body = ErrorBody),
               (status = 404, description = "no such sequence", body = ErrorBody),
               (status = 413, description = "a body over 512 MiB", body = ErrorBody),
-              (status = 422, description = "not radlab-json, or a bad box (scan and box index named)", body = ErrorBody)))]
+              (status = 422, description = "not radlab-json; a scan timestamp that is not one of the sequence's radar scans (radar frame) or lidar frames (lidar frame), or given twice; an unknown class; a size outside (0, 100] m, |x|,|y|,|z| over 10 km, a speed over 200 m/s, a score outside [0, 1], doppler pairs_used > pairs_total: the message names scans[i].boxes[j].field. Unknown keys are ignored. Nothing is stored on any error", body = ErrorBody)))]
 pub async fn import(
     State(state): State<AppState>,
     caller: crate::auth::Caller,
@@ -104,7 +105,30 @@ pub async fn import(
         check_kind(kind, "query parameter kind")?;
     }
     seqs::get_sequence(&state.store.pool, id).await?;
-    let doc = LabelDocument::from_json_slice(&body, "request body")?;
+    let (radar_us, lidar_us) = {
+        let mut conn = state
+            .store
+            .pool
+            .acquire()
+            .await
+            .map_err(radlab_store::Error::from)?;
+        (
+            seqs::radar_scan_timestamps(&mut conn, id).await?,
+            seqs::lidar_frame_timestamps(&mut conn, id).await?,
+        )
+    };
+    // Parsing (typed, straight into the document's structs) and checking a
+    // large body is CPU work: off the async runtime.
+    let doc = tokio::task::spawn_blocking(move || -> ApiResult<LabelDocument> {
+        let doc = LabelDocument::from_json_slice(&body, "request body")?;
+        let stamps = match doc.frame {
+            LabelFrame::Radar => &radar_us,
+            LabelFrame::Lidar => &lidar_us,
+        };
+        validate_import(&doc, stamps, id)?;
+        Ok(doc)
+    })
+    .await??;
     let kind_name = q
         .kind
         .or(doc.kind.clone())
@@ -126,7 +150,7 @@ pub async fn import(
         creator: "api",
         created_us: now_us(),
     };
-    let vid = labels::insert_label_version(&mut tx, &new, &doc.scans).await?;
+    let vid = labels::insert_imported_label_version(&mut tx, &new, doc.scans).await?;
     radlab_store::users::set_author(
         &mut *tx,
         radlab_store::users::Authored::LabelVersion(vid),
@@ -136,6 +160,146 @@ pub async fn import(
     tx.commit().await.map_err(radlab_store::Error::from)?;
     let v = labels::get_label_version(&state.store.pool, vid).await?;
     Ok((StatusCode::CREATED, Json(v.into())))
+}
+
+/// Largest box length, width or height an import accepts, m (the longest
+/// road vehicles are under 30 m; this refuses nonsense such as 1e300).
+pub const MAX_IMPORT_BOX_SIZE_M: f64 = 100.0;
+
+/// Largest |x|, |y|, |z| of a box centre an import accepts, m (a spinning
+/// radar sees a few hundred metres).
+pub const MAX_IMPORT_POSITION_M: f64 = 10_000.0;
+
+/// Largest |speed| (box velocity, ego velocity, Doppler speed) an import
+/// accepts, m/s.
+pub const MAX_IMPORT_SPEED_MPS: f64 = 200.0;
+
+fn invalid_import(message: String) -> ApiError {
+    ApiError::Unprocessable(UnprocessableKind::InvalidValue, message)
+}
+
+/// Check an imported document against its sequence as strictly as
+/// `POST /sequences/{id}/detections`: every scan timestamp is one of
+/// `stamps_us` (sorted: the sequence's radar scan timestamps for a
+/// radar-frame document, its lidar frame timestamps for a lidar-frame one),
+/// each scan appears once, every box has a known class, a plausible size and
+/// position, and a Doppler estimate has `pairs_used <= pairs_total`. The
+/// first problem is a 422 naming `scans[i].boxes[j].field`.
+pub fn validate_import(doc: &LabelDocument, stamps_us: &[i64], sequence_id: i64) -> ApiResult<()> {
+    let what = match doc.frame {
+        LabelFrame::Radar => "radar scan",
+        LabelFrame::Lidar => "lidar frame",
+    };
+    let mut seen: std::collections::HashMap<i64, usize> =
+        std::collections::HashMap::with_capacity(doc.scans.len());
+    let bounded = |at: &str, v: f64, max: f64, unit: &str| -> ApiResult<()> {
+        if v.is_finite() && v.abs() <= max {
+            Ok(())
+        } else {
+            Err(invalid_import(format!(
+                "request body: {at} = {v} {unit} is out of range (|value| <= {max})"
+            )))
+        }
+    };
+    for (i, scan) in doc.scans.iter().enumerate() {
+        let t_us = scan.timestamp_us;
+        if stamps_us.binary_search(&t_us).is_err() {
+            return Err(invalid_import(format!(
+                "request body: scans[{i}].timestamp_us = {t_us}: no {what} of sequence {sequence_id} has this timestamp (a {} document labels the sequence's {what}s)",
+                match doc.frame {
+                    LabelFrame::Radar => "radar-frame",
+                    LabelFrame::Lidar => "lidar-frame",
+                }
+            )));
+        }
+        if let Some(first) = seen.insert(t_us, i) {
+            return Err(invalid_import(format!(
+                "request body: scans[{i}].timestamp_us = {t_us}: the same {what} as scans[{first}]; give each scan once"
+            )));
+        }
+        if let Some(e) = scan.ego {
+            bounded(
+                &format!("scans[{i}].ego.vx"),
+                e.vx,
+                MAX_IMPORT_SPEED_MPS,
+                "m/s",
+            )?;
+            bounded(
+                &format!("scans[{i}].ego.vy"),
+                e.vy,
+                MAX_IMPORT_SPEED_MPS,
+                "m/s",
+            )?;
+        }
+        for (j, b) in scan.boxes.iter().enumerate() {
+            let at = |field: &str| format!("scans[{i}].boxes[{j}].{field}");
+            if BoxClass::parse(&b.class).is_none() {
+                return Err(invalid_import(format!(
+                    "request body: {}: unknown class {:?}; expected one of {:?}",
+                    at("class"),
+                    b.class,
+                    BoxClass::ALL.map(|c| c.as_str())
+                )));
+            }
+            for (field, v) in [("l", Some(b.l)), ("w", Some(b.w)), ("h", b.h)] {
+                if let Some(v) = v
+                    && !(v.is_finite() && v > 0.0 && v <= MAX_IMPORT_BOX_SIZE_M)
+                {
+                    return Err(invalid_import(format!(
+                        "request body: {} = {v} m: a size must be in (0, {MAX_IMPORT_BOX_SIZE_M}] m",
+                        at(field)
+                    )));
+                }
+            }
+            for (field, v) in [("x", Some(b.x)), ("y", Some(b.y)), ("z", b.z)] {
+                if let Some(v) = v {
+                    bounded(&at(field), v, MAX_IMPORT_POSITION_M, "m")?;
+                }
+            }
+            if !b.yaw.is_finite() {
+                return Err(invalid_import(format!(
+                    "request body: {} = {} is not a finite angle",
+                    at("yaw"),
+                    b.yaw
+                )));
+            }
+            for (field, v) in [("vx", b.vx), ("vy", b.vy)] {
+                if let Some(v) = v {
+                    bounded(&at(field), v, MAX_IMPORT_SPEED_MPS, "m/s")?;
+                }
+            }
+            if let Some(s) = b.score
+                && !(0.0..=1.0).contains(&s)
+            {
+                return Err(invalid_import(format!(
+                    "request body: {} = {s}: a score must be in [0, 1]",
+                    at("score")
+                )));
+            }
+            if let Some(d) = &b.doppler {
+                if d.pairs_used > d.pairs_total {
+                    return Err(invalid_import(format!(
+                        "request body: {}: pairs_used {} > pairs_total {}",
+                        at("doppler.pairs_used"),
+                        d.pairs_used,
+                        d.pairs_total
+                    )));
+                }
+                if let Some(v) = d.v_long {
+                    bounded(&at("doppler.v_long"), v, MAX_IMPORT_SPEED_MPS, "m/s")?;
+                }
+                if let Some(v) = d.v_long_std
+                    && !(v.is_finite() && v >= 0.0)
+                {
+                    return Err(invalid_import(format!(
+                        "request body: {} = {v}: must be a finite number >= 0",
+                        at("doppler.v_long_std")
+                    )));
+                }
+            }
+        }
+    }
+    Ok(())
 }
 
 fn check_kind(kind: &str, what: &str) -> ApiResult<labels::VersionKind> {

@@ -85,18 +85,18 @@ pub async fn create_schedule(
     }
     let mut ids = Vec::with_capacity(body.sequences.len());
     for (i, s) in body.sequences.iter().enumerate() {
-        let key = match s {
-            SequenceRef::Id(n) => n.to_string(),
-            SequenceRef::Name(s) => s.clone(),
+        // A JSON number is an id, a JSON string always a name: the name
+        // "1" is not sequence 1.
+        let seq = match s {
+            SequenceRef::Id(n) => seqs::get_sequence(&state.store.pool, *n).await,
+            SequenceRef::Name(name) => seqs::find_sequence_by_name(&state.store.pool, name).await,
         };
-        let seq = seqs::resolve_sequence(&state.store.pool, &key)
-            .await
-            .map_err(|e| {
-                ApiError::bad_field(
-                    format!("sequences[{i}]"),
-                    format!("invalid sequences[{i}]: {}", ApiError::from(e).message()),
-                )
-            })?;
+        let seq = seq.map_err(|e| {
+            ApiError::bad_field(
+                format!("sequences[{i}]"),
+                format!("invalid sequences[{i}]: {}", ApiError::from(e).message()),
+            )
+        })?;
         ids.push(seq.id);
     }
     // Plan once now so a bad stage list is a 400 here, not a failed fire later.
