@@ -318,6 +318,54 @@ fn is_json(req: &Request) -> bool {
 /// `route_layer(from_fn_with_state(AuthState::from_env(store), require_auth))`
 /// so it runs after routing and sees the matched route.
 pub async fn require_auth(State(auth): State<AuthState>, mut req: Request, next: Next) -> Response {
+    match authorize(&auth, &mut req).await {
+        Ok(()) => next.run(req).await,
+        Err(refusal) => refuse(req, refusal).await,
+    }
+}
+
+/// The largest request body a refusal (401, 403, 415, 429) reads and drops
+/// first, so that the client's connection stays open for its next request
+/// (a pooled client such as `requests` or reqwest reuses it; an unread body
+/// would leave the connection unusable and the server closes it). A body
+/// declared or found larger, or one slower than [`REFUSED_BODY_DRAIN_TIME`],
+/// is not read: the refusal says `Connection: close`.
+pub const REFUSED_BODY_DRAIN_BYTES: usize = 64 * 1024;
+
+/// Longest a refusal waits for the body it drains.
+pub const REFUSED_BODY_DRAIN_TIME: Duration = Duration::from_secs(2);
+
+/// Answer `refusal` to `req`, after draining a small body (see
+/// [`REFUSED_BODY_DRAIN_BYTES`]).
+async fn refuse(req: Request, mut refusal: Response) -> Response {
+    if !has_body(&req) {
+        return refusal;
+    }
+    let declared = req
+        .headers()
+        .get(header::CONTENT_LENGTH)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.trim().parse::<u64>().ok());
+    let drained = match declared {
+        Some(n) if n > REFUSED_BODY_DRAIN_BYTES as u64 => false,
+        _ => tokio::time::timeout(
+            REFUSED_BODY_DRAIN_TIME,
+            axum::body::to_bytes(req.into_body(), REFUSED_BODY_DRAIN_BYTES),
+        )
+        .await
+        .is_ok_and(|r| r.is_ok()),
+    };
+    if !drained {
+        refusal
+            .headers_mut()
+            .insert(header::CONNECTION, HeaderValue::from_static("close"));
+    }
+    refusal
+}
+
+/// The checks of [`require_auth`]: `Ok` puts the [`Caller`] into the
+/// request's extensions; `Err` is the refusal to answer.
+async fn authorize(auth: &AuthState, req: &mut Request) -> Result<(), Response> {
     let method = req.method().clone();
     let path = req
         .extensions()
@@ -325,7 +373,7 @@ pub async fn require_auth(State(auth): State<AuthState>, mut req: Request, next:
         .map(|m| m.as_str().to_string())
         .unwrap_or_else(|| req.uri().path().to_string());
     let needed = match required_access(&method, &path) {
-        Access::Open => return next.run(req).await,
+        Access::Open => return Ok(()),
         Access::Role(r) => r,
     };
     let ip = req
@@ -343,18 +391,18 @@ pub async fn require_auth(State(auth): State<AuthState>, mut req: Request, next:
         if let Ok(v) = HeaderValue::from_str(&retry.to_string()) {
             r.headers_mut().insert(header::RETRY_AFTER, v);
         }
-        return r;
+        return Err(r);
     }
-    let token = match bearer(&req) {
+    let token = match bearer(req) {
         Ok(Some(t)) => t,
         Ok(None) => {
-            return unauthenticated(format!(
+            return Err(unauthenticated(format!(
                 "{method} {path} needs Authorization: Bearer <token> (an admin creates one with `radlab token create --user NAME`)"
-            ));
+            )));
         }
         Err(r) => {
             auth.limiter.record_failure(ip, now);
-            return r;
+            return Err(r);
         }
     };
     let now_us = now_us();
@@ -362,11 +410,11 @@ pub async fn require_auth(State(auth): State<AuthState>, mut req: Request, next:
         Ok(c) => c,
         Err(e) => {
             tracing::error!("token check failed: {e}");
-            return error(
+            return Err(error(
                 StatusCode::INTERNAL_SERVER_ERROR,
                 "internal",
                 "the token could not be checked".into(),
-            );
+            ));
         }
     };
     let who = match checked {
@@ -374,14 +422,14 @@ pub async fn require_auth(State(auth): State<AuthState>, mut req: Request, next:
         Err(why) => {
             auth.limiter.record_failure(ip, now);
             tracing::debug!(client = %ip, "authentication refused: {}", why.as_str());
-            return unauthenticated(match why {
+            return Err(unauthenticated(match why {
                 Refused::Malformed => {
                     "malformed bearer token (expected rl_<id>_<secret>)".to_string()
                 }
                 Refused::Unknown | Refused::WrongSecret => "unknown bearer token".into(),
                 Refused::Revoked => "the bearer token was revoked".into(),
                 Refused::Expired => "the bearer token expired".into(),
-            });
+            }));
         }
     };
     if users::needs_touch(who.last_used_us, now_us) {
@@ -396,7 +444,7 @@ pub async fn require_auth(State(auth): State<AuthState>, mut req: Request, next:
     let caller = Caller::from(who);
     let role = caller.effective_role();
     if !role.includes(needed) {
-        return error(
+        return Err(error(
             StatusCode::FORBIDDEN,
             "forbidden",
             format!(
@@ -408,17 +456,17 @@ pub async fn require_auth(State(auth): State<AuthState>, mut req: Request, next:
                     ""
                 }
             ),
-        );
+        ));
     }
-    if has_body(&req) && !is_json(&req) {
-        return error(
+    if has_body(req) && !is_json(req) {
+        return Err(error(
             StatusCode::UNSUPPORTED_MEDIA_TYPE,
             "unsupported_media_type",
             format!("{method} {path} takes a JSON body: send Content-Type: application/json"),
-        );
+        ));
     }
     req.extensions_mut().insert(caller);
-    next.run(req).await
+    Ok(())
 }
 
 /// The names a `Host` header may carry (any port): the loopback names and

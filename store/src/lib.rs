@@ -78,7 +78,7 @@ impl Store {
             .journal_mode(SqliteJournalMode::Wal)
             .synchronous(SqliteSynchronous::Normal)
             .foreign_keys(true)
-            .busy_timeout(Duration::from_secs(30));
+            .busy_timeout(BUSY_TIMEOUT);
         let pool = SqlitePoolOptions::new()
             .max_connections(8)
             .connect_with(options)
@@ -98,7 +98,32 @@ impl Store {
     }
 }
 
+/// How long a connection waits for another writer's lock.
+pub const BUSY_TIMEOUT: Duration = Duration::from_secs(30);
+
 impl Store {
+    /// Whether the database takes a write now: the write lock (`BEGIN
+    /// IMMEDIATE`) is taken, waiting at most `wait` for another writer, and
+    /// released at once (nothing is written). `false` when the database is
+    /// read-only, or locked for longer than `wait`.
+    pub async fn writable(&self, wait: Duration) -> Result<bool> {
+        use sqlx::Connection;
+        let mut conn = self.pool.acquire().await?;
+        let set_wait = |d: Duration| {
+            sqlx::query(sqlx::AssertSqlSafe(format!(
+                "PRAGMA busy_timeout = {}",
+                d.as_millis()
+            )))
+        };
+        set_wait(wait).execute(&mut *conn).await?;
+        let ok = match conn.begin_with("BEGIN IMMEDIATE").await {
+            Ok(tx) => tx.rollback().await.is_ok(),
+            Err(_) => false,
+        };
+        set_wait(BUSY_TIMEOUT).execute(&mut *conn).await?;
+        Ok(ok)
+    }
+
     /// A round trip to the database.
     pub async fn ping(&self) -> Result<()> {
         let _: i64 = sqlx::query_scalar("SELECT 1").fetch_one(&self.pool).await?;

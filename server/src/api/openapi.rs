@@ -57,6 +57,8 @@ use crate::error::{ErrorBody, ErrorDetail};
         ErrorBody,
         ErrorDetail,
         types::Health,
+        types::HealthStatus,
+        types::HealthDatabase,
         types::CreateSequence,
         types::IngestAccepted,
         types::SequenceDto,

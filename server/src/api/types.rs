@@ -42,10 +42,27 @@ macro_rules! list_type {
 /// `GET /health`.
 #[derive(Debug, Serialize, ToSchema)]
 pub struct Health {
-    /// `ok` when the database answers.
-    pub status: String,
+    /// `ok` when the database answers and takes writes; `degraded` when it
+    /// answers reads but refuses writes (read-only or locked): still 200.
+    pub status: HealthStatus,
     /// The code version of this build.
     pub version: String,
+    pub database: HealthDatabase,
+}
+
+/// The server's state as `/health` reports it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum HealthStatus {
+    Ok,
+    Degraded,
+}
+
+/// What `/health` found of the database.
+#[derive(Debug, Serialize, Deserialize, ToSchema)]
+pub struct HealthDatabase {
+    /// The write lock could be taken within a second (nothing is written).
+    pub writable: bool,
 }
 
 // ---------------------------------------------------------------- jobs
