@@ -4,6 +4,7 @@ mod detections;
 mod doppler;
 mod evaluations;
 pub mod extract;
+pub mod images;
 mod jobs;
 mod labels;
 pub mod middleware;
@@ -51,6 +52,8 @@ struct Caches {
     grids: Mutex<HashMap<(u64, usize), Arc<CartesianGrid>>>,
     /// Pose tracks by (sequence, sensor): sequences never change once stored.
     poses: Mutex<HashMap<(i64, String), Arc<PoseTrack>>>,
+    /// Rendered radar images (see [`images`]).
+    images: images::ImageCache,
 }
 
 impl AppState {
@@ -60,6 +63,10 @@ impl AppState {
             ingest_roots,
             caches: Arc::new(Caches::default()),
         }
+    }
+
+    fn images(&self) -> &images::ImageCache {
+        &self.caches.images
     }
 
     fn grid(&self, params: CartesianParams) -> Arc<CartesianGrid> {
@@ -257,13 +264,19 @@ pub fn layers(app: Router) -> Router {
 }
 
 #[utoipa::path(get, path = "/api/v1/health",
-    responses((status = 200, description = "the server and its database answer", body = types::Health),
+    responses((status = 200, description = "the server answers: status ok, or degraded when the database answers reads but takes no write (read-only, or locked by another writer for over a second); database.writable says which", body = types::Health),
               (status = 500, description = "the database does not answer", body = ErrorBody)))]
 async fn health(State(state): State<AppState>) -> ApiResult<Json<types::Health>> {
     state.store.ping().await?;
+    let writable = state.store.writable(Duration::from_secs(1)).await?;
     Ok(Json(types::Health {
-        status: "ok".into(),
+        status: if writable {
+            types::HealthStatus::Ok
+        } else {
+            types::HealthStatus::Degraded
+        },
         version: radlab_store::CODE_VERSION.to_string(),
+        database: types::HealthDatabase { writable },
     }))
 }
 

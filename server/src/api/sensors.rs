@@ -2,33 +2,25 @@
 //! frames (metadata; points are in `points.rs`).
 
 use axum::Json;
+use axum::body::Bytes;
 use axum::extract::State;
-use axum::http::{HeaderValue, header};
-use axum::response::{IntoResponse, Response};
+use axum::http::{HeaderMap, HeaderValue};
+use axum::response::Response;
 use radlab_core::boreas::{
-    CartesianParams, RadarDecodeOptions, decode_radar_png, encode_grey_png, encode_radar_png,
+    CartesianParams, RadarDecodeOptions, RadarScan, decode_radar_png, encode_grey_png,
+    encode_radar_png,
 };
 use radlab_core::doppler::{UndistortOptions, undistort};
 use radlab_store::sequences as seqs;
 
 use super::AppState;
 use super::extract::{ApiPath, ApiQuery};
+use super::images::{self, ImageKey, ImageKind};
 use super::types::{
     CartesianQuery, LidarFrameDto, LidarFrameList, Page, PolarQuery, RadarScanDetail,
     RadarScanList, UndistortSource,
 };
 use crate::error::{ApiError, ApiResult, ErrorBody};
-
-fn png(bytes: Vec<u8>) -> Response {
-    let mut r = bytes.into_response();
-    r.headers_mut()
-        .insert(header::CONTENT_TYPE, HeaderValue::from_static("image/png"));
-    r.headers_mut().insert(
-        header::CACHE_CONTROL,
-        HeaderValue::from_static("private, max-age=3600"),
-    );
-    r
-}
 
 #[utoipa::path(get, path = "/api/v1/sequences/{id}/radar-scans", params(("id" = i64, Path, description = "sequence id"), Page),
     responses((status = 200, description = "the scans; offset is the scan index", body = RadarScanList),
@@ -82,66 +74,140 @@ pub async fn get_radar_scan(
     }))
 }
 
-async fn read_scan_file(
+/// A scan's checked file bytes and how to decode and undistort them.
+struct Prepared {
+    bytes: Vec<u8>,
+    rel_path: String,
+    opts: RadarDecodeOptions,
+    beta_s: f64,
+    ego: Option<(f64, f64)>,
+}
+
+impl Prepared {
+    /// The decoded scan, undistorted with the ego velocity if there is one.
+    fn scan(&self) -> ApiResult<RadarScan> {
+        let scan = decode_radar_png(&self.bytes, &self.rel_path, &self.opts)?;
+        Ok(match self.ego {
+            Some((vx, vy)) => undistort(&scan, vx, vy, &UndistortOptions::full(self.beta_s))?,
+            None => scan,
+        })
+    }
+}
+
+/// Serve the image `kind` of radar scan `id`, undistorted by `source`:
+/// from the cache when it was rendered before (304 when the client holds
+/// it already), otherwise rendered by `render` (decoded scan -> PNG) on a
+/// blocking thread under the render gate, then cached.
+async fn scan_image(
     state: &AppState,
     id: i64,
-) -> ApiResult<(seqs::RadarScanRow, Vec<u8>, String)> {
-    let scan = seqs::get_radar_scan(&state.store.pool, id).await?;
-    let file = seqs::get_file(&state.store.pool, scan.file_id).await?;
+    kind: ImageKind,
+    source: UndistortSource,
+    headers: &HeaderMap,
+    render: impl FnOnce(Prepared) -> ApiResult<Vec<u8>> + Send + 'static,
+) -> ApiResult<Response> {
+    let scan_row = seqs::get_radar_scan(&state.store.pool, id).await?;
+    let file = seqs::get_file(&state.store.pool, scan_row.file_id).await?;
+    let ego = super::doppler::ego_for_scan(state, &scan_row, source).await?;
+    let key = ImageKey::new(id, kind, ego);
+    let etag = key.etag(&file.blake3);
+    let revalidate = source == UndistortSource::Estimated;
+    let with_ego = |mut r: Response| {
+        if let Some((vx, vy)) = ego
+            && let Ok(h) = HeaderValue::from_str(&format!("{vx:.4},{vy:.4}"))
+        {
+            r.headers_mut().insert("x-radlab-ego-velocity", h);
+        }
+        r
+    };
+    // In-place files (and bags) are stat'ed: a cached image is served only
+    // while its file is as it was at the render.
+    let stamp = match file.storage.as_str() {
+        "blob" => None,
+        _ => tokio::fs::metadata(&file.location)
+            .await
+            .ok()
+            .map(|m| images::FileStamp::of(&m)),
+    };
+    let cache = state.images();
+    let hit = cache.get(&key, stamp);
+    if images::not_modified(headers, &etag) {
+        if hit.is_none() {
+            // Not rendered by this process: check the file before saying
+            // the client's copy is current.
+            state.store.read_file(&file).await?;
+        }
+        return Ok(with_ego(images::not_modified_response(&etag, revalidate)));
+    }
+    if let Some(png) = hit {
+        return Ok(with_ego(images::png_response(png, &etag, revalidate)));
+    }
+    let _permit = cache
+        .renders
+        .acquire()
+        .await
+        .map_err(|e| ApiError::internal(format!("render gate closed: {e}")))?;
+    // Another request may have rendered it while this one waited.
+    if let Some(png) = cache.get(&key, stamp) {
+        return Ok(with_ego(images::png_response(png, &etag, revalidate)));
+    }
     let bytes = state.store.read_file(&file).await?;
-    Ok((scan, bytes, file.rel_path))
+    let seq = seqs::get_sequence(&state.store.pool, scan_row.sequence_id).await?;
+    let calib = seq.calibration()?;
+    let prepared = Prepared {
+        opts: RadarDecodeOptions {
+            resolution_m: Some(scan_row.resolution_m),
+            range_offset_m: calib.radar_offset_m,
+        },
+        beta_s: calib.radar_doppler_beta_s,
+        bytes,
+        rel_path: file.rel_path.clone(),
+        ego,
+    };
+    let png = tokio::task::spawn_blocking(move || render(prepared)).await??;
+    let png = Bytes::from(png);
+    cache.insert(key, png.clone(), stamp);
+    Ok(with_ego(images::png_response(png, &etag, revalidate)))
 }
 
 #[utoipa::path(get, path = "/api/v1/radar-scans/{id}/polar.png",
     params(("id" = i64, Path, description = "radar scan id"), PolarQuery),
-    responses((status = 200, description = "the polar scan (Boreas RAS6 layout)", content_type = "image/png", body = Vec<u8>),
+    responses((status = 200, description = "the polar scan (Boreas RAS6 layout); strong ETag, Cache-Control (immutable unless undistort=estimated)", content_type = "image/png", body = Vec<u8>),
+              (status = 304, description = "If-None-Match named the current ETag"),
               (status = 400, description = "a bad query value, the parameter named", body = ErrorBody),
               (status = 404, description = "no such scan", body = ErrorBody),
-              (status = 409, description = "the file changed since ingest, or no ego velocity for undistort", body = ErrorBody)))]
+              (status = 409, description = "the file changed since ingest, or no ego velocity for undistort", body = ErrorBody),
+              (status = 410, description = "the scan's file was deleted since ingest (named relative to the sequence)", body = ErrorBody)))]
 pub async fn polar_png(
     State(state): State<AppState>,
     ApiPath(id): ApiPath<i64>,
     ApiQuery(q): ApiQuery<PolarQuery>,
+    headers: HeaderMap,
 ) -> ApiResult<Response> {
     let source = q.undistort.unwrap_or(UndistortSource::None);
-    let (scan_row, bytes, rel_path) = read_scan_file(&state, id).await?;
-    let Some((vx, vy)) = super::doppler::ego_for_scan(&state, &scan_row, source).await? else {
-        return Ok(png(bytes));
-    };
-    let seq = seqs::get_sequence(&state.store.pool, scan_row.sequence_id).await?;
-    let calib = seq.calibration()?;
-    let out = tokio::task::spawn_blocking(move || -> ApiResult<Vec<u8>> {
-        let opts = RadarDecodeOptions {
-            resolution_m: Some(scan_row.resolution_m),
-            range_offset_m: calib.radar_offset_m,
-        };
-        let scan = decode_radar_png(&bytes, &rel_path, &opts)?;
-        let fixed = undistort(
-            &scan,
-            vx,
-            vy,
-            &UndistortOptions::full(calib.radar_doppler_beta_s),
-        )?;
-        Ok(encode_radar_png(&fixed)?)
+    scan_image(&state, id, ImageKind::Polar, source, &headers, |p| {
+        // As recorded: the file itself, byte for byte.
+        if p.ego.is_none() {
+            return Ok(p.bytes);
+        }
+        Ok(encode_radar_png(&p.scan()?)?)
     })
-    .await??;
-    let mut r = png(out);
-    if let Ok(h) = HeaderValue::from_str(&format!("{vx:.4},{vy:.4}")) {
-        r.headers_mut().insert("x-radlab-ego-velocity", h);
-    }
-    Ok(r)
+    .await
 }
 
 #[utoipa::path(get, path = "/api/v1/radar-scans/{id}/cartesian.png",
     params(("id" = i64, Path, description = "radar scan id"), CartesianQuery),
-    responses((status = 200, description = "bilinear polar-to-Cartesian grey image, x forward = up, y right", content_type = "image/png", body = Vec<u8>),
+    responses((status = 200, description = "bilinear polar-to-Cartesian grey image, x forward = up, y right; strong ETag, Cache-Control (immutable unless undistort=estimated)", content_type = "image/png", body = Vec<u8>),
+              (status = 304, description = "If-None-Match named the current ETag"),
               (status = 400, description = "a bad query value, the parameter named", body = ErrorBody),
               (status = 404, description = "no such scan", body = ErrorBody),
-              (status = 409, description = "the file changed since ingest, or no ego velocity for undistort", body = ErrorBody)))]
+              (status = 409, description = "the file changed since ingest, or no ego velocity for undistort", body = ErrorBody),
+              (status = 410, description = "the scan's file was deleted since ingest (named relative to the sequence)", body = ErrorBody)))]
 pub async fn cartesian_png(
     State(state): State<AppState>,
     ApiPath(id): ApiPath<i64>,
     ApiQuery(q): ApiQuery<CartesianQuery>,
+    headers: HeaderMap,
 ) -> ApiResult<Response> {
     let defaults = CartesianParams::default();
     let params = CartesianParams {
@@ -167,36 +233,16 @@ pub async fn cartesian_png(
         ));
     }
     let source = q.undistort.unwrap_or(UndistortSource::None);
-    let (scan_row, bytes, rel_path) = read_scan_file(&state, id).await?;
-    let seq = seqs::get_sequence(&state.store.pool, scan_row.sequence_id).await?;
-    let calib = seq.calibration()?;
-    let ego = super::doppler::ego_for_scan(&state, &scan_row, source).await?;
     let grid = state.grid(params);
-    let out = tokio::task::spawn_blocking(move || -> ApiResult<Vec<u8>> {
-        let opts = RadarDecodeOptions {
-            resolution_m: Some(scan_row.resolution_m),
-            range_offset_m: calib.radar_offset_m,
-        };
-        let mut scan = decode_radar_png(&bytes, &rel_path, &opts)?;
-        if let Some((vx, vy)) = ego {
-            scan = undistort(
-                &scan,
-                vx,
-                vy,
-                &UndistortOptions::full(calib.radar_doppler_beta_s),
-            )?;
-        }
-        let img = grid.render(&scan);
+    let kind = ImageKind::Cartesian {
+        resolution_bits: params.resolution_m.to_bits(),
+        width_px: params.width_px,
+    };
+    scan_image(&state, id, kind, source, &headers, move |p| {
+        let img = grid.render(&p.scan()?);
         Ok(encode_grey_png(params.width_px, params.width_px, &img)?)
     })
-    .await??;
-    let mut r = png(out);
-    if let Some((vx, vy)) = ego
-        && let Ok(h) = HeaderValue::from_str(&format!("{vx:.4},{vy:.4}"))
-    {
-        r.headers_mut().insert("x-radlab-ego-velocity", h);
-    }
-    Ok(r)
+    .await
 }
 
 #[utoipa::path(get, path = "/api/v1/sequences/{id}/lidar-frames", params(("id" = i64, Path, description = "sequence id"), Page),
