@@ -416,13 +416,12 @@ fn rewrite_bag(
     dst: &Path,
     mut edit: impl FnMut(&str, usize, &mut String, &mut Vec<u8>),
 ) {
-    use radlab_workers::mcap_io::{McapWriter, read_all_messages};
+    use radlab_workers::mcap_io::{mcap, open_writer, read_all_messages};
     let bytes = std::fs::read(src).unwrap();
-    let mut w = McapWriter::new(
+    let mut w = open_writer(
         std::io::BufWriter::new(std::fs::File::create(dst).unwrap()),
-        "ros2",
-        "radlab tests",
         radlab_store::bag::Compression::Zstd,
+        "radlab tests",
     )
     .unwrap();
     let mut channels: BTreeMap<(String, String), u16> = BTreeMap::new();
@@ -437,17 +436,17 @@ fn rewrite_bag(
         let ch = match channels.get(&key) {
             Some(c) => *c,
             None => {
-                let s = w.add_schema(&name, "ros2msg", &text);
-                let c = w.add_channel(s, &topic, "cdr");
+                let s = w.add_schema(&name, "ros2msg", &text).unwrap();
+                let c = w.add_channel(s, &topic, "cdr", &BTreeMap::new()).unwrap();
                 channels.insert(key, c);
                 c
             }
         };
-        let h = radlab_workers::mcap_io::MessageHeader {
+        let h = mcap::records::MessageHeader {
             channel_id: ch,
             ..header
         };
-        w.write_message(&h, &data).unwrap();
+        w.write_to_known_channel(&h, &data).unwrap();
     }
     w.finish().unwrap();
 }
@@ -620,4 +619,154 @@ fn bad_bags_name_topic_message_and_field_and_store_nothing() {
     }
     // The good bag still ingests.
     ingest(&env, &good);
+}
+
+// --- Navtech's ROS 2 driver messages -----------------------------------------
+
+/// The radar scans of sequence `sid`: rows of `radar_scans` and the decoded
+/// polar PNG of each (from the folder's file or the blob store).
+fn radar_polar(env: &Env, sid: i64) -> Vec<(Vec<Value>, radlab_core::boreas::RadarScan)> {
+    let q = "SELECT r.idx, r.timestamp_us, r.num_azimuths, r.num_bins, r.resolution_m, r.first_row_us, \
+             r.last_row_us, fl.storage, fl.location FROM radar_scans r JOIN files fl ON fl.id = r.file_id \
+             WHERE r.sequence_id = ? ORDER BY r.idx";
+    rows(&env.db_path(), q, sid)
+        .into_iter()
+        .map(|mut r| {
+            let location = r.pop().unwrap();
+            let storage = r.pop().unwrap();
+            let location = location.as_str().unwrap();
+            let path = if storage.as_str() == Some("blob") {
+                env.path().join("radlab-data/blobs").join(location)
+            } else {
+                PathBuf::from(location)
+            };
+            let png = std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            let scan = radlab_core::boreas::decode_radar_png(
+                &png,
+                "scan",
+                &radlab_core::boreas::RadarDecodeOptions {
+                    resolution_m: None,
+                    range_offset_m: -0.31,
+                },
+            )
+            .unwrap();
+            (r, scan)
+        })
+        .collect()
+}
+
+/// Same scans (times, azimuths, encoder counts, range bins, resolution) as
+/// the folder; the driver's messages carry no chirp direction, so every row
+/// of a Navtech scan is flagged 255.
+fn assert_same_radar_as_folder(env: &Env, f: i64, n: i64, what: &str) {
+    let (a, b) = (radar_polar(env, f), radar_polar(env, n));
+    assert!(!a.is_empty());
+    assert_eq!(a.len(), b.len(), "{what}: scan count");
+    for ((ra, sa), (rb, sb)) in a.iter().zip(&b) {
+        assert_eq!(ra, rb, "{what}: radar_scans row");
+        assert_eq!(sa.timestamps_us, sb.timestamps_us, "{what}: row times");
+        assert_eq!(sa.encoders, sb.encoders, "{what}: encoders");
+        assert_eq!(sa.power, sb.power, "{what}: range bins");
+        assert!(
+            sb.chirp_bytes.iter().all(|c| *c == 255),
+            "{what}: chirp flags"
+        );
+    }
+}
+
+#[test]
+fn navtech_driver_bags_ingest_to_the_folders_scans() {
+    let env = Env::new();
+    let drive = sim_copy(env.path(), "drive");
+    let f = ingest(&env, &drive);
+    // Our writer (Navtech's byte-array layout, lz4).
+    let ours = env.path().join("navtech-rust.mcap");
+    radlab_workers::mcap_write::write_folder_as_mcap_with(
+        &drive,
+        &ours,
+        radlab_workers::mcap_write::BagCompression::Lz4,
+        1,
+        radlab_workers::mcap_write::RadarMessages::NavtechFft,
+    )
+    .unwrap();
+    let n = ingest(&env, &ours);
+    assert_same_radar_as_folder(&env, f, n, "rust-written Navtech bag");
+    // Lidar, poses and calibration as for any bag.
+    let frames = "SELECT l.idx, l.timestamp_us, l.num_points, fl.blake3 FROM lidar_frames l \
+                  JOIN files fl ON fl.id = l.file_id WHERE l.sequence_id = ? ORDER BY l.idx";
+    assert_eq!(
+        rows(&env.db_path(), frames, f),
+        rows(&env.db_path(), frames, n)
+    );
+
+    // The official Python writer, same layout (Pillow reads the PNG rows).
+    ensure_python_mcap();
+    let has_pil = Command::new("python3")
+        .args(["-c", "import PIL"])
+        .status()
+        .map(|s| s.success())
+        .unwrap_or(false);
+    if !has_pil {
+        let o = Command::new("python3")
+            .args(["-m", "pip", "install", "--quiet", "pillow"])
+            .output()
+            .expect("pip");
+        assert!(
+            o.status.success(),
+            "pip install pillow: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+    }
+    let py = env.path().join("navtech-py.mcap");
+    let o = Command::new("python3")
+        .arg(repo().join("tests/mcap_from_folder.py"))
+        .args([
+            drive.to_str().unwrap(),
+            py.to_str().unwrap(),
+            "--compression",
+            "zstd",
+            "--radar",
+            "navtech",
+        ])
+        .output()
+        .expect("run python3");
+    assert!(
+        o.status.success(),
+        "mcap_from_folder.py --radar navtech: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let p = ingest(&env, &py);
+    assert_same_radar_as_folder(&env, f, p, "python-written Navtech bag");
+
+    // A rotation whose azimuths change their bin count: named, nothing stored.
+    let bad = env.path().join("navtech-bad.mcap");
+    rewrite_bag(&ours, &bad, |topic, i, _, data| {
+        if topic == "/radar_data/fft_data" && i == 1000 {
+            let layout = radlab_core::ros2::navtech::MsgLayout::parse(
+                &radlab_core::ros2::navtech::schema_text_fft(),
+                "s",
+            )
+            .unwrap();
+            let mut m = radlab_core::ros2::navtech::FftAzimuth::decode(
+                &layout,
+                &mut CdrReader::new(data, "m").unwrap(),
+            )
+            .unwrap();
+            let short = m.data[..100].to_vec();
+            m.data = &short;
+            *data = m.encode();
+        }
+    });
+    let before = db_counts(&env.db_path());
+    let out = env.run(&["ingest", bad.to_str().unwrap()]);
+    let err = stderr_of(&out);
+    assert!(!out.status.success());
+    for needle in [
+        "topic /radar_data/fft_data, message 1000",
+        "field data",
+        "100 range bins",
+    ] {
+        assert!(err.contains(needle), "error lacks {needle:?}: {err}");
+    }
+    assert_eq!(db_counts(&env.db_path()), before, "something was stored");
 }

@@ -4,6 +4,7 @@ official `mcap` and `mcap-ros2-support` packages (an independent writer for
 radlab's MCAP ingest tests; nothing here is shared with radlab's Rust code).
 
     python3 tests/mcap_from_folder.py DRIVE_DIR OUT.mcap [--compression zstd|lz4|none]
+        [--radar png|navtech]
 
 Layout (interfaces.md, "MCAP ingest"): radar/<t>.png as CompressedImage on
 /radar/b_scan_png, lidar/<t>.bin as PointCloud2 on /lidar/points (a layout of
@@ -11,7 +12,16 @@ its own: x y z float32, t float64 at offset 12, intensity float32 at 20,
 ring uint16 at 24, point_step 26), applanix/<sensor>_poses.csv as
 nav_msgs/Odometry on /applanix/<sensor>_odom (pose in ENU, twist in the body
 frame), calib/*.txt as /tf_static, calib/misc_calibrations.yaml as the
-`misc_calibrations` metadata record. Boreas facts: boreas-format.md (pose
+`misc_calibrations` metadata record.
+
+With --radar navtech the radar goes out as Navtech's ROS 2 driver publishes
+it (its `messages` package, RadarFftDataMessage.msg and
+RadarConfigurationMessage.msg, read in the fork norlab-ulaval/iasdk_navtech_radar
+of Navtech's iasdk at commit 0f208fddb75b1fb945d8c162816d1384ca0a2dd0): one
+message per azimuth on /radar_data/fft_data whose numbers are uint8[] in
+network byte order, and a configuration message on
+/radar_data/configuration_data every 4 rotations. The PNG rows are read with
+Pillow (pip install pillow). Boreas facts: boreas-format.md (pose
 rotation C_enu_sensor = Cx(roll) Cy(pitch) Cz(heading), passive elementary
 rotations; CSV columns t,x,y,z,vx,vy,vz,roll,pitch,heading,wz,wy,wx).
 """
@@ -80,6 +90,30 @@ TFMESSAGE = msgdef(
         ("geometry_msgs/Quaternion", QUAT),
     ],
 )
+
+
+NAVTECH_FFT = msgdef(
+    "std_msgs/Header header\nuint8[] angle\nuint8[] azimuth\nuint8[] sweep_counter\n"
+    "uint8[] ntp_seconds\nuint8[] ntp_split_seconds\nuint8[] data\nuint8[] data_length\n",
+    [("std_msgs/Header", HEADER), ("builtin_interfaces/Time", TIME)],
+)
+NAVTECH_CONFIG = msgdef(
+    "std_msgs/Header header\nuint8[] azimuth_samples\nuint8[] encoder_size\nuint8[] bin_size\n"
+    "uint8[] range_in_bins\nuint8[] expected_rotation_rate\n",
+    [("std_msgs/Header", HEADER), ("builtin_interfaces/Time", TIME)],
+)
+# Boreas polar PNG rows: i64 LE timestamp (us), u16 LE encoder (5600 per
+# revolution), one chirp/valid byte, then the range bins (boreas-format.md).
+# Range resolution 0.0596 m up to 2021-09-21 00:00 UTC, 0.04381 m after.
+RES_UPGRADE_US = 1_632_182_400_000_000
+
+
+def png_rows(path):
+    from PIL import Image
+    im = Image.open(path)
+    w, h = im.size
+    raw = im.tobytes()
+    return [raw[r * w:(r + 1) * w] for r in range(h)]
 
 
 def stamp(t_us):
@@ -188,6 +222,7 @@ def main():
     ap.add_argument("drive")
     ap.add_argument("out")
     ap.add_argument("--compression", default="zstd", choices=["zstd", "lz4", "none"])
+    ap.add_argument("--radar", default="png", choices=["png", "navtech"])
     args = ap.parse_args()
     comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
             "none": CompressionType.NONE}[args.compression]
@@ -220,6 +255,9 @@ def main():
         s_img = w.register_msgdef("sensor_msgs/msg/CompressedImage", COMPRESSED_IMAGE)
         s_odom = w.register_msgdef("nav_msgs/msg/Odometry", ODOMETRY)
         s_tf = w.register_msgdef("tf2_msgs/msg/TFMessage", TFMESSAGE)
+        if args.radar == "navtech":
+            s_fft = w.register_msgdef("messages/msg/RadarFftDataMessage", NAVTECH_FFT)
+            s_cfg = w.register_msgdef("messages/msg/RadarConfigurationMessage", NAVTECH_CONFIG)
         w.add_metadata("misc_calibrations", {k: misc[k] for k in
                        ("radar_offset", "radar_doppler_beta", "wheel_radius") if k in misc})
         tfs = []
@@ -254,6 +292,31 @@ def main():
                               "covariance": [0.0] * 36},
                 }
                 w.write_message(f"/applanix/{kind}_odom", s_odom, msg, log_time=ns)
+            elif kind == "radar_scan" and args.radar == "navtech":
+                rows = png_rows(radar[i][1])
+                if i % 4 == 0:
+                    t0 = struct.unpack("<q", rows[0][:8])[0]
+                    res = 0.0596 if t_us <= RES_UPGRADE_US else 0.04381
+                    cfg = {"header": {"stamp": stamp(t0), "frame_id": "radar"},
+                           "azimuth_samples": struct.pack(">H", len(rows)),
+                           "encoder_size": struct.pack(">H", 5600),
+                           "bin_size": struct.pack(">d", res),
+                           "range_in_bins": struct.pack(">H", len(rows[0]) - 11),
+                           "expected_rotation_rate": struct.pack(">H", 4)}
+                    w.write_message("/radar_data/configuration_data", s_cfg, cfg,
+                                    log_time=t0 * 1000)
+                for row in rows:
+                    tr, enc = struct.unpack("<qH", row[:10])
+                    bins = row[11:]
+                    msg = {"header": {"stamp": stamp(tr), "frame_id": "radar"},
+                           "angle": struct.pack(">d", enc * 360.0 / 5600),
+                           "azimuth": struct.pack(">H", enc),
+                           "sweep_counter": struct.pack(">H", i % 65536),
+                           "ntp_seconds": struct.pack(">I", tr // 1_000_000),
+                           "ntp_split_seconds": struct.pack(">I", (tr % 1_000_000) * 1000),
+                           "data": bins,
+                           "data_length": struct.pack(">H", len(bins))}
+                    w.write_message("/radar_data/fft_data", s_fft, msg, log_time=tr * 1000)
             elif kind == "radar_scan":
                 data = open(radar[i][1], "rb").read()
                 msg = {"header": {"stamp": stamp(t_us), "frame_id": "radar"},

@@ -1,6 +1,11 @@
 //! Release harness: MCAP ingest throughput (MB/s of bag, scans/s) against
 //! reading the same bag with the official Python `mcap` reader
-//! (tests/mcap_read_bench.py), and the folder ingest of the same drive.
+//! (tests/mcap_read_bench.py) and the `mcap` CLI (`mcap cat`, when it is on
+//! the PATH), and the folder ingest of the same drive; bags with the radar
+//! as CompressedImage (zstd, lz4, none) and as Navtech driver messages. The
+//! peak RSS printed at the end is this process's; for the peak memory of
+//! one ingest of a large bag run the release binary under
+//! `/usr/bin/time -v` (see README, "MCAP").
 //!
 //! `cargo bench -p radlab-server --bench mcap`
 //! (`RADLAB_BENCH_SECONDS`, default 30: simulated highway seconds;
@@ -13,7 +18,7 @@ use std::time::Instant;
 use radlab_core::sim::{Scenario, SimConfig, SimSink, simulate};
 use radlab_store::Store;
 use radlab_workers::ingest::{IngestOptions, ingest_sequence};
-use radlab_workers::mcap_write::{BagCompression, write_folder_as_mcap};
+use radlab_workers::mcap_write::{BagCompression, RadarMessages, write_folder_as_mcap_with};
 
 struct DirSink(PathBuf);
 
@@ -95,14 +100,19 @@ async fn main() {
             .sum();
         ingest_timed(&store, &root, "folder ingest (reference)", folder_bytes).await;
         let mut bags = Vec::new();
-        for (name, c) in [
-            ("zstd", BagCompression::Zstd),
-            ("lz4", BagCompression::Lz4),
-            ("none", BagCompression::None),
+        for (name, c, radar) in [
+            ("zstd", BagCompression::Zstd, RadarMessages::CompressedImage),
+            ("lz4", BagCompression::Lz4, RadarMessages::CompressedImage),
+            ("none", BagCompression::None, RadarMessages::CompressedImage),
+            (
+                "navtech-zstd",
+                BagCompression::Zstd,
+                RadarMessages::NavtechFft,
+            ),
         ] {
             let bag = tmp.path().join(format!("drive-{name}.mcap"));
             let t = Instant::now();
-            let s = write_folder_as_mcap(&root, &bag, c).expect("write bag");
+            let s = write_folder_as_mcap_with(&root, &bag, c, 1, radar).expect("write bag");
             println!(
                 "wrote {name} bag: {:.1} MB, {} messages in {:.2} s",
                 s.bytes as f64 / 1e6,
@@ -132,6 +142,23 @@ async fn main() {
                     .unwrap_or("")
             ),
             Err(e) => println!("python3 not runnable: {e}"),
+        }
+        let t = Instant::now();
+        match Command::new("mcap")
+            .arg("cat")
+            .arg(bag)
+            .stdout(std::process::Stdio::null())
+            .status()
+        {
+            Ok(s) if s.success() => {
+                let dt = t.elapsed().as_secs_f64();
+                println!(
+                    "mcap CLI cat ({name}): {dt:.3} s = {:.1} MB/s",
+                    bytes as f64 / 1e6 / dt
+                );
+            }
+            Ok(s) => println!("mcap CLI cat ({name}) failed: {s}"),
+            Err(_) => println!("mcap CLI not on the PATH: skipped"),
         }
     }
     println!("peak RSS of this process: {:.0} MB", peak_rss_mb());

@@ -7,6 +7,8 @@
 //! [topics]
 //! lidar = "/lidar/points"            # sensor_msgs/msg/PointCloud2
 //! radar = "/radar/b_scan_png"        # sensor_msgs/msg/CompressedImage (Boreas polar PNG)
+//! navtech_fft = "/radar_data/fft_data"  # or Navtech's driver: one RadarFftDataMessage per azimuth
+//! navtech_config = "/radar_data/configuration_data"  # and its RadarConfigurationMessage
 //! lidar_odom = "/applanix/lidar_odom" # nav_msgs/msg/Odometry
 //! radar_odom = "/applanix/radar_odom" # nav_msgs/msg/Odometry
 //! tf_static = "/tf_static"           # tf2_msgs/msg/TFMessage
@@ -20,6 +22,8 @@
 //! radar_offset_m = -0.31             # metadata record, else Boreas' defaults
 //! radar_doppler_beta_s = 0.049
 //! wheel_radius_m = 0.34
+//! radar_resolution_m = 0.04381       # Navtech messages only: instead of the
+//!                                    # configuration message's bin_size
 //! ```
 
 use serde::Deserialize;
@@ -44,6 +48,11 @@ pub struct TopicMap {
 pub struct Topics {
     pub lidar: String,
     pub radar: String,
+    /// Navtech driver: per-azimuth FFT messages (radar scans are assembled
+    /// from them; see `radlab_core::ros2::navtech`).
+    pub navtech_fft: String,
+    /// Navtech driver: the radar configuration messages.
+    pub navtech_config: String,
     pub lidar_odom: String,
     pub radar_odom: String,
     pub tf_static: String,
@@ -54,6 +63,8 @@ impl Default for Topics {
         Topics {
             lidar: "/lidar/points".into(),
             radar: "/radar/b_scan_png".into(),
+            navtech_fft: "/radar_data/fft_data".into(),
+            navtech_config: "/radar_data/configuration_data".into(),
             lidar_odom: "/applanix/lidar_odom".into(),
             radar_odom: "/applanix/radar_odom".into(),
             tf_static: "/tf_static".into(),
@@ -88,6 +99,8 @@ pub struct CalibrationOverrides {
     pub radar_offset_m: Option<f64>,
     pub radar_doppler_beta_s: Option<f64>,
     pub wheel_radius_m: Option<f64>,
+    /// Range bin spacing of scans assembled from Navtech messages, m.
+    pub radar_resolution_m: Option<f64>,
 }
 
 /// Parse a topics map; errors name `source_name`, the line and the key.
@@ -107,6 +120,7 @@ pub fn parse_topic_map(text: &str, source_name: &str) -> Result<TopicMap> {
         ("calibration.radar_offset_m", c.radar_offset_m),
         ("calibration.radar_doppler_beta_s", c.radar_doppler_beta_s),
         ("calibration.wheel_radius_m", c.wheel_radius_m),
+        ("calibration.radar_resolution_m", c.radar_resolution_m),
     ] {
         if let Some(v) = v
             && !v.is_finite()
@@ -121,6 +135,8 @@ pub fn parse_topic_map(text: &str, source_name: &str) -> Result<TopicMap> {
     let all = [
         &t.lidar,
         &t.radar,
+        &t.navtech_fft,
+        &t.navtech_config,
         &t.lidar_odom,
         &t.radar_odom,
         &t.tf_static,

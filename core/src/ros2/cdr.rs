@@ -228,6 +228,10 @@ impl CdrWriter {
         self.u32(b.len() as u32);
         self.buf.extend_from_slice(b);
     }
+    pub fn f32(&mut self, v: f32) {
+        self.align(4);
+        self.buf.extend_from_slice(&v.to_le_bytes());
+    }
     pub fn f64s(&mut self, v: &[f64]) {
         for x in v {
             self.f64(*x);

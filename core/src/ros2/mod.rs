@@ -8,16 +8,13 @@
 //! `nav_msgs/msg/Odometry`, `tf2_msgs/msg/TFMessage` (+
 //! `geometry_msgs/msg/TransformStamped`).
 //!
-//! Navtech's own ROS 2 driver publishes one message per azimuth
-//! (`FftDataMessage` / `RadarFftDataMessage`: header, angle, azimuth,
-//! sweep counter, NTP seconds and split seconds, `uint8[] data`) plus a
-//! configuration message. Reassembling scans from those is not supported
-//! yet: the ingest refuses such a topic naming the schema (see
-//! `workers::ingest_mcap`); record the Boreas polar PNG as a
-//! `CompressedImage` instead.
+//! Navtech's own ROS 2 driver messages (one `RadarFftDataMessage` per
+//! azimuth plus a `RadarConfigurationMessage`) are decoded by [`navtech`];
+//! the ingest assembles them into Boreas-equivalent polar scans.
 
 pub mod cdr;
 pub mod msgs;
+pub mod navtech;
 pub mod pointcloud;
 
 pub use cdr::{CdrReader, CdrWriter};

@@ -51,13 +51,13 @@ pub struct Header {
 }
 
 impl Header {
-    fn read(r: &mut CdrReader<'_>, field: &str) -> Result<Header> {
+    pub(crate) fn read(r: &mut CdrReader<'_>, field: &str) -> Result<Header> {
         Ok(Header {
             stamp: Time::read(r, &format!("{field}.stamp"))?,
             frame_id: r.string(&format!("{field}.frame_id"))?,
         })
     }
-    fn write(&self, w: &mut CdrWriter) {
+    pub(crate) fn write(&self, w: &mut CdrWriter) {
         self.stamp.write(w);
         w.string(&self.frame_id);
     }
@@ -387,7 +387,7 @@ pub mod schema_text {
     const SEP: &str =
         "================================================================================\n";
 
-    fn join(main: &str, deps: &[(&str, &str)]) -> String {
+    pub(crate) fn join(main: &str, deps: &[(&str, &str)]) -> String {
         let mut s = main.to_string();
         for (name, text) in deps {
             s.push_str(SEP);
@@ -399,8 +399,9 @@ pub mod schema_text {
         s
     }
 
-    const TIME: (&str, &str) = ("builtin_interfaces/Time", "int32 sec\nuint32 nanosec\n");
-    const HEADER: (&str, &str) = (
+    pub(crate) const TIME: (&str, &str) =
+        ("builtin_interfaces/Time", "int32 sec\nuint32 nanosec\n");
+    pub(crate) const HEADER: (&str, &str) = (
         "std_msgs/Header",
         "builtin_interfaces/Time stamp\nstring frame_id\n",
     );

@@ -4,11 +4,14 @@
 //! sweep referenced in place as a slice of the bag ([`radlab_store::bag`]).
 //!
 //! - **Streaming**: one reader thread reads the bag front to back once
-//!   (never seeking, never holding more than one chunk), hashes it (BLAKE3),
-//!   decompresses each chunk (zstd, lz4 or none), checks its CRC, decodes
-//!   every mapped message fully and hands a small summary per scan to the
-//!   database writer through a bounded channel. Poses (a few hundred bytes
-//!   per sample) and `/tf_static` are kept until the end.
+//!   (never seeking), through the `mcap` crate's sans-io linear reader
+//!   ([`mcap_io::stream_records`]: the crate parses records, decompresses
+//!   each chunk with zstd or lz4 and checks its CRC; radlab hashes every
+//!   byte with BLAKE3 and computes where each message lies). At most one
+//!   chunk is in memory; every mapped message is decoded fully and a small
+//!   summary per scan goes to the database writer through a bounded
+//!   channel. Poses (a few hundred bytes per sample) and `/tf_static` are
+//!   kept until the end.
 //! - **Atomic** and **idempotent** like the folder ingest: one transaction;
 //!   the canonical path of the bag identifies the sequence.
 //! - **Errors name the place**: `<bag>: topic T, message i (bag message n)
@@ -19,20 +22,27 @@
 //!   per topic, frame ids, pose coverage of every scan, the two
 //!   `/tf_static` transforms.
 //!
+//! - **Navtech driver messages**: on the map's `navtech_fft` topic, one
+//!   `RadarFftDataMessage` per azimuth (and `RadarConfigurationMessage`s on
+//!   `navtech_config`, see [`radlab_core::ros2::navtech`]) are assembled
+//!   into rotations (a new one starts when the encoder count does not
+//!   increase), each encoded as a Boreas polar PNG and stored as a blob
+//!   (a rotation spans hundreds of messages, so it is not one slice of the
+//!   bag). Partial first / last rotations are dropped.
+//!
 //! Not read from a bag: labels and detector views (post them with
-//! `POST /sequences/{id}/detections`); Navtech's per-azimuth driver
-//! messages (refused with a message saying so, see [`radlab_core::ros2`]).
+//! `POST /sequences/{id}/detections`).
 
 use std::collections::HashMap;
 use std::fs::File;
-use std::io::{BufReader, Read};
 use std::path::Path;
 
+use radlab_core::boreas::radar::{ENCODER_SIZE, MIN_AZIMUTHS, RadarScan, encode_radar_png};
 use radlab_core::boreas::{
     MiscCalibration, PoseSample, PoseTrack, RadarDecodeOptions, decode_radar_png,
 };
 use radlab_core::ros2::{
-    CdrReader, CompressedImage, Odometry, PointCloud2, TfMessage, TransformStamped,
+    CdrReader, CompressedImage, Odometry, PointCloud2, TfMessage, TransformStamped, navtech,
     pointcloud_to_lidar_points,
 };
 use radlab_store::bag::{self, Compression, MESSAGE_DATA_START, NewSlice, SlicePayload};
@@ -40,14 +50,11 @@ use radlab_store::sequences::{self, CalibrationRecord, NewRadarScan, isometry_to
 use radlab_store::{Store, files, now_us};
 
 use crate::ingest::{IngestOptions, IngestOutcome, Progress};
-use crate::mcap_io::{self, ChunkHeader, op};
+use crate::mcap_io::mcap::records::{ChunkHeader, Record};
+use crate::mcap_io::{self, Place, StreamError};
 use crate::mcap_map::{TopicMap, parse_topic_map};
 use crate::{Error, Result};
 
-const MAGIC: &[u8; 8] = mcap_io::MAGIC;
-/// Refuse records larger than this (a corrupt length field would otherwise
-/// ask for an absurd allocation).
-const MAX_RECORD_BYTES: u64 = 1 << 31;
 pub use crate::mcap_map::MISC_CALIBRATION_METADATA;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -57,17 +64,47 @@ enum Role {
     LidarOdom,
     RadarOdom,
     TfStatic,
+    NavtechFft,
+    NavtechConfig,
 }
 
 impl Role {
-    fn schema(&self) -> &'static str {
+    /// The schema names accepted on the role's topic.
+    fn schemas(&self) -> &'static [&'static str] {
         match self {
-            Role::Lidar => PointCloud2::SCHEMA,
-            Role::Radar => CompressedImage::SCHEMA,
-            Role::LidarOdom | Role::RadarOdom => Odometry::SCHEMA,
-            Role::TfStatic => TfMessage::SCHEMA,
+            Role::Lidar => &[PointCloud2::SCHEMA],
+            Role::Radar => &[CompressedImage::SCHEMA],
+            Role::LidarOdom | Role::RadarOdom => &[Odometry::SCHEMA],
+            Role::TfStatic => &[TfMessage::SCHEMA],
+            Role::NavtechFft => &navtech::FFT_SCHEMAS,
+            Role::NavtechConfig => &navtech::CONFIG_SCHEMAS,
         }
     }
+}
+
+/// The rotation being assembled from Navtech per-azimuth messages.
+#[derive(Default)]
+struct NavtechScan {
+    timestamps_us: Vec<i64>,
+    encoders: Vec<u16>,
+    power: Vec<u8>,
+    num_bins: usize,
+    /// `<bag>: topic T, message i` of the first azimuth.
+    first_source: String,
+    topic: String,
+}
+
+/// Navtech state of the reader.
+#[derive(Default)]
+struct Navtech {
+    /// Layouts by schema id (read from the bag's schema text).
+    layouts: HashMap<u16, navtech::MsgLayout>,
+    config: Option<(navtech::RadarConfiguration, String)>,
+    scan: NavtechScan,
+    last_encoder: Option<u16>,
+    scans: usize,
+    /// Leading / trailing partial rotations dropped.
+    partial: usize,
 }
 
 /// Where a message's data sits in the bag.
@@ -113,6 +150,7 @@ struct ReaderEnd {
 struct ChannelInfo {
     topic: String,
     schema: String,
+    schema_id: u16,
     encoding: String,
     role: Option<Role>,
     /// Messages seen on this channel's topic so far.
@@ -120,94 +158,13 @@ struct ChannelInfo {
     last_stamp_us: Option<i64>,
 }
 
-/// A hashing, position-counting reader over the bag.
-struct BagReader {
-    r: BufReader<File>,
-    pos: u64,
-    hasher: blake3::Hasher,
-    name: String,
-}
-
-impl BagReader {
-    fn read_exact(&mut self, buf: &mut [u8]) -> Result<()> {
-        self.r.read_exact(buf).map_err(|e| {
-            Error::input(
-                &self.name,
-                format!("byte {}: truncated or unreadable ({e})", self.pos),
-            )
-        })?;
-        self.hasher.update(buf);
-        self.pos += buf.len() as u64;
-        Ok(())
-    }
-    /// `Ok(None)` at a clean end of file.
-    fn record_header(&mut self) -> Result<Option<(u8, u64)>> {
-        let mut h = [0u8; 9];
-        let n = read_some(&mut self.r, &mut h).map_err(|e| Error::input(&self.name, e))?;
-        if n == 0 {
-            return Ok(None);
-        }
-        if n < 9 {
-            return Err(Error::input(
-                &self.name,
-                format!("byte {}: truncated record header", self.pos),
-            ));
-        }
-        self.hasher.update(&h);
-        self.pos += 9;
-        let len = u64::from_le_bytes(h[1..9].try_into().expect("8 bytes"));
-        Ok(Some((h[0], len)))
-    }
-    fn body(&mut self, len: u64, buf: &mut Vec<u8>) -> Result<()> {
-        if len > MAX_RECORD_BYTES {
-            return Err(Error::input(
-                &self.name,
-                format!(
-                    "byte {}: record of {len} bytes is larger than {MAX_RECORD_BYTES} (corrupt length?)",
-                    self.pos - 9
-                ),
-            ));
-        }
-        buf.resize(len as usize, 0);
-        self.read_exact(buf)
-    }
-    /// Hash the rest (bytes after the end magic are hashed too).
-    fn finish(mut self) -> Result<(String, u64)> {
-        let mut buf = vec![0u8; 1 << 16];
-        loop {
-            let n = self
-                .r
-                .read(&mut buf)
-                .map_err(|e| Error::input(&self.name, format!("cannot read: {e}")))?;
-            if n == 0 {
-                break;
-            }
-            self.hasher.update(&buf[..n]);
-            self.pos += n as u64;
-        }
-        Ok((self.hasher.finalize().to_hex().to_string(), self.pos))
-    }
-}
-
-fn read_some(r: &mut impl Read, buf: &mut [u8]) -> std::result::Result<usize, String> {
-    let mut n = 0;
-    while n < buf.len() {
-        match r.read(&mut buf[n..]) {
-            Ok(0) => break,
-            Ok(k) => n += k,
-            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
-            Err(e) => return Err(format!("cannot read: {e}")),
-        }
-    }
-    Ok(n)
-}
-
 /// The reader: everything except the database.
 struct Reader {
     bag_name: String,
     map: TopicMap,
     roles: HashMap<String, Role>,
-    schemas: HashMap<u16, (String, String)>,
+    /// Schema id -> (name, encoding, data).
+    schemas: HashMap<u16, (String, String, Vec<u8>)>,
     channels: HashMap<u16, ChannelInfo>,
     messages: u64,
     keep_bytes: bool,
@@ -218,6 +175,9 @@ struct Reader {
     misc_metadata: Option<(MiscCalibration, String)>,
     /// The last message read (for errors about a later corrupt chunk).
     last: Option<String>,
+    navtech: Navtech,
+    /// Messages on the CompressedImage radar topic.
+    png_scans: usize,
 }
 
 impl Reader {
@@ -237,96 +197,75 @@ impl Reader {
         )
     }
 
-    /// One record of the data section or of a chunk.
+    /// One record of the data section or of a chunk (as parsed by the
+    /// `mcap` crate); `loc(n)` places the byte `n` bytes into the record.
     fn record(
         &mut self,
-        opcode: u8,
-        body: &[u8],
+        record: Record<'_>,
         loc: impl Fn(usize) -> Loc,
         bag_pos: u64,
         out: &mut dyn FnMut(ReadScan) -> Result<()>,
     ) -> Result<()> {
-        match opcode {
-            op::SCHEMA | op::CHANNEL | op::METADATA => {
-                let bad = |e: String| {
-                    Error::input(
-                        &self.bag_name,
-                        format!("record {opcode:#04x} near byte {bag_pos}: {e}"),
-                    )
-                };
-                match opcode {
-                    op::SCHEMA => {
-                        let sch = mcap_io::Schema::parse(body).map_err(bad)?;
-                        self.schemas.insert(sch.id, (sch.name, sch.encoding));
-                    }
-                    op::CHANNEL => {
-                        let c = mcap_io::Channel::parse(body).map_err(bad)?;
-                        let (schema, _) =
-                            self.schemas.get(&c.schema_id).cloned().unwrap_or_default();
-                        let role = self.roles.get(&c.topic).copied();
-                        // A channel defined again (in another chunk) keeps its count
-                        // and last stamp.
-                        let count = self
-                            .channels
-                            .values()
-                            .filter(|o| o.topic == c.topic)
-                            .map(|o| o.count)
-                            .max()
-                            .unwrap_or(0);
-                        let last_stamp_us = self.channels.get(&c.id).and_then(|o| o.last_stamp_us);
-                        self.channels.insert(
-                            c.id,
-                            ChannelInfo {
-                                topic: c.topic,
-                                schema,
-                                encoding: c.message_encoding,
-                                role,
-                                count,
-                                last_stamp_us,
-                            },
-                        );
-                    }
-                    _ => {
-                        let m = mcap_io::Metadata::parse(body).map_err(bad)?;
-                        if m.name == MISC_CALIBRATION_METADATA {
-                            let source = format!("{}: metadata `{}`", self.bag_name, m.name);
-                            let mut c = MiscCalibration::default();
-                            for (key, slot) in [
-                                ("radar_offset", &mut c.radar_offset_m),
-                                ("radar_doppler_beta", &mut c.radar_doppler_beta_s),
-                                ("wheel_radius", &mut c.wheel_radius_m),
-                            ] {
-                                if let Some(v) = m.metadata.get(key) {
-                                    *slot = v
-                                        .trim()
-                                        .parse::<f64>()
-                                        .ok()
-                                        .filter(|x| x.is_finite())
-                                        .ok_or_else(|| {
-                                            Error::input(
-                                                &source,
-                                                format!("key {key}: `{v}` is not a finite number"),
-                                            )
-                                        })?;
-                                }
-                            }
-                            self.misc_metadata = Some((c, source));
+        match record {
+            Record::Schema { header, data } => {
+                self.schemas
+                    .insert(header.id, (header.name, header.encoding, data.into_owned()));
+            }
+            Record::Channel(c) => {
+                let (schema, _, _) = self.schemas.get(&c.schema_id).cloned().unwrap_or_default();
+                let role = self.roles.get(&c.topic).copied();
+                // A channel defined again (in another chunk) keeps its count
+                // and last stamp.
+                let count = self
+                    .channels
+                    .values()
+                    .filter(|o| o.topic == c.topic)
+                    .map(|o| o.count)
+                    .max()
+                    .unwrap_or(0);
+                let last_stamp_us = self.channels.get(&c.id).and_then(|o| o.last_stamp_us);
+                self.channels.insert(
+                    c.id,
+                    ChannelInfo {
+                        topic: c.topic,
+                        schema,
+                        schema_id: c.schema_id,
+                        encoding: c.message_encoding,
+                        role,
+                        count,
+                        last_stamp_us,
+                    },
+                );
+            }
+            Record::Metadata(m) => {
+                if m.name == MISC_CALIBRATION_METADATA {
+                    let source = format!("{}: metadata `{}`", self.bag_name, m.name);
+                    let mut c = MiscCalibration::default();
+                    for (key, slot) in [
+                        ("radar_offset", &mut c.radar_offset_m),
+                        ("radar_doppler_beta", &mut c.radar_doppler_beta_s),
+                        ("wheel_radius", &mut c.wheel_radius_m),
+                    ] {
+                        if let Some(v) = m.metadata.get(key) {
+                            *slot = v
+                                .trim()
+                                .parse::<f64>()
+                                .ok()
+                                .filter(|x| x.is_finite())
+                                .ok_or_else(|| {
+                                    Error::input(
+                                        &source,
+                                        format!("key {key}: `{v}` is not a finite number"),
+                                    )
+                                })?;
                         }
                     }
+                    self.misc_metadata = Some((c, source));
                 }
             }
-            op::MESSAGE => {
-                if body.len() < MESSAGE_DATA_START - 9 {
-                    return Err(Error::input(
-                        &self.bag_name,
-                        format!(
-                            "message record near byte {bag_pos} is {} bytes, too short",
-                            body.len()
-                        ),
-                    ));
-                }
-                let channel_id = u16::from_le_bytes([body[0], body[1]]);
-                let data = &body[MESSAGE_DATA_START - 9..];
+            Record::Message { header, data } => {
+                let channel_id = header.channel_id;
+                let data: &[u8] = &data;
                 self.messages += 1;
                 let bag_index = self.messages - 1;
                 let Some(ch) = self.channels.get_mut(&channel_id) else {
@@ -349,11 +288,9 @@ impl Reader {
                 self.last = Some(source.clone());
                 let field_err =
                     |field: &str, m: String| Error::input(format!("{source} (field {field})"), m);
-                if ch.schema != role.schema() {
-                    let hint = if ch.schema.to_ascii_lowercase().contains("navtech")
-                        || ch.schema.contains("FftData")
-                    {
-                        "; Navtech's per-azimuth driver messages are not supported yet: publish the Boreas polar PNG as sensor_msgs/msg/CompressedImage"
+                if !role.schemas().contains(&ch.schema.as_str()) {
+                    let hint = if navtech::FFT_SCHEMAS.contains(&ch.schema.as_str()) {
+                        "; Navtech's per-azimuth driver messages are read from the topic [topics] navtech_fft of the map"
                     } else {
                         ""
                     };
@@ -362,7 +299,7 @@ impl Reader {
                         format!(
                             "unknown schema `{}` on a mapped topic: expected `{}`{hint}",
                             ch.schema,
-                            role.schema()
+                            role.schemas().join("` or `")
                         ),
                     ));
                 }
@@ -406,7 +343,72 @@ impl Reader {
                     ..loc
                 };
                 match role {
+                    Role::NavtechFft | Role::NavtechConfig => {
+                        let schema_id = ch.schema_id;
+                        if !self.navtech.layouts.contains_key(&schema_id) {
+                            let text = self
+                                .schemas
+                                .get(&schema_id)
+                                .map(|s| String::from_utf8_lossy(&s.2).into_owned())
+                                .unwrap_or_default();
+                            let layout = navtech::MsgLayout::parse(
+                                &text,
+                                &format!("{source} (schema `{}`)", ch.schema),
+                            )?;
+                            self.navtech.layouts.insert(schema_id, layout);
+                        }
+                        let layout = &self.navtech.layouts[&schema_id];
+                        if role == Role::NavtechConfig {
+                            let c = navtech::RadarConfiguration::decode(layout, &mut r)?;
+                            if let Some((prev, _)) = &self.navtech.config
+                                && (prev.encoder_size != c.encoder_size
+                                    || prev.bin_size_m != c.bin_size_m)
+                            {
+                                return Err(field_err(
+                                    "bin_size",
+                                    format!(
+                                        "the radar configuration changed within the bag (encoder_size {} -> {}, bin_size {} -> {} m): split the bag",
+                                        prev.encoder_size,
+                                        c.encoder_size,
+                                        prev.bin_size_m,
+                                        c.bin_size_m
+                                    ),
+                                ));
+                            }
+                            self.navtech.config = Some((c, source));
+                            return Ok(());
+                        }
+                        let az = navtech::FftAzimuth::decode(layout, &mut r)?;
+                        check_frame("header.frame_id", &az.header.frame_id, &frames.radar)?;
+                        let t_us = az.header.stamp.to_us();
+                        check_stamp(ch, t_us)?;
+                        let topic = ch.topic.clone();
+                        let wrapped = self.navtech.last_encoder.is_some_and(|p| az.azimuth <= p);
+                        if wrapped {
+                            self.flush_navtech(false, out)?;
+                        }
+                        self.navtech.last_encoder = Some(az.azimuth);
+                        let n = &mut self.navtech.scan;
+                        if n.timestamps_us.is_empty() {
+                            n.num_bins = az.data.len();
+                            n.first_source = source.clone();
+                            n.topic = topic;
+                        } else if az.data.len() != n.num_bins {
+                            return Err(field_err(
+                                "data",
+                                format!(
+                                    "{} range bins, the earlier azimuths of this rotation have {}",
+                                    az.data.len(),
+                                    n.num_bins
+                                ),
+                            ));
+                        }
+                        n.timestamps_us.push(t_us);
+                        n.encoders.push(az.azimuth);
+                        n.power.extend_from_slice(az.data);
+                    }
                     Role::Radar => {
+                        self.png_scans += 1;
                         let img = CompressedImage::decode(&mut r)?;
                         check_frame("header.frame_id", &img.header.frame_id, &frames.radar)?;
                         if !img.format.to_ascii_lowercase().contains("png") {
@@ -497,7 +499,119 @@ impl Reader {
         Ok(())
     }
 
-    /// Read the whole bag, calling `out` for every scan and sweep.
+    /// The rotation assembled so far as a scan: encoded as a Boreas polar
+    /// PNG (kept as a blob: it spans hundreds of messages, so it is no slice
+    /// of the bag) and handed to `out`. A rotation with fewer than
+    /// [`MIN_AZIMUTHS`] azimuths is dropped when it is the first or the last
+    /// of the bag (recording started or stopped mid-rotation) and refused
+    /// anywhere else.
+    fn flush_navtech(
+        &mut self,
+        at_end: bool,
+        out: &mut dyn FnMut(ReadScan) -> Result<()>,
+    ) -> Result<()> {
+        let scan = std::mem::take(&mut self.navtech.scan);
+        if scan.timestamps_us.is_empty() {
+            return Ok(());
+        }
+        if scan.timestamps_us.len() < MIN_AZIMUTHS && (self.navtech.scans == 0 || at_end) {
+            self.navtech.partial += 1;
+            return Ok(());
+        }
+        let source = &scan.first_source;
+        let (encoder_size, config_resolution) = match &self.navtech.config {
+            Some((c, _)) => (c.encoder_size, Some(c.bin_size_m)),
+            None => (ENCODER_SIZE as u16, None),
+        };
+        let Some(resolution_m) = self
+            .map
+            .calibration
+            .radar_resolution_m
+            .or(config_resolution)
+        else {
+            return Err(Error::input(
+                format!("{source} (field data)"),
+                format!(
+                    "no radar configuration message on topic {} before this rotation, so its range resolution is unknown (or set [calibration] radar_resolution_m in the map)",
+                    self.map.topics.navtech_config
+                ),
+            ));
+        };
+        let encoders = scan
+            .encoders
+            .iter()
+            .map(|e| {
+                if u32::from(encoder_size) == ENCODER_SIZE {
+                    *e
+                } else {
+                    ((u64::from(*e) * u64::from(ENCODER_SIZE) + u64::from(encoder_size) / 2)
+                        / u64::from(encoder_size)) as u16
+                }
+            })
+            .collect();
+        let rows = scan.timestamps_us.len();
+        let polar = RadarScan {
+            timestamps_us: scan.timestamps_us,
+            encoders,
+            chirp_bytes: vec![255; rows],
+            num_bins: scan.num_bins,
+            power: scan.power,
+            resolution_m,
+            range_offset_m: self.decode.range_offset_m,
+        };
+        let png = encode_radar_png(&polar).map_err(|e| {
+            Error::input(
+                format!("{source} (rotation of {rows} azimuths)"),
+                e.to_string(),
+            )
+        })?;
+        let t_us = polar.timestamp_us();
+        self.navtech.scans += 1;
+        out(ReadScan {
+            topic: scan.topic,
+            t_us,
+            size_bytes: png.len() as i64,
+            blake3: files::hash_hex(&png),
+            bytes: Some(png),
+            loc: Loc {
+                chunk: None,
+                compression: Compression::None,
+                data_offset: 0,
+                data_length: 0,
+            },
+            kind: ScanKind::Radar(NewRadarScan {
+                idx: 0,
+                timestamp_us: t_us,
+                file_id: 0,
+                num_azimuths: rows as i64,
+                num_bins: polar.num_bins as i64,
+                resolution_m,
+                first_row_us: polar.timestamps_us[0],
+                last_row_us: *polar.timestamps_us.last().unwrap_or(&t_us),
+            }),
+            bag_pos: 0,
+            source: scan.first_source.clone(),
+        })
+    }
+
+    /// At the end of the bag: the last rotation, and the check that radar
+    /// scans came from one source only.
+    fn finish_navtech(&mut self, out: &mut dyn FnMut(ReadScan) -> Result<()>) -> Result<()> {
+        self.flush_navtech(true, out)?;
+        if self.navtech.scans > 0 && self.png_scans > 0 {
+            return Err(Error::input(
+                &self.bag_name,
+                format!(
+                    "radar scans on both {} (CompressedImage) and {} (Navtech FFT messages): map only one of them",
+                    self.map.topics.radar, self.map.topics.navtech_fft
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Read the whole bag (streamed by [`mcap_io::stream_records`]),
+    /// calling `out` for every scan and sweep.
     fn run(
         mut self,
         path: &Path,
@@ -505,152 +619,81 @@ impl Reader {
     ) -> Result<ReaderEnd> {
         let file = File::open(path)
             .map_err(|e| Error::input(&self.bag_name, format!("cannot open: {e}")))?;
-        let mut br = BagReader {
-            r: BufReader::with_capacity(1 << 20, file),
-            pos: 0,
-            hasher: blake3::Hasher::new(),
-            name: self.bag_name.clone(),
-        };
-        let mut magic = [0u8; 8];
-        br.read_exact(&mut magic)?;
-        if &magic != MAGIC {
-            return Err(Error::input(
-                &self.bag_name,
-                "not an MCAP file (the first 8 bytes are not the MCAP magic)",
-            ));
-        }
-        let mut body = Vec::new();
-        let mut records = Vec::new();
-        let mut saw_footer = false;
+        let mut hasher = blake3::Hasher::new();
+        let read = std::cell::Cell::new(0u64);
         // After DataEnd: the summary section (repeated schemas, channels,
         // indexes), hashed but not interpreted.
         let mut in_summary = false;
-        while let Some((opcode, len)) = br.record_header()? {
-            let record_start = br.pos - 9;
-            br.body(len, &mut body)?;
-            let body_start = br.pos - len;
-            match opcode {
-                op::FOOTER => {
-                    saw_footer = true;
-                    break;
-                }
-                op::DATA_END => in_summary = true,
-                _ if in_summary => {}
-                op::CHUNK => {
-                    let header = ChunkHeader::parse(&body).map_err(|e| {
-                        Error::input(
-                            &self.bag_name,
-                            format!("corrupt chunk at byte {record_start}: {e}"),
-                        )
-                    })?;
-                    let data = &body[header.records_at..header.records_at + header.records_len];
-                    let records_offset = body_start + header.records_at as u64;
-                    let Some(compression) = Compression::from_mcap(&header.compression) else {
-                        return Err(self.chunk_error(
-                            record_start,
-                            &header,
-                            format!(
-                                "unknown compression `{}` (radlab reads zstd, lz4 and none)",
-                                header.compression
-                            ),
-                        ));
-                    };
-                    bag::decompress_chunk(
-                        compression,
-                        data,
-                        header.uncompressed_size as usize,
-                        &mut records,
-                    )
-                    .map_err(|m| self.chunk_error(record_start, &header, m))?;
-                    if header.uncompressed_crc != 0 {
-                        let crc = crc32fast::hash(&records);
-                        if crc != header.uncompressed_crc {
-                            return Err(self.chunk_error(
-                                record_start,
-                                &header,
-                                format!(
-                                    "CRC of the decompressed records is {crc:#010x}, the chunk says {:#010x}",
-                                    header.uncompressed_crc
-                                ),
-                            ));
-                        }
-                    }
-                    let compressed_len = data.len() as i64;
-                    let mut p = 0usize;
-                    while p < records.len() {
-                        if p + 9 > records.len() {
-                            return Err(self.chunk_error(
-                                record_start,
-                                &header,
-                                format!("truncated record header at offset {p} of the records"),
-                            ));
-                        }
-                        let opc = records[p];
-                        let l =
-                            u64::from_le_bytes(records[p + 1..p + 9].try_into().expect("8 bytes"))
-                                as usize;
-                        let end = p
-                            .checked_add(9)
-                            .and_then(|s| s.checked_add(l))
-                            .filter(|e| *e <= records.len());
-                        let Some(end) = end else {
-                            return Err(self.chunk_error(
-                                record_start,
-                                &header,
-                                format!(
-                                    "record at offset {p} of the records runs past the chunk's end"
-                                ),
-                            ));
-                        };
-                        let rec_start = p;
-                        let loc = |data_in_rec: usize| match compression {
-                            Compression::None => Loc {
+        let streamed = mcap_io::stream_records(
+            file,
+            |b| {
+                hasher.update(b);
+                read.set(read.get() + b.len() as u64);
+            },
+            |place, record| -> Result<()> {
+                match &record {
+                    Record::DataEnd(_) => in_summary = true,
+                    Record::Footer(_) | Record::Header(_) => {}
+                    _ if in_summary => {}
+                    _ => {
+                        let loc = |data_in_rec: usize| match place {
+                            Place::File(offset) => Loc {
                                 chunk: None,
-                                compression,
-                                data_offset: records_offset as i64
-                                    + (rec_start + data_in_rec) as i64,
+                                compression: Compression::None,
+                                data_offset: (offset as usize + data_in_rec) as i64,
                                 data_length: 0,
                             },
-                            _ => Loc {
-                                chunk: Some((
-                                    records_offset as i64,
-                                    compressed_len,
-                                    header.uncompressed_size as i64,
-                                )),
-                                compression,
-                                data_offset: (rec_start + data_in_rec) as i64,
-                                data_length: 0,
+                            Place::Chunk { chunk, offset } => match chunk.compression {
+                                Compression::None => Loc {
+                                    chunk: None,
+                                    compression: Compression::None,
+                                    data_offset: (chunk.records_offset + offset) as i64
+                                        + data_in_rec as i64,
+                                    data_length: 0,
+                                },
+                                compression => Loc {
+                                    chunk: Some((
+                                        chunk.records_offset as i64,
+                                        chunk.records_len as i64,
+                                        chunk.header.uncompressed_size as i64,
+                                    )),
+                                    compression,
+                                    data_offset: offset as i64 + data_in_rec as i64,
+                                    data_length: 0,
+                                },
                             },
                         };
-                        let rec_body = &records[p + 9..end];
-                        self.record(opc, rec_body, loc, br.pos, out)?;
-                        p = end;
+                        self.record(record, loc, read.get(), out)?;
                     }
                 }
-                _ => {
-                    let loc = |data_in_rec: usize| Loc {
-                        chunk: None,
-                        compression: Compression::None,
-                        data_offset: (record_start as usize + data_in_rec) as i64,
-                        data_length: 0,
-                    };
-                    self.record(opcode, &body, loc, br.pos, out)?;
-                }
+                Ok(())
+            },
+        );
+        let end = match streamed {
+            Ok(end) => end,
+            Err(StreamError::Visit(e)) => return Err(e),
+            Err(StreamError::Io(e)) => {
+                return Err(Error::input(
+                    &self.bag_name,
+                    format!("byte {}: cannot read: {e}", read.get()),
+                ));
             }
-        }
-        if !saw_footer {
-            return Err(Error::input(
-                &self.bag_name,
-                format!(
-                    "byte {}: the file ends without a footer (truncated bag?)",
-                    br.pos
-                ),
-            ));
-        }
-        let (blake3, bytes_read) = br.finish()?;
+            Err(StreamError::Mcap {
+                chunk: Some(c),
+                message,
+                ..
+            }) => return Err(self.chunk_error(c.record_offset, &c.header, message)),
+            Err(StreamError::Mcap { at, message, .. }) => {
+                return Err(Error::input(
+                    &self.bag_name,
+                    format!("byte {at}: {message}"),
+                ));
+            }
+        };
+        self.finish_navtech(out)?;
         Ok(ReaderEnd {
-            blake3,
-            bytes_read,
+            blake3: hasher.finalize().to_hex().to_string(),
+            bytes_read: end.bytes_read,
             lidar_poses: self.lidar_poses,
             radar_poses: self.radar_poses,
             transforms: self.transforms,
@@ -730,6 +773,8 @@ pub async fn ingest_mcap(
     let roles: HashMap<String, Role> = [
         (t.lidar.clone(), Role::Lidar),
         (t.radar.clone(), Role::Radar),
+        (t.navtech_fft.clone(), Role::NavtechFft),
+        (t.navtech_config.clone(), Role::NavtechConfig),
         (t.lidar_odom.clone(), Role::LidarOdom),
         (t.radar_odom.clone(), Role::RadarOdom),
         (t.tf_static.clone(), Role::TfStatic),
@@ -756,6 +801,8 @@ pub async fn ingest_mcap(
         transforms: Vec::new(),
         misc_metadata: None,
         last: None,
+        navtech: Navtech::default(),
+        png_scans: 0,
     };
 
     let mut tx = store
