@@ -9,8 +9,9 @@
 #   scripts/load.sh [path/to/radlab]     (default target/release/radlab)
 #
 # Needs wrk (Debian: apt-get install -y wrk), curl, python3.
-# Then a label import of IMPORT_BOXES boxes (default 345000, ~50 MB of
-# radlab-json over the drive's radar scans), timed end to end.
+# Then a label import of IMPORT_BOXES boxes (default 345000, ~100 MB of
+# radlab-json with every optional box field, over the drive's radar scans),
+# timed end to end with curl.
 # Environment: DURATION (s per run), SECONDS_SIM (drive length, default 20),
 # CONNS (default "32 128"), THREADS (wrk threads, default 2), KEEP=1 keeps
 # the scratch directory.
