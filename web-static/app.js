@@ -2,6 +2,8 @@
 //   #/                         sequence list
 //   #/sequences/{id}/scans/{i} radar scan i of a sequence, with the boxes of
 //                              a chosen label version (?version=V)
+//   #/sequences/{id}/edit/{v}/{i}  the editor (and ?mode=review the review
+//                              mode) of label version v at scan i (editor.js)
 "use strict";
 
 const API = "/api/v1";
@@ -28,10 +30,10 @@ function takeTokenFromFragment() {
 
 class Unauthenticated extends Error {}
 
-async function apiFetch(path) {
+async function apiFetch(path, init = {}) {
   const t = token();
   if (!t) throw new Unauthenticated("not signed in");
-  const r = await fetch(API + path, { headers: { Authorization: `Bearer ${t}` } });
+  const r = await fetch(API + path, { ...init, headers: { ...(init.headers || {}), Authorization: `Bearer ${t}` } });
   if (r.status === 401) {
     const body = await r.json().catch(() => ({}));
     sessionStorage.removeItem(TOKEN_KEY);
@@ -188,6 +190,8 @@ async function showScan(seqId, idx, versionParam) {
       el("dt", { text: "image" }), el("dd", {}, undistort),
       el("dt", { text: "label version" }), el("dd", {}, select),
       el("dt", { text: "boxes drawn" }), boxCount),
+    version == null ? "" : el("p", {}, el("a", { id: "open-editor", href: `#/sequences/${seqId}/edit/${version}/${idx}`, text: "edit this version ▸" }),
+      " · ", el("a", { id: "open-review", href: `#/sequences/${seqId}/edit/${version}/${idx}?mode=review`, text: "review ▸" })),
     el("p", {}, prev, " ", next), imageError, el("p", { class: "muted" }, "Keys: ", el("kbd", { text: "←" }), " / ", el("kbd", { text: "→" }), " previous / next scan"));
   app.replaceChildren(el("div", { class: "scan-view" }, el("div", { class: "stage" }, img, svg), side));
 
@@ -248,6 +252,7 @@ async function route() {
   const params = new URLSearchParams(query || "");
   const m = path.match(/^\/sequences\/(\d+)\/scans\/(\d+)$/);
   const ev = path.match(/^\/evaluations\/(\d+)$/);
+  const ed = path.match(/^\/sequences\/(\d+)\/edit\/(\d+)\/(\d+)$/);
   try {
     if (!token()) { showSignIn(); document.body.setAttribute("data-ready", "sign-in"); return; }
     if (!me) { me = await getJson("/me"); showSession(); }
@@ -255,6 +260,10 @@ async function route() {
       const u = params.get("undistort");
       state.undistort = UNDISTORT.some(([v]) => v === u) ? u : "none";
       await showScan(Number(m[1]), Number(m[2]), params.get("version"));
+    }
+    else if (ed) {
+      const editor = await import("/ui/editor.js");
+      await editor.showEditor({ app, crumbs, getJson, apiFetch, el, me }, Number(ed[1]), Number(ed[2]), Number(ed[3]), params.get("mode"));
     }
     else if (ev) { crumbs.replaceChildren(el("a", { href: "#/", text: "sequences" }), " / evaluation"); await window.showEvaluation(app, getJson, Number(ev[1])); }
     else await showSequences();

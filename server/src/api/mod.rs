@@ -8,6 +8,7 @@ mod jobs;
 mod labels;
 pub mod middleware;
 mod openapi;
+mod overlays;
 mod points;
 mod runs;
 mod sensors;
@@ -190,6 +191,11 @@ pub fn router(state: AppState) -> Router {
             get(sensors::cartesian_png),
         )
         .route("/radar-scans/{id}/boxes", get(labels::scan_boxes))
+        .route(
+            "/radar-scans/{id}/lidar-points",
+            get(overlays::scan_lidar_points),
+        )
+        .route("/radar-scans/{id}/motion.png", get(overlays::motion_png))
         .route("/lidar-frames/{id}", get(sensors::get_lidar_frame))
         .route("/lidar-frames/{id}/points", get(points::lidar_points))
         .route("/label-versions/{id}", get(labels::get_one))
@@ -231,6 +237,7 @@ pub fn router(state: AppState) -> Router {
         .route("/evaluation.js", get(ui_eval_js))
         .route("/app.js", get(ui_js))
         .route("/style.css", get(ui_css))
+        .route("/ui/{name}", get(ui_file))
         .fallback(api_not_found)
         .with_state(state)
         .layer(tower::util::option_layer(auth::cors_layer()))
@@ -301,6 +308,33 @@ async fn ui_css() -> Response {
         include_str!("../../../web-static/style.css"),
         "text/css; charset=utf-8",
     )
+}
+
+/// The editor's ES modules and styles, served at `/ui/{name}` (no build
+/// step: the files as written, embedded in the binary).
+const UI_FILES: &[(&str, &str, &str)] = &[
+    (
+        "editor.js",
+        include_str!("../../../web-static/editor.js"),
+        "text/javascript; charset=utf-8",
+    ),
+    (
+        "geometry.js",
+        include_str!("../../../web-static/geometry.js"),
+        "text/javascript; charset=utf-8",
+    ),
+    (
+        "editor.css",
+        include_str!("../../../web-static/editor.css"),
+        "text/css; charset=utf-8",
+    ),
+];
+
+async fn ui_file(axum::extract::Path(name): axum::extract::Path<String>) -> Response {
+    match UI_FILES.iter().find(|(n, _, _)| *n == name) {
+        Some((_, body, content_type)) => static_file(body, content_type),
+        None => ApiError::not_found(format!("no UI file {name}")).into_response(),
+    }
 }
 
 #[cfg(test)]

@@ -6,7 +6,9 @@ use axum::Json;
 use utoipa::OpenApi;
 
 use super::types;
-use super::{detections, doppler, evaluations, jobs, labels, points, runs, sensors, sequences};
+use super::{
+    detections, doppler, evaluations, jobs, labels, overlays, points, runs, sensors, sequences,
+};
 use crate::error::{ErrorBody, ErrorDetail};
 
 #[derive(OpenApi)]
@@ -30,6 +32,8 @@ use crate::error::{ErrorBody, ErrorDetail};
         sensors::list_lidar_frames,
         sensors::get_lidar_frame,
         points::lidar_points,
+        overlays::scan_lidar_points,
+        overlays::motion_png,
         detections::create,
         labels::list,
         labels::get_one,
