@@ -404,18 +404,23 @@ async fn editor_draws_edits_interpolates_resolves_conflicts_and_reviews() {
     let s0 = get(&admin, &scan_url(0)).await;
     let mut track = None;
     'cand: for b in s0["boxes"].as_array().unwrap() {
-        if f(&b["vx"]).hypot(f(&b["vy"])) < 3.0 {
+        // Moving, and on the image (±76 m) with room to spare on 0 and 4.
+        let on_image = |b: &Value| f(&b["x"]).abs() < 55.0 && f(&b["y"]).abs() < 55.0;
+        if f(&b["vx"]).hypot(f(&b["vy"])) < 3.0 || !on_image(b) {
             continue;
         }
         let t = b["track_id"].as_str().unwrap().to_string();
         for i in 1..=4 {
             let s = get(&admin, &scan_url(i)).await;
-            if !s["boxes"]
+            let Some(bi) = s["boxes"]
                 .as_array()
                 .unwrap()
                 .iter()
-                .any(|x| x["track_id"] == t.as_str())
-            {
+                .find(|x| x["track_id"] == t.as_str())
+            else {
+                continue 'cand;
+            };
+            if i == 4 && !on_image(bi) {
                 continue 'cand;
             }
         }
@@ -453,10 +458,11 @@ async fn editor_draws_edits_interpolates_resolves_conflicts_and_reviews() {
         // ---- draw a box with the mouse on scan 5, away from every box ----
         open_as(&a, &base, &ann, &edit_hash(5)).await;
         let s5 = get(&admin, &scan_url(5)).await;
+        let s1 = get(&admin, &scan_url(1)).await;
         let spot = [(-40.0, -40.0), (-40.0, 40.0), (40.0, -40.0), (40.0, 40.0), (-60.0, 0.0), (0.0, -60.0)]
             .into_iter()
             .find(|&(x, y): &(f64, f64)| {
-                s5["boxes"].as_array().unwrap().iter().all(|b| (f(&b["x"]) - x).hypot(f(&b["y"]) - y) > 12.0)
+                [&s5, &s1].iter().all(|s| s["boxes"].as_array().unwrap().iter().all(|b| (f(&b["x"]) - x).hypot(f(&b["y"]) - y) > 12.0))
             })
             .expect("a free spot");
         let svg = a.find(By::Id("editor-svg")).await?;

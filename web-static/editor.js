@@ -82,7 +82,7 @@ async function createEditor(ctx, seqId, versionId) {
     versionId, seqId, seq, version, scans, ego, mode: "edit", idx: 0,
     cache: new Map(),
     view: { scale: STAGE_PX / WIDTH_PX, tx: 0, ty: 0 },
-    tone: { gain: 4, gamma: 0.6, map: "grey" },
+    tone: { gain: 4, gamma: 0.8, map: "grey" },
     overlays: { lidar: false, motion: false },
     selected: null,
     undo: [], redo: [],
@@ -159,7 +159,10 @@ async function createEditor(ctx, seqId, versionId) {
   // data-saves counts the server writes that succeeded (tests wait on it).
   let saves = 0;
   function setSave(state, text) {
-    if (state === "saved") root.setAttribute("data-saves", String(++saves));
+    if (state === "saved") {
+      root.setAttribute("data-saves", String(++saves));
+      if (ed.pendingSet) { state = "pending"; text = "editing…"; } // more to send
+    }
     saveState.setAttribute("data-state", state);
     saveState.textContent = text;
   }
@@ -300,6 +303,19 @@ async function createEditor(ctx, seqId, versionId) {
     }
     tc.putImageData(out, 0, 0);
     tonedFor = { img, key };
+  }
+
+  // First image: the gain that maps the 99.5th percentile of the non-zero
+  // pixels to white (a linear RAS6 scan is dark; a simulated one is not).
+  function autoTone(img) {
+    const hist = new Uint32Array(256);
+    let n = 0;
+    for (const v of img.grey) if (v > 0) { hist[v]++; n++; }
+    let k = 255, acc = 0;
+    while (k > 1 && acc + hist[k] < 0.005 * n) acc += hist[k--];
+    ed.tone.gain = Math.min(20, Math.max(1, Math.round((2 * 255) / k) / 2));
+    gain.value = String(ed.tone.gain);
+    ed.toneSet = true;
   }
 
   function drawCanvas() {
@@ -502,6 +518,7 @@ async function createEditor(ctx, seqId, versionId) {
     const [img, lidar] = await Promise.all([ed.overlays.motion ? e.motion : e.image, ed.overlays.lidar ? e.lidar : null]);
     if (ed.idx !== idx) return;
     e.shown = { img, lidar };
+    if (!ed.toneSet && img && !img.error) autoTone(img);
     if (img && img.error) showError(img.error);
     if (lidar && lidar.error) showError(`lidar: ${lidar.error}`);
     canvas.setAttribute("data-loaded", img && !img.error ? "1" : "0");
@@ -520,7 +537,7 @@ async function createEditor(ctx, seqId, versionId) {
   prev.addEventListener("click", () => go(ed.idx - 1));
   next.addEventListener("click", () => go(ed.idx + 1));
   modeBtn.addEventListener("click", () => { ed.mode = ed.mode === "review" ? "edit" : "review"; go(ed.idx); });
-  gain.addEventListener("input", () => { ed.tone.gain = Number(gain.value); drawCanvas(); });
+  gain.addEventListener("input", () => { ed.tone.gain = Number(gain.value); ed.toneSet = true; drawCanvas(); });
   gamma.addEventListener("input", () => { ed.tone.gamma = Number(gamma.value); drawCanvas(); });
   cmap.addEventListener("change", () => { ed.tone.map = cmap.value; drawCanvas(); });
   lidarBox.addEventListener("change", () => { ed.overlays.lidar = lidarBox.checked; ed.show(ed.idx); });
