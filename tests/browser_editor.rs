@@ -76,7 +76,7 @@ async fn session(driver_url: &str) -> (WebDriver, tempfile::TempDir) {
         "--disable-background-networking",
         "--disable-component-update",
         "--disable-sync",
-        "--window-size=1180,860",
+        "--window-size=1180,1000",
     ] {
         caps.add_arg(arg).unwrap();
     }
@@ -628,6 +628,9 @@ async fn editor_draws_edits_interpolates_resolves_conflicts_and_reviews() {
         let bar: Value = serde_json::from_str(&a.find(By::Id("review-progress")).await?.attr("data-summary").await?.unwrap()).unwrap();
         assert_eq!(bar, rv["summary"]);
         // A comment on a point: click the image, type, save.
+        // (The review panel may move the stage: measure it again.)
+        let rect = a.find(By::Id("editor-svg")).await?.rect().await?;
+        let origin = (rect.x, rect.y);
         let (cx, cy) = to_screen(spot.0, spot.1, origin);
         a.action_chain().move_to(cx as i64, cy as i64).click().perform().await?;
         a.find(By::Id("comment-text")).await?.send_keys("radar-only car? check").await?;

@@ -334,7 +334,7 @@ async function createEditor(ctx, seqId, versionId) {
     canvas.setAttribute("data-lidar-points", ed.overlays.lidar && e.shown.lidar && e.shown.lidar.xy ? String(e.shown.lidar.xy.length / 2) : "0");
     if (ed.overlays.lidar && e.shown.lidar && e.shown.lidar.xy) {
       const xy = e.shown.lidar.xy;
-      g2.fillStyle = "rgba(0, 230, 255, 0.8)";
+      g2.fillStyle = "rgba(255, 64, 160, 0.9)";
       const s = 1.6 / scale;
       for (let k = 0; k + 1 < xy.length; k += 2) {
         const [u, v] = G.metricToImage(xy[k], xy[k + 1], RES_M, WIDTH_PX);
@@ -397,7 +397,8 @@ async function createEditor(ctx, seqId, versionId) {
       const line = svg("line", { class: "heading", x1: hx, y1: hy, x2: fx, y2: fy });
       const vl = b.doppler && b.doppler.v_long != null ? `${b.doppler.v_long.toFixed(1)} m/s` : "";
       const label = svg("text", { x: hx + 6 / scale, y: hy - 6 / scale, class: "box-label", "font-size": 11 / scale });
-      label.textContent = [b.keyframe ? "◆" : "", b.track_id || "–", vl, src].filter(Boolean).join(" ");
+      // Track ids are often UUIDs: the first 8 characters label the box (the side panel has all).
+      label.textContent = [b.keyframe ? "◆" : "", b.track_id ? b.track_id.slice(0, 8) : "–", vl, src].filter(Boolean).join(" ");
       g.append(poly, line, label);
       if (b.box_id === ed.selected && ed.canEdit) {
         const r = 5 / scale;
