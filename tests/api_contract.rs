@@ -236,9 +236,14 @@ fn every_route_is_documented_and_answers_bad_input_in_the_error_shape() {
     }
     for (path, methods) in &by_path {
         let url = format!("{}{}", server.url, fill(path, |_| sid.to_string()));
-        let (status, headers, body) = send(&c, "patch", &url, None);
-        assert_eq!(status, 405, "PATCH {path}");
-        assert_error_shape(&format!("PATCH {path}"), status, &headers, &body);
+        // A method the path does not have.
+        let probe = ["PATCH", "DELETE", "PUT"]
+            .into_iter()
+            .find(|m| !methods.contains(*m))
+            .expect("a path without every method");
+        let (status, headers, body) = send(&c, &probe.to_lowercase(), &url, None);
+        assert_eq!(status, 405, "{probe} {path}");
+        assert_error_shape(&format!("{probe} {path}"), status, &headers, &body);
         let allow: BTreeSet<String> = headers["allow"]
             .to_str()
             .unwrap()
@@ -608,6 +613,126 @@ fn every_json_response_matches_its_schema() {
     );
     let scan_id = scans["items"][0]["id"].as_i64().unwrap();
 
+    // Review and annotation: a draft of the imported truth, edited.
+    let scan_ts = scans["items"][1]["timestamp_us"].as_i64().unwrap();
+    let draft = call(
+        "post",
+        "/label-versions/{id}/drafts",
+        &format!("/label-versions/{vid}/drafts"),
+        None,
+        201,
+    );
+    let did = draft["id"].as_i64().unwrap();
+    let st = call(
+        "get",
+        "/label-versions/{id}/scans/{timestamp_us}",
+        &format!("/label-versions/{did}/scans/{scan_ts}"),
+        None,
+        200,
+    );
+    let track = st["boxes"][0]["track_id"].as_str().unwrap().to_string();
+    let first_box = st["boxes"][0]["box_id"].as_str().unwrap().to_string();
+    let patched = {
+        let r = c
+            .patch(server.api(&format!("/label-versions/{did}/scans/{scan_ts}")))
+            .header("if-match", st["etag"].as_str().unwrap())
+            .json(&json!({"ops": [
+                {"op": "add", "box": {"box_id": "contract-1", "class": "Car", "x": 12.0, "y": 3.0, "yaw": 0.1, "l": 4.0, "w": 1.8}},
+                {"op": "update", "box_id": first_box, "set": {"keyframe": true}}]}))
+            .send()
+            .unwrap();
+        assert_eq!(r.status().as_u16(), 200);
+        let v: Value = r.json().unwrap();
+        let p = "/api/v1/label-versions/{id}/scans/{timestamp_us}";
+        validate(&doc, &json_schema_of(&op("patch", p), 200).unwrap(), &v, "PATCH scan");
+        // A stale etag: the conflict body with the current state.
+        let r = c
+            .patch(server.api(&format!("/label-versions/{did}/scans/{scan_ts}")))
+            .header("if-match", st["etag"].as_str().unwrap())
+            .json(&json!({"ops": [{"op": "delete", "box_id": "contract-1"}]}))
+            .send()
+            .unwrap();
+        assert_eq!(r.status().as_u16(), 409);
+        let conflict: Value = r.json().unwrap();
+        validate(&doc, &json_schema_of(&op("patch", p), 409).unwrap(), &conflict, "PATCH conflict");
+        validated.borrow_mut().insert(("patch".into(), p.into()));
+        v
+    };
+    let edit_id = patched["edit_id"].as_i64().unwrap();
+    call(
+        "post",
+        "/label-versions/{id}/edits/{edit_id}/undo",
+        &format!("/label-versions/{did}/edits/{edit_id}/undo"),
+        None,
+        200,
+    );
+    call(
+        "post",
+        "/label-versions/{id}/tracks/{track_id}/interpolate",
+        &format!("/label-versions/{did}/tracks/{track}/interpolate"),
+        Some(json!({})),
+        422,
+    );
+    call(
+        "post",
+        "/label-versions/{id}/tracks/{track_id}/split",
+        &format!("/label-versions/{did}/tracks/{track}/split"),
+        Some(json!({"from_timestamp_us": scan_ts, "new_track_id": "contract-split"})),
+        200,
+    );
+    call(
+        "post",
+        "/label-versions/{id}/tracks/{track_id}/merge",
+        &format!("/label-versions/{did}/tracks/contract-split/merge"),
+        Some(json!({"into": track})),
+        200,
+    );
+    call(
+        "put",
+        "/label-versions/{id}/reviews/{timestamp_us}",
+        &format!("/label-versions/{did}/reviews/{scan_ts}"),
+        Some(json!({"state": "needs_fix", "comment": "check the truck"})),
+        200,
+    );
+    call(
+        "put",
+        "/label-versions/{id}/track-reviews/{track_id}",
+        &format!("/label-versions/{did}/track-reviews/{track}"),
+        Some(json!({"state": "accepted"})),
+        200,
+    );
+    call(
+        "post",
+        "/label-versions/{id}/comments",
+        &format!("/label-versions/{did}/comments"),
+        Some(json!({"timestamp_us": scan_ts, "x": 12.0, "y": 3.0, "text": "here"})),
+        201,
+    );
+    call(
+        "post",
+        "/label-versions/{id}/scans/{timestamp_us}/doppler-hint",
+        &format!("/label-versions/{did}/scans/{scan_ts}/doppler-hint"),
+        Some(json!({"x": 12.0, "y": 3.0, "yaw": 0.1, "l": 4.0, "w": 1.8})),
+        200,
+    );
+    for (p, url) in [
+        ("/label-versions/{id}/scans", format!("/label-versions/{did}/scans")),
+        ("/label-versions/{id}/history", format!("/label-versions/{did}/history")),
+        ("/label-versions/{id}/tracks/{track_id}", format!("/label-versions/{did}/tracks/{track}")),
+        ("/label-versions/{id}/reviews", format!("/label-versions/{did}/reviews")),
+        ("/label-versions/{id}/track-reviews", format!("/label-versions/{did}/track-reviews")),
+        ("/label-versions/{id}/comments", format!("/label-versions/{did}/comments?timestamp_us={scan_ts}")),
+    ] {
+        call("get", p, &url, None, 200);
+    }
+    call(
+        "post",
+        "/label-versions/{id}/publish",
+        &format!("/label-versions/{did}/publish"),
+        None,
+        200,
+    );
+
     // Every GET with a JSON answer.
     for (p, url) in [
         ("/health", "/health".to_string()),
@@ -676,6 +801,16 @@ fn every_json_response_matches_its_schema() {
             "/jobs/{id}/events",
             format!("/jobs/{job_id}/events"),
             "text/event-stream",
+        ),
+        (
+            "/radar-scans/{id}/lidar-points",
+            format!("/radar-scans/{scan_id}/lidar-points"),
+            "application/octet-stream",
+        ),
+        (
+            "/radar-scans/{id}/motion.png",
+            format!("/radar-scans/{scan_id}/motion.png"),
+            "image/png",
         ),
     ] {
         let r = c.get(server.api(&url)).send().unwrap();
