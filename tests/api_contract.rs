@@ -644,7 +644,12 @@ fn every_json_response_matches_its_schema() {
         assert_eq!(r.status().as_u16(), 200);
         let v: Value = r.json().unwrap();
         let p = "/api/v1/label-versions/{id}/scans/{timestamp_us}";
-        validate(&doc, &json_schema_of(&op("patch", p), 200).unwrap(), &v, "PATCH scan");
+        validate(
+            &doc,
+            &json_schema_of(&op("patch", p), 200).unwrap(),
+            &v,
+            "PATCH scan",
+        );
         // A stale etag: the conflict body with the current state.
         let r = c
             .patch(server.api(&format!("/label-versions/{did}/scans/{scan_ts}")))
@@ -654,7 +659,12 @@ fn every_json_response_matches_its_schema() {
             .unwrap();
         assert_eq!(r.status().as_u16(), 409);
         let conflict: Value = r.json().unwrap();
-        validate(&doc, &json_schema_of(&op("patch", p), 409).unwrap(), &conflict, "PATCH conflict");
+        validate(
+            &doc,
+            &json_schema_of(&op("patch", p), 409).unwrap(),
+            &conflict,
+            "PATCH conflict",
+        );
         validated.borrow_mut().insert(("patch".into(), p.into()));
         v
     };
@@ -716,12 +726,30 @@ fn every_json_response_matches_its_schema() {
         200,
     );
     for (p, url) in [
-        ("/label-versions/{id}/scans", format!("/label-versions/{did}/scans")),
-        ("/label-versions/{id}/history", format!("/label-versions/{did}/history")),
-        ("/label-versions/{id}/tracks/{track_id}", format!("/label-versions/{did}/tracks/{track}")),
-        ("/label-versions/{id}/reviews", format!("/label-versions/{did}/reviews")),
-        ("/label-versions/{id}/track-reviews", format!("/label-versions/{did}/track-reviews")),
-        ("/label-versions/{id}/comments", format!("/label-versions/{did}/comments?timestamp_us={scan_ts}")),
+        (
+            "/label-versions/{id}/scans",
+            format!("/label-versions/{did}/scans"),
+        ),
+        (
+            "/label-versions/{id}/history",
+            format!("/label-versions/{did}/history"),
+        ),
+        (
+            "/label-versions/{id}/tracks/{track_id}",
+            format!("/label-versions/{did}/tracks/{track}"),
+        ),
+        (
+            "/label-versions/{id}/reviews",
+            format!("/label-versions/{did}/reviews"),
+        ),
+        (
+            "/label-versions/{id}/track-reviews",
+            format!("/label-versions/{did}/track-reviews"),
+        ),
+        (
+            "/label-versions/{id}/comments",
+            format!("/label-versions/{did}/comments?timestamp_us={scan_ts}"),
+        ),
     ] {
         call("get", p, &url, None, 200);
     }

@@ -140,6 +140,9 @@ pub struct StreamEnd {
 /// with its [`Place`]; Chunk records themselves are not passed to `visit`.
 /// `on_bytes` sees every byte read (for hashing). Memory: the crate's
 /// buffer of one chunk plus `read_size` bytes.
+// The error carries the caller's error or the crate's (large) one; it is
+// built once per stream, at its end.
+#[allow(clippy::result_large_err)]
 pub fn stream_records<R: Read, E>(
     mut r: R,
     mut on_bytes: impl FnMut(&[u8]),

@@ -341,7 +341,7 @@ pub fn write_folder_as_mcap_with(
                                 range_offset_m: misc.radar_offset_m,
                             },
                         )?;
-                        if radar_written % 4 == 0 {
+                        if radar_written.is_multiple_of(4) {
                             let t0 = scan.timestamps_us[0] + shift;
                             let c = navtech::RadarConfiguration {
                                 header: Header {

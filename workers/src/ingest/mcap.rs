@@ -237,31 +237,29 @@ impl Reader {
                     },
                 );
             }
-            Record::Metadata(m) => {
-                if m.name == MISC_CALIBRATION_METADATA {
-                    let source = format!("{}: metadata `{}`", self.bag_name, m.name);
-                    let mut c = MiscCalibration::default();
-                    for (key, slot) in [
-                        ("radar_offset", &mut c.radar_offset_m),
-                        ("radar_doppler_beta", &mut c.radar_doppler_beta_s),
-                        ("wheel_radius", &mut c.wheel_radius_m),
-                    ] {
-                        if let Some(v) = m.metadata.get(key) {
-                            *slot = v
-                                .trim()
-                                .parse::<f64>()
-                                .ok()
-                                .filter(|x| x.is_finite())
-                                .ok_or_else(|| {
-                                    Error::input(
-                                        &source,
-                                        format!("key {key}: `{v}` is not a finite number"),
-                                    )
-                                })?;
-                        }
+            Record::Metadata(m) if m.name == MISC_CALIBRATION_METADATA => {
+                let source = format!("{}: metadata `{}`", self.bag_name, m.name);
+                let mut c = MiscCalibration::default();
+                for (key, slot) in [
+                    ("radar_offset", &mut c.radar_offset_m),
+                    ("radar_doppler_beta", &mut c.radar_doppler_beta_s),
+                    ("wheel_radius", &mut c.wheel_radius_m),
+                ] {
+                    if let Some(v) = m.metadata.get(key) {
+                        *slot = v
+                            .trim()
+                            .parse::<f64>()
+                            .ok()
+                            .filter(|x| x.is_finite())
+                            .ok_or_else(|| {
+                                Error::input(
+                                    &source,
+                                    format!("key {key}: `{v}` is not a finite number"),
+                                )
+                            })?;
                     }
-                    self.misc_metadata = Some((c, source));
                 }
+                self.misc_metadata = Some((c, source));
             }
             Record::Message { header, data } => {
                 let channel_id = header.channel_id;
