@@ -257,9 +257,14 @@ fn every_route_is_documented_and_answers_bad_input_in_the_error_shape() {
     let mut checked = (0, 0, 0);
     for (method, path, op) in &ops {
         let what = format!("{} {path}", method.to_uppercase());
-        // A bad value in each path parameter: 400 naming it.
+        // A bad value in each numeric path parameter: 400 naming it (a
+        // string parameter such as `track_id` has no malformed value;
+        // every string is a possible track id).
         for p in params(op, "path") {
             let name = p["name"].as_str().unwrap();
+            if resolve(&doc, &p["schema"])["type"] == "string" {
+                continue;
+            }
             let url = format!(
                 "{}{}",
                 server.url,

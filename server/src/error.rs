@@ -421,6 +421,10 @@ mod tests {
             ApiError::conflict(C::EgoNotEstimated, "m"),
             ApiError::conflict(C::NoRadarPoses, "m"),
             ApiError::FileChanged("m".into()),
+            ApiError::conflict(C::EditConflict, "m"),
+            ApiError::conflict(C::VersionPublished, "m"),
+            ApiError::conflict(C::UndoConflict, "m"),
+            ApiError::conflict(C::TrackOverlap, "m"),
             ApiError::FileMissing("m".into()),
             ApiError::PayloadTooLarge("m".into()),
             ApiError::UnsupportedMediaType("m".into()),
@@ -428,6 +432,7 @@ mod tests {
             ApiError::Unprocessable(U::InvalidFormat, "m".into()),
             ApiError::Unprocessable(U::InvalidValue, "m".into()),
             ApiError::Unprocessable(U::InvalidDetections, "m".into()),
+            ApiError::PreconditionRequired("m".into()),
             ApiError::internal("m"),
         ];
         let got: Vec<(u16, &str)> = all

@@ -130,5 +130,62 @@ pub async fn openapi_json() -> Json<utoipa::openapi::OpenApi> {
 pub fn document() -> utoipa::openapi::OpenApi {
     let mut doc = ApiDoc::openapi();
     doc.merge(super::review::ReviewDoc::openapi());
+    close_flattened(&mut doc);
     doc
+}
+
+/// A struct that `#[serde(flatten)]`s a closed (`deny_unknown_fields`)
+/// type comes out of utoipa as `allOf: [{$ref closed}, {its own fields}]`,
+/// which no value can match (the closed part refuses the struct's own
+/// fields). Each such schema becomes one object with the properties and
+/// `required` of all parts, closed like its closed part: what serde
+/// actually writes.
+fn close_flattened(doc: &mut utoipa::openapi::OpenApi) {
+    use utoipa::openapi::RefOr;
+    use utoipa::openapi::schema::{AdditionalProperties, Object, Schema};
+    let Some(components) = doc.components.as_mut() else {
+        return;
+    };
+    let lookup = components.schemas.clone();
+    let object_of = |r: &RefOr<Schema>| -> Option<Object> {
+        match r {
+            RefOr::T(Schema::Object(o)) => Some(o.clone()),
+            RefOr::Ref(r) => match lookup.get(r.ref_location.rsplit('/').next()?) {
+                Some(RefOr::T(Schema::Object(o))) => Some(o.clone()),
+                _ => None,
+            },
+            _ => None,
+        }
+    };
+    for schema in components.schemas.values_mut() {
+        let RefOr::T(Schema::AllOf(all)) = &*schema else {
+            continue;
+        };
+        let Some(parts) = all.items.iter().map(object_of).collect::<Option<Vec<_>>>() else {
+            continue;
+        };
+        let closed = parts.iter().any(|o| {
+            matches!(
+                o.additional_properties.as_deref(),
+                Some(AdditionalProperties::FreeForm(false))
+            )
+        });
+        if !closed {
+            continue;
+        }
+        let mut merged = Object::with_type(utoipa::openapi::schema::Type::Object);
+        merged.description = all.description.clone();
+        for o in parts {
+            for (k, v) in o.properties {
+                merged.properties.insert(k, v);
+            }
+            for r in o.required {
+                if !merged.required.contains(&r) {
+                    merged.required.push(r);
+                }
+            }
+        }
+        merged.additional_properties = Some(Box::new(AdditionalProperties::FreeForm(false)));
+        *schema = RefOr::T(Schema::Object(merged));
+    }
 }
