@@ -30,6 +30,7 @@ pub mod labels;
 pub mod lidar_ops;
 pub mod lie;
 pub mod metrics;
+pub mod queue;
 pub mod ros2;
 pub mod sim;
 pub mod tracking;

@@ -1,0 +1,378 @@
+//! Radar-only vehicle proposals on simulated drives (issue 15): the truth
+//! boxes at t* are the version under review, 20 % of the moving vehicles'
+//! tracks (and 20 % of the parked ones) are removed to mimic lidar misses,
+//! and the proposals must find the removed vehicles.
+//!
+//! Seeds: the parameters were tuned on seeds 3 (highway), 4 (urban) and 5
+//! (mixed)
+//! (`RADLAB_QUEUE_SEEDS=tune`); the figures reported and asserted are on
+//! seeds 201 (highway), 202 (urban) and 203 (mixed), never used for tuning.
+//!
+//! `cargo test -p radlab-core --test review_queue -- --nocapture` prints
+//! recall by speed bin and range band, visible (occluded share < 0.5) and
+//! all, parked separately, and the precision.
+
+use std::collections::{BTreeMap, HashSet};
+use std::time::Instant;
+
+use radlab_core::boreas::poses::PoseTrack;
+use radlab_core::boreas::radar::{self, RadarDecodeOptions};
+use radlab_core::labels::{LabelBox, LabelDocument};
+use radlab_core::queue::proposals::{
+    Candidate, Proposal, ProposalFinder, ProposalParams, ScanInput, persist,
+};
+use radlab_core::sim::radar_detections::occluded_share;
+use radlab_core::sim::{MemorySink, Scenario, SimConfig, simulate};
+use rand::SeedableRng;
+use rand::seq::SliceRandom;
+use rand_chacha::ChaCha8Rng;
+
+const EVAL_RANGE_M: f64 = 60.0;
+const MATCH_M: f64 = 2.5;
+
+struct Drive {
+    sink: MemorySink,
+    truth: LabelDocument,
+    poses: PoseTrack,
+}
+
+fn drive(scenario: Scenario, seconds: f64, seed: u64) -> Drive {
+    let cfg = SimConfig {
+        scenario,
+        seconds,
+        seed,
+        tiny_lidar: true,
+        ..SimConfig::default()
+    };
+    let mut sink = MemorySink::default();
+    simulate(&cfg, &mut sink).unwrap();
+    let truth = LabelDocument::from_json_slice(
+        &sink.files["groundtruth/radar_boxes.json"],
+        "radar_boxes.json",
+    )
+    .unwrap();
+    let poses = PoseTrack::parse(
+        std::str::from_utf8(&sink.files["applanix/radar_poses.csv"]).unwrap(),
+        "radar_poses.csv",
+    )
+    .unwrap();
+    Drive { sink, truth, poses }
+}
+
+fn speed(b: &LabelBox) -> f64 {
+    b.vx.unwrap_or(0.0).hypot(b.vy.unwrap_or(0.0))
+}
+
+#[derive(Default, Clone, Copy)]
+struct Count {
+    n: usize,
+    found: usize,
+}
+
+impl Count {
+    fn add(&mut self, found: bool) {
+        self.n += 1;
+        self.found += usize::from(found);
+    }
+    fn rate(&self) -> f64 {
+        self.found as f64 / self.n.max(1) as f64
+    }
+}
+
+impl std::fmt::Display for Count {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{:.3} ({}/{})", self.rate(), self.found, self.n)
+    }
+}
+
+#[derive(Default)]
+struct Tally {
+    moving_visible: Count,
+    moving_all: Count,
+    by_speed: BTreeMap<&'static str, Count>,
+    by_range: BTreeMap<&'static str, Count>,
+    parked: Count,
+    proposals: usize,
+    proposals_true: usize,
+    proposals_on_labelled: usize,
+    scans: usize,
+    seconds: f64,
+}
+
+/// Runs the finder over one drive with 20 % of the moving (and parked)
+/// tracks removed; adds to `tally`.
+fn evaluate(d: &Drive, seed: u64, params: &ProposalParams, tally: &mut Tally) {
+    // Track ids by kind.
+    let mut max_speed: BTreeMap<String, f64> = BTreeMap::new();
+    let mut speeds: BTreeMap<String, Vec<f64>> = BTreeMap::new();
+    for s in &d.truth.scans {
+        for b in &s.boxes {
+            let id = b.track_id.clone().unwrap();
+            let v = speed(b);
+            let m = max_speed.entry(id.clone()).or_insert(0.0);
+            *m = m.max(v);
+            speeds.entry(id).or_default().push(v);
+        }
+    }
+    let median = |v: &Vec<f64>| {
+        let mut s = v.clone();
+        s.sort_by(f64::total_cmp);
+        s[s.len() / 2]
+    };
+    let mut moving: Vec<String> = speeds
+        .iter()
+        .filter(|(_, v)| median(v) >= 2.0)
+        .map(|(k, _)| k.clone())
+        .collect();
+    let mut parked: Vec<String> = max_speed
+        .iter()
+        .filter(|(_, v)| **v < 0.3)
+        .map(|(k, _)| k.clone())
+        .collect();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed_0015);
+    moving.shuffle(&mut rng);
+    parked.shuffle(&mut rng);
+    let take =
+        |v: &[String]| -> Vec<String> { v[..((v.len() as f64) * 0.2).round() as usize].to_vec() };
+    let removed: HashSet<String> = take(&moving).into_iter().chain(take(&parked)).collect();
+    let parked: HashSet<String> = parked.into_iter().collect();
+
+    let t0 = Instant::now();
+    let mut finder = ProposalFinder::new(*params, &d.poses).unwrap();
+    let mut candidates: Vec<Candidate> = Vec::new();
+    let radar_files: Vec<_> = d
+        .sink
+        .files
+        .iter()
+        .filter(|(k, _)| k.starts_with("radar/"))
+        .collect();
+    assert_eq!(radar_files.len(), d.truth.scans.len());
+    for ((name, png), truth_scan) in radar_files.iter().zip(&d.truth.scans) {
+        let scan = radar::decode_radar_png(png, name, &RadarDecodeOptions::default()).unwrap();
+        assert_eq!(scan.timestamp_us(), truth_scan.timestamp_us);
+        let kept: Vec<LabelBox> = truth_scan
+            .boxes
+            .iter()
+            .filter(|b| !removed.contains(b.track_id.as_ref().unwrap()))
+            .cloned()
+            .collect();
+        candidates.extend(
+            finder
+                .push(ScanInput {
+                    scan: &scan,
+                    boxes: &kept,
+                })
+                .unwrap(),
+        );
+        tally.scans += 1;
+    }
+    candidates.extend(finder.finish());
+    let found: Vec<Proposal> = persist(&candidates, &d.poses, params).unwrap();
+    tally.seconds += t0.elapsed().as_secs_f64();
+
+    // Recall over the removed vehicles' boxes within 60 m.
+    for s in &d.truth.scans {
+        let props: Vec<&Proposal> = found
+            .iter()
+            .filter(|p| p.scan_timestamp_us == s.timestamp_us)
+            .collect();
+        for (i, b) in s.boxes.iter().enumerate() {
+            let id = b.track_id.as_ref().unwrap();
+            let r = b.x.hypot(b.y);
+            if !removed.contains(id) || r > EVAL_RANGE_M {
+                continue;
+            }
+            let hit = props
+                .iter()
+                .any(|p| (p.label.x - b.x).hypot(p.label.y - b.y) <= MATCH_M);
+            if parked.contains(id) {
+                tally.parked.add(hit);
+                continue;
+            }
+            let v = speed(b);
+            if v < 2.0 {
+                continue; // a moving vehicle while stopped
+            }
+            tally.moving_all.add(hit);
+            if !hit && std::env::var("RADLAB_QUEUE_DEBUG").is_ok() {
+                // Where was it lost: no candidate near, or not persistent?
+                let (dx_, dy_) = (b.x, b.y);
+                let cand = candidates
+                    .iter()
+                    .filter(|c| c.scan_timestamp_us == s.timestamp_us)
+                    .count();
+                let near_cand = cand_near(&candidates, &d.poses, s.timestamp_us, dx_, dy_);
+                println!(
+                    "    miss: scan {} r {r:.1} az {:.0}° v {v:.1} yaw-vs-beam {:.0}° l {:.1} occ {:.2} | nearest candidate {near_cand:?} of {cand}",
+                    s.timestamp_us,
+                    b.y.atan2(b.x).to_degrees(),
+                    (b.yaw - b.y.atan2(b.x)).to_degrees().rem_euclid(180.0),
+                    b.l,
+                    occluded_share(i, &s.boxes)
+                );
+            }
+            if occluded_share(i, &s.boxes) < 0.5 {
+                tally.moving_visible.add(hit);
+                let sb = if v < 10.0 {
+                    "2-10 m/s"
+                } else if v < 20.0 {
+                    "10-20 m/s"
+                } else {
+                    ">=20 m/s"
+                };
+                tally.by_speed.entry(sb).or_default().add(hit);
+                let rb = if r < 20.0 {
+                    "0-20 m"
+                } else if r < 40.0 {
+                    "20-40 m"
+                } else {
+                    "40-60 m"
+                };
+                tally.by_range.entry(rb).or_default().add(hit);
+            }
+        }
+        // Precision: proposals within 60 m near a vehicle with no box.
+        for p in &props {
+            if p.label.x.hypot(p.label.y) > EVAL_RANGE_M {
+                continue;
+            }
+            tally.proposals += 1;
+            let near = |b: &&LabelBox| (p.label.x - b.x).hypot(p.label.y - b.y) <= MATCH_M;
+            if s.boxes
+                .iter()
+                .filter(|b| removed.contains(b.track_id.as_ref().unwrap()))
+                .any(|b| near(&b))
+            {
+                tally.proposals_true += 1;
+                if std::env::var("RADLAB_QUEUE_DEBUG").is_ok() {
+                    let b = s
+                        .boxes
+                        .iter()
+                        .filter(|b| near(b))
+                        .min_by(|a, b| {
+                            let d = |q: &LabelBox| (p.label.x - q.x).hypot(p.label.y - q.y);
+                            d(a).total_cmp(&d(b))
+                        })
+                        .unwrap();
+                    let r = b.x.hypot(b.y);
+                    let v_r = (b.vx.unwrap() * b.x + b.vy.unwrap() * b.y) / r;
+                    println!(
+                        "    true: v_radial {:?} truth {v_r:.1} | speed {:.1} truth {:.1} | err {:.2} m points {}",
+                        p.v_radial_mps.map(|v| (v * 10.0).round() / 10.0),
+                        p.label.vx.unwrap().hypot(p.label.vy.unwrap()),
+                        speed(b),
+                        (p.label.x - b.x).hypot(p.label.y - b.y),
+                        p.points
+                    );
+                }
+            } else if s.boxes.iter().any(|b| near(&b)) {
+                tally.proposals_on_labelled += 1;
+            } else if std::env::var("RADLAB_QUEUE_DEBUG").is_ok() {
+                let nearest = s
+                    .boxes
+                    .iter()
+                    .map(|b| ((p.label.x - b.x).hypot(p.label.y - b.y), speed(b)))
+                    .min_by(|a, b| a.0.total_cmp(&b.0));
+                println!(
+                    "    false: scan {} at ({:.1}, {:.1}) r {:.1} az {:.0}° hits {} points {} v_radial {:?} score {:.2} v {:.1}; nearest truth {:?}",
+                    s.timestamp_us,
+                    p.label.x,
+                    p.label.y,
+                    p.label.x.hypot(p.label.y),
+                    p.label.y.atan2(p.label.x).to_degrees(),
+                    p.hits,
+                    p.points,
+                    p.v_radial_mps.map(|v| (v * 10.0).round() / 10.0),
+                    p.score,
+                    p.label.vx.unwrap_or(0.0).hypot(p.label.vy.unwrap_or(0.0)),
+                    nearest
+                );
+            }
+        }
+    }
+}
+
+/// Distance from (x, y) (radar frame of scan `ts`) to the nearest candidate of that scan.
+fn cand_near(cands: &[Candidate], poses: &PoseTrack, ts: i64, x: f64, y: f64) -> Option<f64> {
+    let t = poses.interpolate(ts).ok()?.T_enu_sensor;
+    let w = t * nalgebra::Point3::new(x, y, 0.0);
+    cands
+        .iter()
+        .filter(|c| c.scan_timestamp_us == ts)
+        .map(|c| (c.x_enu_m - w.x).hypot(c.y_enu_m - w.y))
+        .min_by(f64::total_cmp)
+        .map(|d| (d * 10.0).round() / 10.0)
+}
+
+fn report(name: &str, seeds: &[(Scenario, u64)], seconds: f64) -> Tally {
+    let params = ProposalParams::default();
+    let mut tally = Tally::default();
+    for &(scenario, seed) in seeds {
+        let d = drive(scenario, seconds, seed);
+        evaluate(&d, seed, &params, &mut tally);
+    }
+    println!("radar-only proposals, {name} seeds {seeds:?}, {seconds} s each:");
+    println!(
+        "  removed moving vehicles within {EVAL_RANGE_M} m: recall visible {} | all (incl. occluded) {}",
+        tally.moving_visible, tally.moving_all
+    );
+    for (k, c) in &tally.by_speed {
+        println!("    speed {k:>9}: {c}");
+    }
+    for (k, c) in &tally.by_range {
+        println!("    range {k:>9}: {c}");
+    }
+    println!("  removed parked vehicles: recall {}", tally.parked);
+    println!(
+        "  proposals within {EVAL_RANGE_M} m: {} | on a vehicle with no box {} (precision {:.3}) | on a labelled vehicle {} | elsewhere {}",
+        tally.proposals,
+        tally.proposals_true,
+        tally.proposals_true as f64 / tally.proposals.max(1) as f64,
+        tally.proposals_on_labelled,
+        tally.proposals - tally.proposals_true - tally.proposals_on_labelled
+    );
+    println!(
+        "  speed: {} scans in {:.2} s = {:.1} scans/s (one core, this build)",
+        tally.scans,
+        tally.seconds,
+        tally.scans as f64 / tally.seconds
+    );
+    tally
+}
+
+#[test]
+fn radar_only_proposals_find_the_vehicles_the_lidar_missed() {
+    let tune = std::env::var("RADLAB_QUEUE_SEEDS").is_ok_and(|v| v == "tune");
+    let seeds: &[(Scenario, u64)] = if tune {
+        &[
+            (Scenario::Highway, 3),
+            (Scenario::Urban, 4),
+            (Scenario::Mixed, 5),
+        ]
+    } else {
+        &[
+            (Scenario::Highway, 201),
+            (Scenario::Urban, 202),
+            (Scenario::Mixed, 203),
+        ]
+    };
+    let t = report(if tune { "tuning" } else { "report" }, seeds, 12.0);
+    assert!(
+        t.moving_visible.n >= 20,
+        "too few removed boxes to judge: {}",
+        t.moving_visible.n
+    );
+    let precision = t.proposals_true as f64 / t.proposals.max(1) as f64;
+    // Floors below the figures measured on the report seeds (recall 0.645,
+    // precision 0.529; the issue's aim of 0.8 / 0.8 is not met yet), so a
+    // regression fails here.
+    let (min_recall, min_precision) = if tune { (0.75, 0.65) } else { (0.55, 0.45) };
+    assert!(
+        t.moving_visible.rate() >= min_recall,
+        "recall of visible removed moving vehicles {}",
+        t.moving_visible
+    );
+    assert!(precision >= min_precision, "precision {precision:.3}");
+    // Parked vehicles are static to the background test by design.
+    assert!(t.parked.n > 0);
+}
