@@ -758,6 +758,23 @@ fn every_json_response_matches_its_schema() {
     ] {
         call("get", p, &url, None, 200);
     }
+    // The review queue: 409 before it is computed, then the ranked items.
+    call(
+        "get",
+        "/label-versions/{id}/review-queue",
+        &format!("/label-versions/{vid}/review-queue"),
+        None,
+        409,
+    );
+    let out = env.run(&["review-queue", &vid.to_string(), "--limit", "1"]);
+    assert!(out.status.success(), "{}", common::stderr_of(&out));
+    call(
+        "get",
+        "/label-versions/{id}/review-queue",
+        &format!("/label-versions/{vid}/review-queue"),
+        None,
+        200,
+    );
     call(
         "post",
         "/label-versions/{id}/publish",

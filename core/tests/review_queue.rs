@@ -138,7 +138,7 @@ fn evaluate(d: &Drive, seed: u64, params: &ProposalParams, tally: &mut Tally) {
     let parked: HashSet<String> = parked.into_iter().collect();
 
     let t0 = Instant::now();
-    let mut finder = ProposalFinder::new(*params, &d.poses).unwrap();
+    let mut finder = ProposalFinder::new(*params, std::sync::Arc::new(d.poses.clone())).unwrap();
     let mut candidates: Vec<Candidate> = Vec::new();
     let radar_files: Vec<_> = d
         .sink
@@ -356,6 +356,17 @@ fn radar_only_proposals_find_the_vehicles_the_lidar_missed() {
             (Scenario::Mixed, 203),
         ]
     };
+    if let Ok(spec) = std::env::var("RADLAB_QUEUE_DRIVE") {
+        // `scenario:seed:seconds`, for looking at one drive.
+        let f: Vec<&str> = spec.split(':').collect();
+        let sc = match f[0] {
+            "highway" => Scenario::Highway,
+            "urban" => Scenario::Urban,
+            _ => Scenario::Mixed,
+        };
+        report("one", &[(sc, f[1].parse().unwrap())], f[2].parse().unwrap());
+        return;
+    }
     let t = report(if tune { "tuning" } else { "report" }, seeds, 12.0);
     assert!(
         t.moving_visible.n >= 20,
@@ -363,8 +374,8 @@ fn radar_only_proposals_find_the_vehicles_the_lidar_missed() {
         t.moving_visible.n
     );
     let precision = t.proposals_true as f64 / t.proposals.max(1) as f64;
-    // Floors below the figures measured on the report seeds (recall 0.645,
-    // precision 0.529; the aim of 0.8 / 0.8 is not met yet), so a
+    // Floors below the figures measured on the report seeds (recall 0.710,
+    // precision 0.518; the aim of 0.8 / 0.8 is not met yet), so a
     // regression fails here.
     let (min_recall, min_precision) = if tune { (0.75, 0.65) } else { (0.55, 0.45) };
     assert!(

@@ -169,6 +169,35 @@ async fn main() {
                 .collect(),
         })
         .collect();
+    // The scans of the big version are radar scans of the sequence (the
+    // review routes refuse other timestamps): rows at its timestamps, each
+    // pointing at the drive's first radar file.
+    {
+        let (real, _) = radlab_store::sequences::list_radar_scans(&store.pool, sid, 0, 1)
+            .await
+            .unwrap();
+        let r0 = &real[0];
+        let mut tx = store.pool.begin().await.unwrap();
+        for s in &scans {
+            radlab_store::sequences::insert_radar_scan(
+                &mut tx,
+                sid,
+                &radlab_store::sequences::NewRadarScan {
+                    idx: 1_000_000 + (s.timestamp_us - t0_us) / 250_000,
+                    timestamp_us: s.timestamp_us,
+                    file_id: r0.file_id,
+                    num_azimuths: r0.num_azimuths,
+                    num_bins: r0.num_bins,
+                    resolution_m: r0.resolution_m,
+                    first_row_us: s.timestamp_us - (r0.timestamp_us - r0.first_row_us),
+                    last_row_us: s.timestamp_us + (r0.last_row_us - r0.timestamp_us),
+                },
+            )
+            .await
+            .unwrap();
+        }
+        tx.commit().await.unwrap();
+    }
     let t = Instant::now();
     let big = {
         let mut tx = store.pool.begin().await.unwrap();
@@ -210,7 +239,7 @@ async fn main() {
     let mut save_ms = Vec::new();
     for e in 0..1000usize {
         let ts = t0_us + ((e % 200) * 70) as i64 * 250_000;
-        let (_, sc, _) = api
+        let (s, sc, _) = api
             .call(
                 "GET",
                 &format!("/api/v1/label-versions/{draft}/scans/{ts}"),
@@ -218,6 +247,7 @@ async fn main() {
                 None,
             )
             .await;
+        assert_eq!(s, StatusCode::OK, "GET scan {ts}: {sc}");
         let etag = sc["etag"].as_str().unwrap().to_string();
         let id = sc["boxes"][e % per_scan]["box_id"]
             .as_str()

@@ -178,6 +178,21 @@ pub enum Command {
         #[arg(long, default_value = "averaged-pairs")]
         method: String,
     },
+    /// The review queue of a label version, highest score first, as JSON
+    /// lines (computed and stored first when it is not stored).
+    ReviewQueue {
+        /// Label version id.
+        version: i64,
+        /// Print at most this many items (default: all).
+        #[arg(long)]
+        limit: Option<i64>,
+        /// Only this kind (radar_only, track_jump, doppler_conflict, lint, ...).
+        #[arg(long)]
+        kind: Option<String>,
+        /// Recompute even when a queue is stored.
+        #[arg(long)]
+        recompute: bool,
+    },
     /// Users and their roles (on the database directly: whoever runs this
     /// on the host is an admin).
     User {
@@ -682,6 +697,72 @@ pub async fn run(cli: Cli) -> Result<()> {
                     "{}",
                     serde_json::json!({"timestamp_us": r.timestamp_us, "vx": r.vx_mps, "vy": r.vy_mps, "inliers": r.inliers})
                 )?;
+            }
+            out.flush()?;
+            Ok(())
+        }
+        Command::ReviewQueue {
+            version,
+            limit,
+            kind,
+            recompute,
+        } => {
+            let kind = match kind.as_deref() {
+                None => None,
+                Some(k) => Some(radlab_core::queue::QueueKind::parse(k).with_context(|| {
+                    let names: Vec<&str> = radlab_core::queue::QueueKind::ALL
+                        .iter()
+                        .map(|k| k.as_str())
+                        .collect();
+                    format!("--kind {k:?}: must be one of {}", names.join(", "))
+                })?),
+            };
+            if let Some(l) = limit
+                && l < 1
+            {
+                anyhow::bail!("--limit {l}: must be >= 1");
+            }
+            let store = Store::open(&cli.db, &cli.data_dir).await?;
+            radlab_store::labels::get_label_version(&store.pool, version).await?;
+            let mut conn = store.pool.acquire().await?;
+            let stored = radlab_store::queue::queue_info(&mut conn, version).await?;
+            drop(conn);
+            if stored.is_none() || recompute {
+                let bar = progress_bar("review queue");
+                let b = bar.clone();
+                let p = radlab_workers::params::ReviewQueueParams {
+                    version,
+                    proposals: Default::default(),
+                    risks: Default::default(),
+                };
+                let s = radlab_workers::review_queue::compute_and_store(
+                    &store,
+                    None,
+                    &p,
+                    &move |done, total| {
+                        b.set_position((done as f64 / total.max(1) as f64 * 1000.0) as u64)
+                    },
+                )
+                .await?;
+                bar.finish_and_clear();
+                eprintln!(
+                    "computed the review queue of label version {version}: {}",
+                    s.to_json()
+                );
+            }
+            let mut conn = store.pool.acquire().await?;
+            let (items, _) = radlab_store::queue::list_queue(
+                &mut conn,
+                version,
+                kind,
+                0,
+                limit.unwrap_or(i64::MAX),
+            )
+            .await?;
+            use std::io::Write as _;
+            let mut out = std::io::BufWriter::new(std::io::stdout().lock());
+            for it in &items {
+                writeln!(out, "{}", serde_json::to_string(it)?)?;
             }
             out.flush()?;
             Ok(())

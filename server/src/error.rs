@@ -38,6 +38,8 @@ pub enum ConflictKind {
     UndoConflict,
     /// A merge of two tracks with a box on the same scan.
     TrackOverlap,
+    /// The review-queue job has not run for the version.
+    QueueNotComputed,
 }
 
 /// Which 422 it is.
@@ -93,7 +95,7 @@ pub enum ApiError {
 }
 
 /// Every `(status, code)` an error response can carry.
-pub const CODES: [(u16, &str); 27] = [
+pub const CODES: [(u16, &str); 28] = [
     (400, "bad_request"),
     (401, "unauthenticated"),
     (403, "forbidden"),
@@ -112,6 +114,7 @@ pub const CODES: [(u16, &str); 27] = [
     (409, "version_published"),
     (409, "undo_conflict"),
     (409, "track_overlap"),
+    (409, "queue_not_computed"),
     (410, "file_missing"),
     (413, "payload_too_large"),
     (415, "unsupported_media_type"),
@@ -187,6 +190,7 @@ impl ApiError {
                     C::VersionPublished => "version_published",
                     C::UndoConflict => "undo_conflict",
                     C::TrackOverlap => "track_overlap",
+                    C::QueueNotComputed => "queue_not_computed",
                 },
             ),
             ApiError::FileChanged(_) => (StatusCode::CONFLICT, "file_changed"),
@@ -354,7 +358,7 @@ impl From<radlab_workers::Error> for ApiError {
             E::Core(c) => c.into(),
             E::Input { .. } => ApiError::unprocessable(e.to_string()),
             E::PathNotAllowed { .. } => ApiError::PathNotAllowed(e.to_string()),
-            E::Params { .. } => ApiError::bad_request(e.to_string()),
+            E::Params { ref field, .. } => ApiError::bad_field(field.clone(), e.to_string()),
             E::Released | E::LeaseLost => ApiError::Conflict(ConflictKind::Released, e.to_string()),
             E::Cancelled => ApiError::Conflict(ConflictKind::Cancelled, e.to_string()),
             E::Internal(_) => ApiError::internal(e),
@@ -425,6 +429,7 @@ mod tests {
             ApiError::conflict(C::VersionPublished, "m"),
             ApiError::conflict(C::UndoConflict, "m"),
             ApiError::conflict(C::TrackOverlap, "m"),
+            ApiError::conflict(C::QueueNotComputed, "m"),
             ApiError::FileMissing("m".into()),
             ApiError::PayloadTooLarge("m".into()),
             ApiError::UnsupportedMediaType("m".into()),

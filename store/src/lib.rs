@@ -24,6 +24,7 @@ pub mod evaluations;
 pub mod files;
 pub mod jobs;
 pub mod labels;
+pub mod queue;
 pub mod review;
 pub mod runs;
 pub mod schedules;

@@ -9,6 +9,7 @@
 //! - [`stages`]: the registries of job kinds and labelling stages, and the
 //!   planning of label runs.
 //! - [`doppler_stages`]: the `ego-doppler` and `doppler` job kinds.
+//! - [`review_queue`]: the `review-queue` job kind.
 //! - [`clone`]: the `clone-version` job kind (and `review-copy` stage).
 //! - [`scheduler`]: cron and new-detections schedules.
 //! - [`diff`]: the difference between two label versions.
@@ -27,6 +28,7 @@ pub mod mcap_map;
 pub mod mcap_write;
 pub mod params;
 pub mod pipeline;
+pub mod review_queue;
 pub mod runner;
 pub mod scheduler;
 pub mod stages;

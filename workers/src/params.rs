@@ -295,6 +295,22 @@ pub struct EgoDopplerParams {
     pub method: EgoMethod,
 }
 
+/// `review-queue`: the ranked places where label version `version` is most
+/// likely wrong or missing (radar-only proposals on radar versions, label
+/// risks on every version).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ReviewQueueParams {
+    /// The label version under review.
+    pub version: i64,
+    /// Radar-only proposal parameters (`beta_s` is taken from the
+    /// sequence's calibration).
+    #[serde(default)]
+    pub proposals: radlab_core::queue::proposals::ProposalParams,
+    #[serde(default)]
+    pub risks: radlab_core::queue::risks::RiskParams,
+}
+
 /// `doppler`: per-vehicle longitudinal speed of every box of a radar
 /// version.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -438,6 +454,7 @@ job_spec!(
     Some(VersionKind::RadarTracks)
 );
 job_spec!(EvaluateParams, "evaluate", None);
+job_spec!(ReviewQueueParams, "review-queue", None);
 job_spec!(NoopParams, "noop", None);
 
 /// Range and consistency checks the types cannot express.
@@ -451,6 +468,17 @@ impl Check for IngestParams {}
 impl Check for EvaluateParams {}
 impl Check for EgoDopplerParams {}
 impl Check for TrackRadarParams {}
+
+impl Check for ReviewQueueParams {
+    fn check(&self) -> Result<()> {
+        self.proposals.check().map_err(|e| match e {
+            radlab_core::Error::Invalid { field, message } => {
+                Error::params(format!("params.proposals.{field}"), message)
+            }
+            other => Error::params("params.proposals", other.to_string()),
+        })
+    }
+}
 
 impl Check for CloneParams {
     fn check(&self) -> Result<()> {

@@ -27,8 +27,8 @@ use serde_json::{Map, Value, json};
 use crate::context::JobContext;
 use crate::params::{
     CloneParams, DopplerParams, EgoDopplerParams, EvaluateParams, FuseParams, IngestParams,
-    JobSpec, NoopParams, RefineParams, StageName, TrackParams, TrackRadarParams, TransferParams,
-    parse_checked,
+    JobSpec, NoopParams, RefineParams, ReviewQueueParams, StageName, TrackParams, TrackRadarParams,
+    TransferParams, parse_checked,
 };
 use crate::{Error, Result};
 
@@ -45,11 +45,12 @@ pub enum JobKind {
     Doppler,
     TrackRadar,
     Evaluate,
+    ReviewQueue,
     Noop,
 }
 
 impl JobKind {
-    pub const ALL: [JobKind; 11] = [
+    pub const ALL: [JobKind; 12] = [
         JobKind::Ingest,
         JobKind::CloneVersion,
         JobKind::Fuse,
@@ -60,6 +61,7 @@ impl JobKind {
         JobKind::Doppler,
         JobKind::TrackRadar,
         JobKind::Evaluate,
+        JobKind::ReviewQueue,
         JobKind::Noop,
     ];
 
@@ -76,6 +78,7 @@ impl JobKind {
             JobKind::Doppler => DopplerParams::KIND,
             JobKind::TrackRadar => TrackRadarParams::KIND,
             JobKind::Evaluate => EvaluateParams::KIND,
+            JobKind::ReviewQueue => ReviewQueueParams::KIND,
             JobKind::Noop => NoopParams::KIND,
         }
     }
@@ -93,6 +96,7 @@ impl JobKind {
             JobKind::Doppler => DopplerParams::OUTPUT,
             JobKind::TrackRadar => TrackRadarParams::OUTPUT,
             JobKind::Evaluate => EvaluateParams::OUTPUT,
+            JobKind::ReviewQueue => ReviewQueueParams::OUTPUT,
             JobKind::Noop => NoopParams::OUTPUT,
         }
     }
@@ -136,6 +140,11 @@ impl JobKind {
                  speed bins) and store the metrics object with both: params {reference_version, \
                  predictions_version, kind?}"
             }
+            JobKind::ReviewQueue => {
+                "the review queue of a label version: radar-only vehicle proposals (radar versions) and \
+                 label risks (track jumps, heading flips, Doppler conflicts, lint), ranked by score and \
+                 stored: params {version, proposals?: ProposalParams, risks?: RiskParams}"
+            }
             JobKind::Noop => {
                 "does nothing (queue throughput benchmarks and tests): params {sleep_ms?}"
             }
@@ -171,6 +180,7 @@ impl JobKind {
             JobKind::Doppler => parse_checked::<DopplerParams>(params).map(drop),
             JobKind::TrackRadar => parse_checked::<TrackRadarParams>(params).map(drop),
             JobKind::Evaluate => parse_checked::<EvaluateParams>(params).map(drop),
+            JobKind::ReviewQueue => parse_checked::<ReviewQueueParams>(params).map(drop),
             JobKind::Noop => parse_checked::<NoopParams>(params).map(drop),
         }
     }
@@ -211,6 +221,7 @@ pub async fn execute(ctx: &JobContext, job: &jobs::Job) -> Result<Value> {
             let p: EvaluateParams = parse_checked(&params)?;
             crate::evaluate::run(&ctx.store, job.id, &p).await
         }
+        JobKind::ReviewQueue => crate::review_queue::run(ctx, job, parse_checked(&params)?).await,
         JobKind::Noop => run_noop(ctx, parse_checked(&params)?).await,
     }
 }

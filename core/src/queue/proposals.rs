@@ -79,6 +79,7 @@
 //!   proposed.
 
 use std::collections::{HashMap, HashSet, VecDeque};
+use std::sync::Arc;
 
 use nalgebra::{Isometry3, Point3, Vector3};
 
@@ -176,8 +177,11 @@ pub struct ProposalParams {
     /// within this many m/s of the track velocity along the beam (the cue's
     /// spread on the tuning drives: a few m/s, tails to ~10)...
     pub doppler_tolerance_mps: f64,
-    /// ... or within this share of the predicted radial speed.
+    /// ... or within this share of the predicted radial speed ...
     pub doppler_tolerance_share: f64,
+    /// ... or within this many standard errors of the cue (a far vehicle
+    /// with a few returns has a loose cue).
+    pub doppler_sigmas: f64,
     /// Fewest agreeing candidates (share of those with a cue) a proposal
     /// track needs: clutter that leaked through the background has a
     /// chirp offset unrelated to its apparent motion.
@@ -216,13 +220,15 @@ impl Default for ProposalParams {
             max_speed_mps: 45.0,
             doppler_tolerance_mps: 6.0,
             doppler_tolerance_share: 0.35,
+            doppler_sigmas: 1.5,
             doppler_min_agreement: 0.5,
         }
     }
 }
 
 impl ProposalParams {
-    fn check(&self) -> Result<()> {
+    /// Refuses out-of-range values, naming the field.
+    pub fn check(&self) -> Result<()> {
         let pos = [
             ("beta_s", self.beta_s),
             ("max_range_m", self.max_range_m),
@@ -277,17 +283,33 @@ impl ProposalParams {
                 ),
             ));
         }
-        if self.persist_reach < 2 || !(self.persist_tolerance_m > 0.0 && self.max_speed_mps > 0.0) {
-            return Err(Error::invalid(
-                "persist_reach",
-                "persist_reach >= 2, persist_tolerance_m > 0 and max_speed_mps > 0 are required",
-            ));
+        for (name, v, least) in [
+            ("persist_reach", self.persist_reach, 2),
+            ("min_points", self.min_points, 2),
+            ("max_peaks_per_row", self.max_peaks_per_row, 1),
+            ("min_hits", self.min_hits, 1),
+        ] {
+            if v < least {
+                return Err(Error::invalid(name, format!("must be >= {least}, got {v}")));
+            }
         }
-        if self.min_points < 2 || self.max_peaks_per_row == 0 || self.min_hits == 0 {
-            return Err(Error::invalid(
-                "min_points",
-                "min_points >= 2, max_peaks_per_row >= 1 and min_hits >= 1 are required",
-            ));
+        for (name, v) in [
+            ("persist_tolerance_m", self.persist_tolerance_m),
+            ("max_speed_mps", self.max_speed_mps),
+            ("doppler_tolerance_mps", self.doppler_tolerance_mps),
+            ("doppler_sigmas", self.doppler_sigmas),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(Error::invalid(name, format!("must be > 0, got {v}")));
+            }
+        }
+        for (name, v) in [
+            ("doppler_tolerance_share", self.doppler_tolerance_share),
+            ("doppler_min_agreement", self.doppler_min_agreement),
+        ] {
+            if !(0.0..=1.0).contains(&v) {
+                return Err(Error::invalid(name, format!("must be in [0, 1], got {v}")));
+            }
         }
         Ok(())
     }
@@ -328,6 +350,9 @@ pub struct Candidate {
     /// Radial speed over ground from the up/down-chirp offset, m/s
     /// (positive: receding); `None` without returns of both chirps.
     pub v_radial_mps: Option<f64>,
+    /// Standard error of `v_radial_mps`, m/s (from the range spread of each
+    /// chirp's returns).
+    pub v_radial_std_mps: Option<f64>,
     pub mean_excess_db: f64,
 }
 
@@ -389,9 +414,9 @@ impl WorldRect {
 
 /// The streaming proposal finder (module docs).
 #[derive(Debug)]
-pub struct ProposalFinder<'p> {
+pub struct ProposalFinder {
     params: ProposalParams,
-    poses: &'p PoseTrack,
+    poses: Arc<PoseTrack>,
     window: VecDeque<ScanState>,
     /// Index (in push order) of `window[0]`.
     first_index: usize,
@@ -402,9 +427,9 @@ pub struct ProposalFinder<'p> {
 }
 
 #[allow(non_snake_case)]
-impl<'p> ProposalFinder<'p> {
+impl ProposalFinder {
     /// A finder over scans whose radar poses are `poses`.
-    pub fn new(params: ProposalParams, poses: &'p PoseTrack) -> Result<Self> {
+    pub fn new(params: ProposalParams, poses: Arc<PoseTrack>) -> Result<Self> {
         params.check()?;
         Ok(ProposalFinder {
             params,
@@ -475,7 +500,7 @@ impl<'p> ProposalFinder<'p> {
             ));
         }
         let ts = scan.timestamp_us();
-        let T_scan = sensor_pose_at(self.poses, ts, POSE_EXTRAPOLATION_US)?;
+        let T_scan = sensor_pose_at(&self.poses, ts, POSE_EXTRAPOLATION_US)?;
         let T_enu_radar = T_scan.T_enu_sensor;
         // Radar velocity over ground in radar axes (step 2).
         let v_radar = T_enu_radar.rotation.inverse() * T_scan.v_enu_mps;
@@ -546,8 +571,9 @@ impl<'p> ProposalFinder<'p> {
             // ṙ of a static point along this beam.
             let rdot_static = -(v_radar.x * c + v_radar.y * s);
             let shift = p.beta_s * rdot_static;
-            let T_row = sensor_pose_at(self.poses, scan.timestamps_us[row], POSE_EXTRAPOLATION_US)?
-                .T_enu_sensor;
+            let T_row =
+                sensor_pose_at(&self.poses, scan.timestamps_us[row], POSE_EXTRAPOLATION_US)?
+                    .T_enu_sensor;
             for &(k, excess) in &peaks {
                 let r_meas = scan.range_m(k);
                 let r = if up { r_meas - shift } else { r_meas + shift };
@@ -570,7 +596,7 @@ impl<'p> ProposalFinder<'p> {
             .map(|b| -> Result<WorldRect> {
                 let T = match b.t_us {
                     Some(t) if t != ts => {
-                        sensor_pose_at(self.poses, t, POSE_EXTRAPOLATION_US)?.T_enu_sensor
+                        sensor_pose_at(&self.poses, t, POSE_EXTRAPOLATION_US)?.T_enu_sensor
                     }
                     _ => T_enu_radar,
                 };
@@ -698,6 +724,30 @@ impl<'p> ProposalFinder<'p> {
                 (Some(u), Some(d)) => Some((u - d) / (2.0 * p.beta_s)),
                 _ => None,
             };
+            // Its standard error: the spread of each chirp's ranges (a
+            // vehicle's faces span metres of range), pooled when a chirp
+            // has one return.
+            let spread = |up: bool| {
+                let v: Vec<f64> = raw
+                    .iter()
+                    .filter(|r| r.up_chirp == up)
+                    .map(|r| r.range_m)
+                    .collect();
+                let n = v.len() as f64;
+                let m = v.iter().sum::<f64>() / n.max(1.0);
+                let var = if v.len() >= 2 {
+                    Some(v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1.0))
+                } else {
+                    None
+                };
+                (n, var)
+            };
+            let v_radial_std = v_radial.map(|_| {
+                let ((nu, vu), (nd, vd)) = (spread(true), spread(false));
+                let pooled = vu.or(vd).unwrap_or(1.0);
+                let se = (vu.unwrap_or(pooled) / nu + vd.unwrap_or(pooled) / nd).sqrt();
+                se / (2.0 * p.beta_s)
+            });
             let shift_m = v_radial.map_or(0.0, |v| p.beta_s * v);
             let corrected: Vec<RadarReturn> = raw
                 .iter()
@@ -783,6 +833,7 @@ impl<'p> ProposalFinder<'p> {
                 points: pts.len(),
                 rows: rows.len(),
                 v_radial_mps: v_radial,
+                v_radial_std_mps: v_radial_std,
                 mean_excess_db: pts.iter().map(|r| f64::from(r.excess_db)).sum::<f64>() / n,
             });
         }
@@ -1014,7 +1065,8 @@ pub fn persist(
             let predicted = (v[0] * ux + v[1] * uy) / n;
             let allowed = params
                 .doppler_tolerance_mps
-                .max(params.doppler_tolerance_share * predicted.abs());
+                .max(params.doppler_tolerance_share * predicted.abs())
+                .max(params.doppler_sigmas * c.v_radial_std_mps.unwrap_or(0.0));
             judged += 1;
             agree += usize::from((v_r - predicted).abs() <= allowed);
         }

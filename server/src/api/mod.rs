@@ -11,6 +11,7 @@ pub mod middleware;
 mod openapi;
 mod overlays;
 mod points;
+mod queue;
 mod review;
 pub mod review_types;
 mod runs;
@@ -270,6 +271,10 @@ pub fn router(state: AppState) -> Router {
             post(review::merge),
         )
         .route("/label-versions/{id}/reviews", get(review::list_reviews))
+        .route(
+            "/label-versions/{id}/review-queue",
+            get(queue::review_queue),
+        )
         .route(
             "/label-versions/{id}/reviews/{timestamp_us}",
             put(review::put_review),

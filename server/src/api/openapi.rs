@@ -130,6 +130,7 @@ pub async fn openapi_json() -> Json<utoipa::openapi::OpenApi> {
 pub fn document() -> utoipa::openapi::OpenApi {
     let mut doc = ApiDoc::openapi();
     doc.merge(super::review::ReviewDoc::openapi());
+    doc.merge(super::queue::QueueDoc::openapi());
     close_flattened(&mut doc);
     doc
 }

@@ -1,0 +1,201 @@
+//! The `review-queue` job: the ranked places where a label version is most
+//! likely wrong or missing ([`radlab_core::queue`]), stored per version.
+//!
+//! On a radar version the sequence's radar scans are streamed in chunks of
+//! [`CHUNK_SCANS`] (decoded on [`THREADS`] blocking threads, then pushed
+//! through the radar-only proposal finder in scan order, which keeps only
+//! the returns of the scans its background window needs), so memory stays
+//! bounded on any drive. Label risks are computed on every version from
+//! its boxes and the version frame's poses. The queue replaces the
+//! version's previous one in one transaction.
+
+use std::collections::{BTreeMap, HashMap};
+use std::sync::Arc;
+use std::time::Instant;
+
+use radlab_core::boreas::RadarScan;
+use radlab_core::labels::{LabelBox, LabelFrame};
+use radlab_core::queue::proposals::{Candidate, ProposalFinder, ScanInput, persist};
+use radlab_core::queue::risks::label_risks;
+use radlab_core::queue::{self, QueueItem};
+use radlab_store::sequences::RadarScanRow;
+use radlab_store::{Store, jobs, labels, now_us};
+use serde_json::{Value, json};
+
+use crate::context::{JobContext, run_blocking};
+use crate::inputs::{pose_track, process_chunk, read_chunk, seq_radar};
+use crate::params::ReviewQueueParams;
+use crate::{Error, Result};
+
+/// Scans read and decoded per chunk.
+pub const CHUNK_SCANS: usize = 16;
+/// Decoding threads per chunk.
+pub const THREADS: usize = 2;
+
+/// What one computation found.
+#[derive(Debug, Clone)]
+pub struct QueueSummary {
+    pub label_version_id: i64,
+    pub scans: usize,
+    pub items: Vec<QueueItem>,
+    /// Seconds spent on the radar scans (read, decode, proposals).
+    pub radar_seconds: f64,
+}
+
+impl QueueSummary {
+    pub fn to_json(&self) -> Value {
+        let mut by_kind: BTreeMap<&str, usize> = BTreeMap::new();
+        for it in &self.items {
+            *by_kind.entry(it.kind.as_str()).or_default() += 1;
+        }
+        json!({
+            "label_version_id": self.label_version_id,
+            "scans": self.scans,
+            "items": self.items.len(),
+            "by_kind": by_kind,
+            "radar_scans_per_s": if self.radar_seconds > 0.0 { self.scans as f64 / self.radar_seconds } else { 0.0 },
+        })
+    }
+}
+
+async fn step(ctx: Option<&JobContext>, fraction: f64, message: &str) -> Result<()> {
+    match ctx {
+        Some(c) => c.step(fraction, message).await,
+        None => Ok(()),
+    }
+}
+
+/// Compute the queue of `p.version` and store it (replacing any earlier
+/// queue). `on_progress(done, total)` sees every chunk of radar scans.
+pub async fn compute_and_store(
+    store: &Store,
+    ctx: Option<&JobContext>,
+    p: &ReviewQueueParams,
+    on_progress: &(dyn Fn(usize, usize) + Send + Sync),
+) -> Result<QueueSummary> {
+    let version = p.version;
+    let info = labels::get_label_version(&store.pool, version)
+        .await
+        .map_err(|e| match e {
+            radlab_store::Error::NotFound { .. } => {
+                Error::params("params.version", format!("no label version {version}"))
+            }
+            other => other.into(),
+        })?;
+    let seq = info.sequence_id;
+    step(ctx, 0.0, &format!("loading label version {version}")).await?;
+    let doc = labels::load_document(&store.pool, version, None).await?;
+    let mut items: Vec<QueueItem> = Vec::new();
+    let mut scans_seen = 0usize;
+    let mut radar_seconds = 0.0;
+    let sensor = match info.frame {
+        LabelFrame::Radar => "radar",
+        LabelFrame::Lidar => "lidar",
+    };
+    let poses = Arc::new(pose_track(&store.pool, seq, sensor).await?);
+    if info.frame == LabelFrame::Radar {
+        let t0 = Instant::now();
+        let radar = seq_radar(store, seq).await?;
+        let mut params = p.proposals;
+        params.beta_s = radar.beta_s;
+        let mut finder = Some(ProposalFinder::new(params, poses.clone())?);
+        let mut boxes_of: HashMap<i64, Vec<LabelBox>> = doc
+            .scans
+            .iter()
+            .map(|s| (s.timestamp_us, s.boxes.clone()))
+            .collect();
+        let total = radar.scans.len();
+        let mut candidates: Vec<Candidate> = Vec::new();
+        let mut states: Vec<()> = vec![(); THREADS];
+        for (c, chunk) in radar.scans.chunks(CHUNK_SCANS).enumerate() {
+            let done = c * CHUNK_SCANS;
+            step(
+                ctx,
+                0.9 * done as f64 / total.max(1) as f64,
+                &format!("review queue: scan {done} of {total}"),
+            )
+            .await?;
+            on_progress(done, total);
+            let work: Vec<(RadarScanRow, Vec<LabelBox>)> = chunk
+                .iter()
+                .map(|r| {
+                    (
+                        r.clone(),
+                        boxes_of.remove(&r.timestamp_us).unwrap_or_default(),
+                    )
+                })
+                .collect();
+            let items_in = read_chunk(store, work).await?;
+            let offset_m = radar.offset_m;
+            let mut f = finder.take().expect("finder is put back after every chunk");
+            let (st, fin, found) = run_blocking(move || {
+                let mut st = states;
+                let decoded: Vec<(RadarScan, Vec<LabelBox>)> = process_chunk(
+                    items_in,
+                    offset_m,
+                    &mut st,
+                    &|_: &mut (), _row: &RadarScanRow, scan: RadarScan, boxes: Vec<LabelBox>| {
+                        Ok((scan, boxes))
+                    },
+                )?;
+                let mut found = Vec::new();
+                for (scan, boxes) in &decoded {
+                    found.extend(f.push(ScanInput { scan, boxes })?);
+                }
+                Ok((st, f, found))
+            })
+            .await?;
+            states = st;
+            finder = Some(fin);
+            candidates.extend(found);
+            scans_seen += chunk.len();
+        }
+        on_progress(total, total);
+        step(ctx, 0.9, "review queue: persistence of the proposals").await?;
+        let f = finder.take().expect("finder");
+        let poses_p = poses.clone();
+        let proposals = run_blocking(move || {
+            candidates.extend(f.finish());
+            Ok(persist(&candidates, &poses_p, &params)?)
+        })
+        .await?;
+        items.extend(queue::proposal_items(&proposals));
+        radar_seconds = t0.elapsed().as_secs_f64();
+    } else {
+        scans_seen = doc.scans.len();
+    }
+    step(ctx, 0.93, "review queue: label risks").await?;
+    let risk_params = p.risks;
+    let poses_r = poses.clone();
+    let risks = run_blocking(move || Ok(label_risks(&doc.scans, &poses_r, &risk_params)?)).await?;
+    items.extend(risks);
+    queue::rank(&mut items);
+    step(ctx, 0.97, "storing the review queue").await?;
+    let mut tx = store
+        .pool
+        .begin()
+        .await
+        .map_err(radlab_store::Error::from)?;
+    radlab_store::queue::replace_queue(
+        &mut tx,
+        version,
+        ctx.map(|c| c.job_id),
+        scans_seen,
+        &items,
+        now_us(),
+    )
+    .await?;
+    tx.commit().await.map_err(radlab_store::Error::from)?;
+    Ok(QueueSummary {
+        label_version_id: version,
+        scans: scans_seen,
+        items,
+        radar_seconds,
+    })
+}
+
+/// The job.
+pub async fn run(ctx: &JobContext, _job: &jobs::Job, p: ReviewQueueParams) -> Result<Value> {
+    let s = compute_and_store(&ctx.store, Some(ctx), &p, &|_, _| {}).await?;
+    Ok(s.to_json())
+}
