@@ -387,3 +387,92 @@ fn radar_only_proposals_find_the_vehicles_the_lidar_missed() {
     // Parked vehicles are static to the background test by design.
     assert!(t.parked.n > 0);
 }
+
+/// Label risks on perturbed truth (issue 15, "Must show"): on the report
+/// seeds, 5 % of the boxes shifted by 2 m, 2 % flipped by 180°, and 2 %
+/// false single-scan boxes added; the recall of each perturbation in the
+/// top 10 % of the (risk) queue, and the precision at 50 and 200.
+#[test]
+fn label_risks_rank_shifted_and_flipped_boxes_first() {
+    use radlab_core::queue::risks::{RiskParams, label_risks};
+    use radlab_core::queue::{QueueItem, rank};
+    use rand::Rng;
+    let mut tot: BTreeMap<&str, Count> = BTreeMap::new();
+    let (mut p50, mut p200, mut n50, mut n200) = (0usize, 0usize, 0usize, 0usize);
+    for (scenario, seed) in [
+        (Scenario::Highway, 201u64),
+        (Scenario::Urban, 202),
+        (Scenario::Mixed, 203),
+    ] {
+        let d = drive(scenario, 12.0, seed);
+        let mut scans = d.truth.scans.clone();
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xbad_b0c5);
+        // (scan ts, box index) -> what was done to it.
+        let mut what: BTreeMap<(i64, usize), &'static str> = BTreeMap::new();
+        for s in &mut scans {
+            let n = s.boxes.len();
+            for i in 0..n {
+                let u: f64 = rng.random();
+                if u < 0.05 {
+                    let a: f64 = rng.random::<f64>() * std::f64::consts::TAU;
+                    s.boxes[i].x += 2.0 * a.cos();
+                    s.boxes[i].y += 2.0 * a.sin();
+                    what.insert((s.timestamp_us, i), "shift 2 m");
+                } else if u < 0.07 {
+                    s.boxes[i].yaw += std::f64::consts::PI;
+                    what.insert((s.timestamp_us, i), "flip 180°");
+                }
+            }
+            let extra = (0..n).filter(|_| rng.random::<f64>() < 0.02).count();
+            for k in 0..extra {
+                let mut b = s.boxes[0].clone();
+                b.x = rng.random_range(-60.0..60.0);
+                b.y = rng.random_range(-60.0..60.0);
+                b.track_id = Some(format!("false-{}-{k}", s.timestamp_us));
+                what.insert((s.timestamp_us, s.boxes.len()), "false box");
+                s.boxes.push(b);
+            }
+        }
+        let mut items: Vec<QueueItem> =
+            label_risks(&scans, &d.poses, &RiskParams::default()).unwrap();
+        rank(&mut items);
+        let id_of = |ts: i64, i: usize| format!("{ts}.{i}");
+        // The top 10 % of a queue that ranks every box: a tenth of the
+        // version's boxes (items beyond the flagged ones rank below all).
+        let n_boxes: usize = scans.iter().map(|s| s.boxes.len()).sum();
+        let top = n_boxes.div_ceil(10).min(items.len());
+        let top_ids: HashSet<String> = items[..top]
+            .iter()
+            .filter_map(|i| i.box_id.clone())
+            .collect();
+        for (&(ts, i), &k) in &what {
+            tot.entry(k)
+                .or_default()
+                .add(top_ids.contains(&id_of(ts, i)));
+        }
+        let perturbed: HashSet<String> = what.keys().map(|&(ts, i)| id_of(ts, i)).collect();
+        let hit = |it: &QueueItem| it.box_id.as_ref().is_some_and(|b| perturbed.contains(b));
+        p50 += items.iter().take(50).filter(|i| hit(i)).count();
+        n50 += items.len().min(50);
+        p200 += items.iter().take(200).filter(|i| hit(i)).count();
+        n200 += items.len().min(200);
+    }
+    println!("label risks on perturbed truth, report seeds 201-203, 12 s each:");
+    for (k, c) in &tot {
+        println!("  {k}: recall in the top 10 % of the queue {c}");
+    }
+    let (prec50, prec200) = (p50 as f64 / n50 as f64, p200 as f64 / n200 as f64);
+    println!("  precision at 50: {prec50:.3} ({p50}/{n50}) | at 200: {prec200:.3} ({p200}/{n200})");
+    // Shifts and flips are what track_jump is for; false boxes need radar
+    // or lidar support (not built yet), so no floor for them.
+    // Measured: shifts 0.890, flips 0.956, precision at 50 0.987, at 200
+    // 0.890; floors below them.
+    assert!(
+        tot["shift 2 m"].rate() >= 0.75,
+        "shifts {}",
+        tot["shift 2 m"]
+    );
+    assert!(tot["flip 180°"].rate() >= 0.8, "flips {}", tot["flip 180°"]);
+    assert!(prec50 >= 0.85, "precision at 50 {prec50:.3}");
+    assert!(prec200 >= 0.7, "precision at 200 {prec200:.3}");
+}

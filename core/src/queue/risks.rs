@@ -237,36 +237,52 @@ pub fn label_risks(
             }
         }
         // Jumps, flips and Doppler conflicts need neighbours in time.
-        for k in 0..boxes.len() {
-            let p = &boxes[k];
-            if k > 0 {
-                let q = &boxes[k - 1];
-                let turn = wrap_angle(p.yaw - q.yaw).abs();
-                if turn > params.flip_angle_rad {
-                    out.push(item(
-                        scans,
-                        p,
-                        QueueKind::TrackJump,
-                        0.7 + 0.3 * rising(turn - params.flip_angle_rad, 0.3),
-                        format!(
-                            "heading turns {:.0}° from the previous box of track {track}: flipped?",
-                            turn.to_degrees()
-                        ),
-                    ));
-                }
+        let turn = |i: usize, j: usize| wrap_angle(boxes[j].yaw - boxes[i].yaw).abs();
+        let residual_at = |k: usize| -> Option<f64> {
+            if k == 0 || k + 1 >= boxes.len() {
+                return None;
             }
-            if k == 0 || k + 1 == boxes.len() {
-                continue;
-            }
-            let (a, c) = (&boxes[k - 1], &boxes[k + 1]);
+            let (a, p, c) = (&boxes[k - 1], &boxes[k], &boxes[k + 1]);
             let span = (c.t_us - a.t_us) as f64;
             if span <= 0.0 {
-                continue;
+                return None;
             }
             let w = (p.t_us - a.t_us) as f64 / span;
             let (ex, ey) = (a.x + w * (c.x - a.x), a.y + w * (c.y - a.y));
-            let residual = (p.x - ex).hypot(p.y - ey);
-            if residual > params.jump_residual_m {
+            Some((p.x - ex).hypot(p.y - ey))
+        };
+        let flip = params.flip_angle_rad;
+        for k in 0..boxes.len() {
+            let p = &boxes[k];
+            // A flip at k, unless it is the turn back after a single
+            // flipped box at k-1 (k-2 and k agree): that one is k-1's item.
+            if k > 0
+                && turn(k - 1, k) > flip
+                && !(k >= 2 && turn(k - 2, k - 1) > flip && turn(k - 2, k) <= flip)
+            {
+                let t = turn(k - 1, k);
+                out.push(item(
+                    scans,
+                    p,
+                    QueueKind::TrackJump,
+                    0.7 + 0.3 * rising(t - flip, 0.3),
+                    format!(
+                        "heading turns {:.0}° from the previous box of track {track}: flipped?",
+                        t.to_degrees()
+                    ),
+                ));
+            }
+            let Some(residual) = residual_at(k) else {
+                continue;
+            };
+            // A neighbour of a jumped box is pulled off by about half the
+            // jump: the item belongs to the neighbour with the larger one.
+            let collateral = [k.checked_sub(1), Some(k + 1)]
+                .into_iter()
+                .flatten()
+                .filter_map(residual_at)
+                .any(|r| r > 1.5 * residual);
+            if residual > params.jump_residual_m && !collateral {
                 out.push(item(
                     scans,
                     p,
@@ -277,6 +293,8 @@ pub fn label_risks(
                     ),
                 ));
             }
+            let (a, c) = (&boxes[k - 1], &boxes[k + 1]);
+            let span = (c.t_us - a.t_us) as f64;
             let b = get(p);
             if let Some(d) = b.doppler
                 && let Some(v_long) = d.v_long
