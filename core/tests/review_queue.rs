@@ -463,10 +463,17 @@ fn label_risks_rank_shifted_and_flipped_boxes_first() {
     }
     let (prec50, prec200) = (p50 as f64 / n50 as f64, p200 as f64 / n200 as f64);
     println!("  precision at 50: {prec50:.3} ({p50}/{n50}) | at 200: {prec200:.3} ({p200}/{n200})");
-    // Shifts and flips are what track_jump is for; false boxes need radar
-    // or lidar support (not built yet), so no floor for them.
-    // Measured: shifts 0.890, flips 0.956, precision at 50 0.987, at 200
-    // 0.890; floors below them.
+    // Shifts and flips are what track_jump is for. The false boxes here
+    // are single-scan tracks, which the single-box lint finds; a false
+    // positive that persists over scans needs radar or lidar support (not
+    // built yet).
+    // Measured: shifts 0.890, flips 0.956, false boxes 1.000, precision at
+    // 50 0.987, at 200 0.912; floors below them.
+    assert!(
+        tot["false box"].rate() >= 0.8,
+        "false boxes {}",
+        tot["false box"]
+    );
     assert!(
         tot["shift 2 m"].rate() >= 0.75,
         "shifts {}",

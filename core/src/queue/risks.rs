@@ -20,7 +20,8 @@
 //!   centres), allowing `max(doppler_floor_mps, doppler_sigmas · v_long_std)`.
 //! - **`lint`**: a class other than its track's majority class; length or
 //!   width more than `size_tolerance` (relative) off the track's median;
-//!   two boxes of one scan overlapping by BEV IoU >= `duplicate_iou`.
+//!   two boxes of one scan overlapping by BEV IoU >= `duplicate_iou`; a
+//!   track of a single box.
 //!
 //! Scores are in [0, 1], rising with the size of the violation
 //! (`1 − e^{−excess/scale}` forms), so the kinds rank together.
@@ -207,6 +208,17 @@ pub fn label_risks(
                     ));
                 }
             }
+        }
+        // A track of one box: a vehicle stays in view for many scans, a
+        // false positive for one.
+        if boxes.len() == 1 {
+            out.push(item(
+                scans,
+                &boxes[0],
+                QueueKind::Lint,
+                0.45,
+                format!("track {track} has a single box: a false positive?"),
+            ));
         }
         // Size outliers.
         if boxes.len() >= 3 {
