@@ -238,7 +238,7 @@ async fn main() {
     // 1,000 edits over the draft, spread over 200 scans; each a PATCH with If-Match.
     let mut save_ms = Vec::new();
     for e in 0..1000usize {
-        let ts = t0_us + ((e % 200) * 70) as i64 * 250_000;
+        let ts = t0_us + ((e % 200) * (n_scans / 200)) as i64 * 250_000;
         let (s, sc, _) = api
             .call(
                 "GET",
