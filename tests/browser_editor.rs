@@ -657,3 +657,133 @@ async fn editor_draws_edits_interpolates_resolves_conflicts_and_reviews() {
     b.quit().await.ok();
     result.expect("browser checks");
 }
+
+/// The review queue in review mode: a draft of a version whose moving
+/// vehicles the lidar "missed" lists its parent's queue; accepting a
+/// radar-only proposal adds the proposed box to the draft; a viewer sees
+/// the queue without the accept buttons.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn review_queue_proposals_are_accepted_into_the_draft() {
+    let env = Env::new();
+    let (seq_dir, sid) = env.ingest_sim();
+    let mut doc: Value = serde_json::from_slice(
+        &std::fs::read(seq_dir.join("groundtruth/radar_boxes.json")).unwrap(),
+    )
+    .unwrap();
+    for s in doc["scans"].as_array_mut().unwrap() {
+        s["boxes"].as_array_mut().unwrap().retain(|b| {
+            f(&b["vx"]).hypot(f(&b["vy"])) < 5.0 || f(&b["x"]).hypot(f(&b["y"])) > 50.0
+        });
+    }
+    let file = env.path().join("missed.json");
+    std::fs::write(&file, serde_json::to_vec(&doc).unwrap()).unwrap();
+    let sid_s = sid.to_string();
+    let v = env.run_json(&[
+        "import-labels",
+        &sid_s,
+        "--file",
+        file.to_str().unwrap(),
+        "--kind",
+        "radar",
+    ])["label_version_id"]
+        .as_i64()
+        .unwrap();
+    let out = env.run(&["review-queue", &v.to_string()]);
+    assert!(out.status.success(), "{}", common::stderr_of(&out));
+    let ann = env.add_user("ann", "annotator");
+    let viewer = env.add_user("vic", "viewer");
+    let server = env.serve(&[]);
+    let c_ann = client_with_token(&ann);
+    let r = c_ann
+        .post(server.api(&format!("/label-versions/{v}/drafts")))
+        .json(&json!({}))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 201);
+    let draft = r.json::<Value>().await.unwrap()["id"].as_i64().unwrap();
+
+    let (_drv, driver_url) = start_chromedriver();
+    let (driver, _profile) = session(&driver_url).await;
+    let hash = format!("#/sequences/{sid}/edit/{draft}/0?mode=review");
+    open_as(&driver, &server.url, &ann, &hash).await;
+    wait_for(
+        &driver,
+        "the parent's queue with accept buttons",
+        "return !!document.querySelector('#review-queue button.accept-proposal');",
+    )
+    .await;
+    let heading = js(
+        &driver,
+        "return document.querySelector('#review-queue h4').textContent;",
+    )
+    .await;
+    assert!(
+        heading.as_str().unwrap().contains(&format!("of #{v}")),
+        "{heading}"
+    );
+    let ts = js(
+        &driver,
+        "return Number(document.querySelector('#review-queue button.accept-proposal').getAttribute('data-ts'));",
+    )
+    .await
+    .as_i64()
+    .unwrap();
+    let before_boxes = get(
+        &c_ann,
+        &server.api(&format!("/label-versions/{draft}/scans/{ts}")),
+    )
+    .await;
+    let n_before = before_boxes["boxes"].as_array().unwrap().len();
+    let before = saves(&driver).await;
+    js(
+        &driver,
+        "document.querySelector('#review-queue button.accept-proposal').click(); return true;",
+    )
+    .await;
+    wait_saved(&driver, before).await;
+    wait_for(
+        &driver,
+        "the button says accepted",
+        "return [...document.querySelectorAll('#review-queue button.accept-proposal')].some((b) => b.textContent === 'accepted' && b.disabled);",
+    )
+    .await;
+    let after = get(
+        &c_ann,
+        &server.api(&format!("/label-versions/{draft}/scans/{ts}")),
+    )
+    .await;
+    let boxes = after["boxes"].as_array().unwrap();
+    assert_eq!(boxes.len(), n_before + 1, "{after}");
+    let added = boxes
+        .iter()
+        .find(|b| b["source"] == "proposal")
+        .expect("the proposal's box");
+    assert!(
+        added["box_id"].is_string() && added["t_us"].is_i64(),
+        "{added}"
+    );
+    // The parent is untouched.
+    let parent = get(
+        &c_ann,
+        &server.api(&format!("/label-versions/{v}/scans/{ts}")),
+    )
+    .await;
+    assert_eq!(parent["boxes"].as_array().unwrap().len(), n_before);
+
+    // A viewer sees the queue, and no accept button.
+    open_as(&driver, &server.url, &viewer, &hash).await;
+    wait_for(
+        &driver,
+        "the queue for the viewer",
+        "return !!document.querySelector('#review-queue li');",
+    )
+    .await;
+    let buttons = js(
+        &driver,
+        "return document.querySelectorAll('#review-queue button.accept-proposal').length;",
+    )
+    .await;
+    assert_eq!(buttons, json!(0));
+    driver.quit().await.ok();
+}

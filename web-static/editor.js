@@ -262,16 +262,35 @@ async function createEditor(ctx, seqId, versionId) {
     } catch (e) { /* an older server: no per-scan states */ }
   }
   async function loadQueue() {
-    // The review queue (its own issue): shown only when the server has it.
+    // The review queue of this version; a draft without one shows its
+    // parent's (the queue is computed on the version under review).
     try {
-      const r = await apiFetch(`/label-versions/${versionId}/review-queue?limit=20`);
+      let from = versionId;
+      let r = await apiFetch(`/label-versions/${versionId}/review-queue?limit=50`);
+      if (!r.ok && version.state === "draft" && version.parents && version.parents.length) {
+        from = version.parents[0];
+        r = await apiFetch(`/label-versions/${from}/review-queue?limit=50`);
+      }
       if (!r.ok) return;
       const q = await r.json();
       if (!q.items || !q.items.length) return;
       const byTs = new Map(scans.map((s, i) => [s.timestamp_us, i]));
-      queueArea.replaceChildren(el("h4", { text: `Review queue (${q.total})` }), el("ol", {}, ...q.items.map((it) => {
-        const a = el("a", { href: `#/sequences/${seqId}/edit/${versionId}/${byTs.get(it.timestamp_us) ?? 0}?mode=review`, text: `${it.kind} · ${it.score.toFixed(2)}` });
-        return el("li", { title: it.reason || "" }, a);
+      const title = `Review queue (${q.total})` + (from !== versionId ? ` of #${from}` : "");
+      queueArea.replaceChildren(el("h4", { text: title }), el("ol", {}, ...q.items.map((it) => {
+        const idx = byTs.get(it.timestamp_us) ?? 0;
+        const a = el("a", { href: `#/sequences/${seqId}/edit/${versionId}/${idx}?mode=review`, text: `${it.kind} · ${it.score.toFixed(2)}` });
+        const li = el("li", { title: it.reason || "", "data-kind": it.kind }, a);
+        if (it.kind === "radar_only" && it.box && ed.canEdit) {
+          // Accepting a radar-only proposal adds its box to this draft.
+          const b = el("button", { class: "accept-proposal", "data-ts": String(it.timestamp_us), text: "accept" });
+          b.addEventListener("click", async () => {
+            b.disabled = true;
+            const body = await patchScan(idx, [{ op: "add", box: { ...it.box, source: "proposal" } }]);
+            if (body) { b.textContent = "accepted"; go(idx); } else { b.disabled = false; }
+          });
+          li.append(" ", b);
+        }
+        return li;
       })));
     } catch (e) { /* no queue */ }
   }
