@@ -769,4 +769,26 @@ fn navtech_driver_bags_ingest_to_the_folders_scans() {
         assert!(err.contains(needle), "error lacks {needle:?}: {err}");
     }
     assert_eq!(db_counts(&env.db_path()), before, "something was stored");
+
+    // On a fresh store the scans assembled before the bad message were
+    // new blobs: the failed ingest removes them again.
+    let fresh = Env::new();
+    let out = fresh.run(&["ingest", bad.to_str().unwrap()]);
+    assert!(!out.status.success());
+    let blobs = fresh.path().join("radlab-data/blobs");
+    let mut left = Vec::new();
+    let mut stack = vec![blobs.clone()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).into_iter().flatten().flatten() {
+            if e.path().is_dir() {
+                stack.push(e.path());
+            } else {
+                left.push(e.path());
+            }
+        }
+    }
+    assert!(
+        left.is_empty(),
+        "a failed Navtech ingest left blobs: {left:?}"
+    );
 }

@@ -737,6 +737,29 @@ pub async fn ingest_mcap(
     opts: &IngestOptions,
     progress: &dyn Progress,
 ) -> Result<IngestOutcome> {
+    // Blobs this ingest created (assembled Navtech scans): removed again
+    // when it fails, so a failed ingest leaves nothing behind.
+    let mut new_blobs: Vec<String> = Vec::new();
+    let r = ingest_mcap_inner(store, path, opts, progress, &mut new_blobs).await;
+    if r.is_err()
+        && !new_blobs.is_empty()
+        && let Err(c) = store.delete_unreferenced_blobs(&new_blobs).await
+    {
+        tracing::warn!(
+            "failed MCAP ingest: cannot remove its {} new blobs: {c}",
+            new_blobs.len()
+        );
+    }
+    r
+}
+
+async fn ingest_mcap_inner(
+    store: &Store,
+    path: &Path,
+    opts: &IngestOptions,
+    progress: &dyn Progress,
+    new_blobs: &mut Vec<String>,
+) -> Result<IngestOutcome> {
     let bag_path = path
         .canonicalize()
         .map_err(|e| Error::input(path.display().to_string(), format!("cannot open bag: {e}")))?;
@@ -861,7 +884,13 @@ pub async fn ingest_mcap(
         let step = async {
             let rel_path = format!("{bag_file_name}#{}/{}", s.topic, s.t_us);
             let (storage, location) = match s.bytes {
-                Some(bytes) => ("blob", store.put_blob(&s.blake3, bytes).await?),
+                Some(bytes) => {
+                    let (key, created) = store.put_blob_new(&s.blake3, bytes).await?;
+                    if created {
+                        new_blobs.push(key.clone());
+                    }
+                    ("blob", key)
+                }
                 None => ("in-place", bag_str.clone()),
             };
             let file_id = sequences::insert_file(
