@@ -194,6 +194,34 @@ async fn review_queue_finds_removed_vehicles_and_a_shifted_box() {
         removed_boxes.len()
     );
     assert!(on_removed >= 1, "{radar_only:#?}");
+    // The per-vehicle Doppler speed of the proposed boxes.
+    let with_v: Vec<f64> = radar_only
+        .iter()
+        .filter_map(|it| it["box"]["doppler"]["v_long"].as_f64())
+        .collect();
+    let speeds: Vec<f64> = radar_only
+        .iter()
+        .filter(|it| it["box"]["doppler"]["v_long"].is_f64())
+        .map(|it| speed(&it["box"]))
+        .collect();
+    let mut err: Vec<f64> = with_v
+        .iter()
+        .zip(&speeds)
+        .map(|(v, s)| (v.abs() - s).abs())
+        .collect();
+    err.sort_by(f64::total_cmp);
+    println!(
+        "Doppler v_long on {} of {} radar_only boxes; median | |v_long| - track speed | {:?} m/s",
+        with_v.len(),
+        radar_only.len(),
+        err.get(err.len() / 2)
+    );
+    assert!(!with_v.is_empty(), "no proposal has a Doppler speed");
+    assert!(err[err.len() / 2] < 4.0, "{err:?}");
+    assert!(
+        radar_only.iter().all(|it| it["box"]["doppler"].is_object()),
+        "every proposal was estimated (or rejected with its pair counts)"
+    );
     assert!(
         on_removed * 2 >= radar_only.len(),
         "most proposals are on removed vehicles: {on_removed} of {}",

@@ -11,7 +11,10 @@ use std::time::Instant;
 
 use radlab_core::boreas::poses::PoseTrack;
 use radlab_core::boreas::radar::{RadarDecodeOptions, RadarScan, decode_radar_png};
-use radlab_core::doppler::{BETA_DEFAULT_S, EgoParams, EgoVelocityEstimator};
+use radlab_core::doppler::{
+    BETA_DEFAULT_S, EgoParams, EgoVelocityEstimator, UndistortOptions, VehicleDopplerEstimator,
+    VehicleParams, undistort,
+};
 use radlab_core::labels::LabelDocument;
 use radlab_core::queue::proposals::{ProposalFinder, ProposalParams, ScanInput, persist};
 use radlab_core::queue::risks::{RiskParams, label_risks};
@@ -69,6 +72,44 @@ fn main() {
     let found = persist(&cands, &poses, &params).expect("persist");
     let dt_q = t.elapsed().as_secs_f64();
 
+    // The job's second pass: the per-vehicle Doppler speed of every
+    // proposal, on the scans that have one (ego from the truth here, the
+    // stored estimate or the pose in the job).
+    let t = Instant::now();
+    let mut veh = VehicleDopplerEstimator::new(
+        VehicleParams::recentred(BETA_DEFAULT_S),
+        scans[0].num_bins,
+        scans[0].resolution_m,
+    )
+    .expect("vehicle doppler");
+    let (mut with_v, mut passes) = (0usize, 0usize);
+    for (scan, ts) in scans.iter().zip(&truth.scans) {
+        let boxes: Vec<_> = found
+            .iter()
+            .filter(|p| p.scan_timestamp_us == ts.timestamp_us)
+            .map(|p| p.label.clone())
+            .collect();
+        if boxes.is_empty() {
+            continue;
+        }
+        let g = ts.ego.expect("truth ego");
+        let corr = undistort(
+            scan,
+            g.vx,
+            g.vy,
+            &UndistortOptions::doppler_only(BETA_DEFAULT_S),
+        )
+        .expect("undistort");
+        passes += 1;
+        with_v += veh
+            .estimate_scan(&corr, &boxes)
+            .expect("estimate")
+            .iter()
+            .filter(|r| r.v_long_mps.is_some())
+            .count();
+    }
+    let dt_d = t.elapsed().as_secs_f64();
+
     let t = Instant::now();
     let risks = label_risks(&truth.scans, &poses, &RiskParams::default()).expect("risks");
     let dt_r = t.elapsed().as_secs_f64();
@@ -104,7 +145,12 @@ fn main() {
         n as f64 / dt_e
     );
     println!(
-        "  queue / ego time ratio: {:.2} (< 1: the queue is faster)",
-        dt_q / dt_e
+        "  Doppler speed of the proposals: {passes} scans with proposals in {dt_d:.2} s, {with_v} of {} estimated",
+        found.len()
+    );
+    println!(
+        "  queue / ego time ratio: {:.2} proposals only, {:.2} with their Doppler (< 1: the queue is faster)",
+        dt_q / dt_e,
+        (dt_q + dt_d) / dt_e
     );
 }

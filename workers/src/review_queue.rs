@@ -5,7 +5,8 @@
 //! [`CHUNK_SCANS`] (decoded on [`THREADS`] blocking threads, then pushed
 //! through the radar-only proposal finder in scan order, which keeps only
 //! the returns of the scans its background window needs), so memory stays
-//! bounded on any drive. Label risks are computed on every version from
+//! bounded on any drive. A second pass over the scans with proposals
+//! gives each proposed box its per-vehicle Doppler speed. Label risks are computed on every version from
 //! its boxes and the version frame's poses. The queue replaces the
 //! version's previous one in one transaction.
 
@@ -13,11 +14,15 @@ use std::collections::{BTreeMap, HashMap};
 use std::sync::Arc;
 use std::time::Instant;
 
+use radlab_core::annotate::POSE_EXTRAPOLATION_US;
 use radlab_core::boreas::RadarScan;
+use radlab_core::doppler::{UndistortOptions, VehicleDopplerEstimator, VehicleParams, undistort};
+use radlab_core::labels::DopplerEstimate;
 use radlab_core::labels::{LabelBox, LabelFrame};
-use radlab_core::queue::proposals::{Candidate, ProposalFinder, ScanInput, persist};
+use radlab_core::queue::proposals::{Candidate, Proposal, ProposalFinder, ScanInput, persist};
 use radlab_core::queue::risks::label_risks;
 use radlab_core::queue::{self, QueueItem};
+use radlab_core::transfer::sensor_pose_at;
 use radlab_store::sequences::RadarScanRow;
 use radlab_store::{Store, jobs, labels, now_us};
 use serde_json::{Value, json};
@@ -159,6 +164,8 @@ pub async fn compute_and_store(
             Ok(persist(&candidates, &poses_p, &params)?)
         })
         .await?;
+        step(ctx, 0.92, "review queue: Doppler speed of the proposals").await?;
+        let proposals = with_doppler(store, &radar, &poses, proposals).await?;
         items.extend(queue::proposal_items(&proposals));
         radar_seconds = t0.elapsed().as_secs_f64();
     } else {
@@ -192,6 +199,92 @@ pub async fn compute_and_store(
         items,
         radar_seconds,
     })
+}
+
+/// A scan of the Doppler pass: its proposals' indices and boxes, and the
+/// ego velocity (radar frame, m/s) to correct it with.
+type DopplerWork = (Vec<usize>, Vec<LabelBox>, (f64, f64));
+
+/// The per-vehicle Doppler speed (`doppler`, the recentred estimator) of
+/// every proposal: a second pass over the scans that have proposals, each
+/// corrected for the ego's Doppler shift with the scan's stored estimate
+/// (ego-doppler job) or, without one, the radar pose's velocity.
+async fn with_doppler(
+    store: &Store,
+    radar: &crate::inputs::SeqRadar,
+    poses: &Arc<radlab_core::boreas::PoseTrack>,
+    mut proposals: Vec<Proposal>,
+) -> Result<Vec<Proposal>> {
+    let mut by_ts: BTreeMap<i64, Vec<usize>> = BTreeMap::new();
+    for (i, p) in proposals.iter().enumerate() {
+        by_ts.entry(p.scan_timestamp_us).or_default().push(i);
+    }
+    let mut work: Vec<(RadarScanRow, DopplerWork)> = Vec::new();
+    for row in radar
+        .scans
+        .iter()
+        .filter(|r| by_ts.contains_key(&r.timestamp_us))
+    {
+        let idx = by_ts[&row.timestamp_us].clone();
+        let boxes = idx.iter().map(|&i| proposals[i].label.clone()).collect();
+        let stored = radlab_store::ego::ego_velocity_of_scan(&store.pool, row.id).await?;
+        let ego = match stored.and_then(|e| e.vx_mps.zip(e.vy_mps)) {
+            Some(v) => v,
+            None => {
+                let s = sensor_pose_at(poses, row.timestamp_us, POSE_EXTRAPOLATION_US)?;
+                let v = s.T_enu_sensor.rotation.inverse() * s.v_enu_mps;
+                (v.x, v.y)
+            }
+        };
+        work.push((row.clone(), (idx, boxes, ego)));
+    }
+    let beta_s = radar.beta_s;
+    let vparams = VehicleParams::recentred(beta_s);
+    let mut states: Vec<Option<VehicleDopplerEstimator>> = (0..THREADS).map(|_| None).collect();
+    let mut work = work.into_iter().peekable();
+    while work.peek().is_some() {
+        let chunk: Vec<_> = work.by_ref().take(CHUNK_SCANS).collect();
+        let items_in = read_chunk(store, chunk).await?;
+        let offset_m = radar.offset_m;
+        let (st, res) = run_blocking(move || {
+            let mut st = states;
+            let r = process_chunk(items_in, offset_m, &mut st, &|est: &mut Option<
+                VehicleDopplerEstimator,
+            >,
+                                                                 _row: &RadarScanRow,
+                                                                 scan: RadarScan,
+                                                                 (idx, boxes, (vx, vy)): (
+                Vec<usize>,
+                Vec<LabelBox>,
+                (f64, f64),
+            )|
+             -> Result<
+                Vec<(usize, DopplerEstimate)>,
+            > {
+                let corrected = undistort(&scan, vx, vy, &UndistortOptions::doppler_only(beta_s))?;
+                if est.is_none() {
+                    *est = Some(VehicleDopplerEstimator::new(
+                        vparams,
+                        corrected.num_bins,
+                        corrected.resolution_m,
+                    )?);
+                }
+                let e = est.as_mut().expect("set above");
+                let out = e.estimate_scan(&corrected, &boxes)?;
+                Ok(idx
+                    .into_iter()
+                    .zip(out.iter().map(|r| r.to_label()))
+                    .collect())
+            })?;
+            Ok((st, r))
+        })
+        .await?;
+        states = st;
+        for (i, d) in res.into_iter().flatten() {
+            proposals[i].label.doppler = Some(d);
+        }
+    }
+    Ok(proposals)
 }
 
 /// The job.

@@ -98,10 +98,13 @@ pub fn proposal_items(found: &[proposals::Proposal]) -> Vec<QueueItem> {
         .iter()
         .map(|p| {
             let r = p.label.x.hypot(p.label.y);
-            let speed = match (p.label.vx, p.label.vy) {
+            let mut speed = match (p.label.vx, p.label.vy) {
                 (Some(vx), Some(vy)) => format!(", moving {:.1} m/s", vx.hypot(vy)),
                 _ => String::new(),
             };
+            if let Some(v) = p.label.doppler.and_then(|d| d.v_long) {
+                speed.push_str(&format!(", Doppler v_long {v:.1} m/s"));
+            }
             QueueItem {
                 kind: QueueKind::RadarOnly,
                 timestamp_us: p.scan_timestamp_us,
