@@ -6,8 +6,8 @@
 //! overlays over HTTP: the lidar points in the radar frame and the motion
 //! view.
 //!
-//! `RADLAB_SCREENSHOT_DIR=docs/screenshots` writes editor.png and
-//! review.png there (the README's figures).
+//! `RADLAB_SCREENSHOT_DIR=docs/screenshots` writes editor.png,
+//! review.png and queue.png there (the README's figures).
 
 mod common;
 
@@ -748,6 +748,11 @@ async fn review_queue_proposals_are_accepted_into_the_draft() {
         "return [...document.querySelectorAll('#review-queue button.accept-proposal')].some((b) => b.textContent === 'accepted' && b.disabled);",
     )
     .await;
+    if let Some(dir) = std::env::var_os("RADLAB_SCREENSHOT_DIR").map(std::path::PathBuf::from) {
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        std::fs::create_dir_all(&dir).unwrap();
+        driver.screenshot(&dir.join("queue.png")).await.unwrap();
+    }
     let after = get(
         &c_ann,
         &server.api(&format!("/label-versions/{draft}/scans/{ts}")),

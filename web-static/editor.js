@@ -278,8 +278,11 @@ async function createEditor(ctx, seqId, versionId) {
       const title = `Review queue (${q.total})` + (from !== versionId ? ` of #${from}` : "");
       queueArea.replaceChildren(el("h4", { text: title }), el("ol", {}, ...q.items.map((it) => {
         const idx = byTs.get(it.timestamp_us) ?? 0;
-        const a = el("a", { href: `#/sequences/${seqId}/edit/${versionId}/${idx}?mode=review`, text: `${it.kind} · ${it.score.toFixed(2)}` });
-        const li = el("li", { title: it.reason || "", "data-kind": it.kind }, a);
+        // Which scan and why, readable without hovering: items of one kind
+        // and score are otherwise indistinguishable.
+        const a = el("a", { href: `#/sequences/${seqId}/edit/${versionId}/${idx}?mode=review`, text: `scan ${idx + 1} · ${it.kind.replace("_", "-")} · ${it.score.toFixed(2)}` });
+        const li = el("li", { "data-kind": it.kind, "data-scan": String(idx) }, a,
+          el("div", { class: "queue-reason", text: it.reason || "" }));
         if (it.kind === "radar_only" && it.box && ed.canEdit) {
           // Accepting a radar-only proposal adds its box to this draft.
           const b = el("button", { class: "accept-proposal", "data-ts": String(it.timestamp_us), text: "accept" });
@@ -288,7 +291,7 @@ async function createEditor(ctx, seqId, versionId) {
             const body = await patchScan(idx, [{ op: "add", box: { ...it.box, source: "proposal" } }]);
             if (body) { b.textContent = "accepted"; go(idx); } else { b.disabled = false; }
           });
-          li.append(" ", b);
+          a.after(" ", b);
         }
         return li;
       })));
