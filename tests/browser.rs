@@ -2,55 +2,16 @@
 //! simulated drive, check the boxes drawn against the API, step to the next
 //! scan with the arrow key.
 
+#[path = "support/browser.rs"]
+mod browser_support;
 mod common;
 
-use std::net::TcpListener;
-use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+use browser_support::{Driver, free_port, session, start_chromedriver};
 use common::{Env, sim_copy, stderr_of, stdout_json};
+use std::process::Stdio;
 use thirtyfour::prelude::*;
-
-struct Driver(Child);
-
-impl Drop for Driver {
-    fn drop(&mut self) {
-        self.0.kill().ok();
-        self.0.wait().ok();
-    }
-}
-
-fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
-fn start_chromedriver() -> (Driver, String) {
-    let bin = std::env::var("CHROMEDRIVER").unwrap_or_else(|_| "/usr/bin/chromedriver".into());
-    assert!(
-        std::path::Path::new(&bin).exists(),
-        "{bin} not found: the README's test command (scripts/test.sh) installs Debian's chromium and chromium-driver"
-    );
-    let port = free_port();
-    let child = Command::new(&bin)
-        .arg(format!("--port={port}"))
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("start chromedriver");
-    let deadline = Instant::now() + Duration::from_secs(20);
-    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
-        assert!(
-            Instant::now() < deadline,
-            "chromedriver did not listen on {port}"
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    }
-    (Driver(child), format!("http://127.0.0.1:{port}"))
-}
 
 async fn wait_ready(driver: &WebDriver, hash: &str) {
     let deadline = Instant::now() + Duration::from_secs(30);
@@ -71,32 +32,10 @@ async fn wait_ready(driver: &WebDriver, hash: &str) {
     }
 }
 
-/// A chromedriver process and a headless Chromium session (with the probe's
-/// flags: no background networking on this closed network).
+/// A chromedriver process and a headless Chromium session.
 async fn browser() -> (Driver, WebDriver, tempfile::TempDir) {
     let (process, driver_url) = start_chromedriver();
-    let mut caps = DesiredCapabilities::chrome();
-    caps.set_binary(&std::env::var("CHROMIUM").unwrap_or_else(|_| "/usr/bin/chromium".into()))
-        .unwrap();
-    let profile = tempfile::tempdir().unwrap();
-    for arg in [
-        "--headless",
-        "--no-sandbox",
-        "--disable-gpu",
-        "--disable-quic",
-        "--no-first-run",
-        "--disable-background-networking",
-        "--disable-component-update",
-        "--disable-sync",
-        "--window-size=1100,800",
-    ] {
-        caps.add_arg(arg).unwrap();
-    }
-    caps.add_arg(&format!("--user-data-dir={}", profile.path().display()))
-        .unwrap();
-    let driver = WebDriver::new(&driver_url, caps)
-        .await
-        .expect("WebDriver session");
+    let (driver, profile) = session(&driver_url, (1100, 800)).await;
     (process, driver, profile)
 }
 

@@ -9,84 +9,16 @@
 //! `RADLAB_SCREENSHOT_DIR=docs/screenshots` writes editor.png,
 //! review.png and queue.png there (the README's figures).
 
+#[path = "support/browser.rs"]
+mod browser_support;
 mod common;
 
-use std::net::TcpListener;
-use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+use browser_support::{session, start_chromedriver};
 use common::{Env, client_with_token};
 use serde_json::{Value, json};
 use thirtyfour::prelude::*;
-
-struct Driver(Child);
-
-impl Drop for Driver {
-    fn drop(&mut self) {
-        self.0.kill().ok();
-        self.0.wait().ok();
-    }
-}
-
-fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
-fn start_chromedriver() -> (Driver, String) {
-    let bin = std::env::var("CHROMEDRIVER").unwrap_or_else(|_| "/usr/bin/chromedriver".into());
-    assert!(
-        std::path::Path::new(&bin).exists(),
-        "{bin} not found: the README's test command (scripts/test.sh) installs Debian's chromium and chromium-driver"
-    );
-    let port = free_port();
-    let child = Command::new(&bin)
-        .arg(format!("--port={port}"))
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("start chromedriver");
-    let deadline = Instant::now() + Duration::from_secs(20);
-    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
-        assert!(
-            Instant::now() < deadline,
-            "chromedriver did not listen on {port}"
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    }
-    (Driver(child), format!("http://127.0.0.1:{port}"))
-}
-
-/// A headless Chromium session on `driver_url` (the probe's flags: no
-/// background networking on this closed network) with its own profile.
-async fn session(driver_url: &str) -> (WebDriver, tempfile::TempDir) {
-    let mut caps = DesiredCapabilities::chrome();
-    caps.set_binary(&std::env::var("CHROMIUM").unwrap_or_else(|_| "/usr/bin/chromium".into()))
-        .unwrap();
-    let profile = tempfile::tempdir().unwrap();
-    for arg in [
-        "--headless",
-        "--no-sandbox",
-        "--disable-gpu",
-        "--disable-quic",
-        "--no-first-run",
-        "--disable-background-networking",
-        "--disable-component-update",
-        "--disable-sync",
-        "--window-size=1180,1000",
-    ] {
-        caps.add_arg(arg).unwrap();
-    }
-    caps.add_arg(&format!("--user-data-dir={}", profile.path().display()))
-        .unwrap();
-    let driver = WebDriver::new(driver_url, caps)
-        .await
-        .expect("WebDriver session");
-    (driver, profile)
-}
 
 async fn js(driver: &WebDriver, script: &str) -> Value {
     driver.execute(script, vec![]).await.unwrap().json().clone()
@@ -448,8 +380,8 @@ async fn editor_draws_edits_interpolates_resolves_conflicts_and_reviews() {
     }
 
     let (_chromedriver, driver_url) = start_chromedriver();
-    let (a, _pa) = session(&driver_url).await;
-    let (b, _pb) = session(&driver_url).await;
+    let (a, _pa) = session(&driver_url, (1180, 1000)).await;
+    let (b, _pb) = session(&driver_url, (1180, 1000)).await;
     let shots = std::env::var_os("RADLAB_SCREENSHOT_DIR").map(std::path::PathBuf::from);
     let base = server.url.clone();
     let edit_hash = |i: usize| format!("#/sequences/{sid}/edit/{draft}/{i}");
@@ -704,7 +636,7 @@ async fn review_queue_proposals_are_accepted_into_the_draft() {
     let draft = r.json::<Value>().await.unwrap()["id"].as_i64().unwrap();
 
     let (_drv, driver_url) = start_chromedriver();
-    let (driver, _profile) = session(&driver_url).await;
+    let (driver, _profile) = session(&driver_url, (1180, 1000)).await;
     let hash = format!("#/sequences/{sid}/edit/{draft}/0?mode=review");
     open_as(&driver, &server.url, &ann, &hash).await;
     wait_for(

@@ -39,6 +39,10 @@ use std::time::Duration;
 use object_store::ObjectStore;
 use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous};
 pub use sqlx::{SqliteConnection, SqlitePool};
+/// A connection taken from the pool (derefs to [`SqliteConnection`]).
+pub type PoolConn = sqlx::pool::PoolConnection<sqlx::Sqlite>;
+/// A transaction of the pool (derefs to [`SqliteConnection`]).
+pub type Tx = sqlx::Transaction<'static, sqlx::Sqlite>;
 
 pub use error::{Error, Result};
 

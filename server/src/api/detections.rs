@@ -326,12 +326,7 @@ pub async fn create(
 ) -> ApiResult<(StatusCode, Json<DetectionSetDto>)> {
     seqs::get_sequence(&state.store.pool, id).await?;
     let frame_us = {
-        let mut conn = state
-            .store
-            .pool
-            .acquire()
-            .await
-            .map_err(radlab_store::Error::from)?;
+        let mut conn = state.conn().await?;
         seqs::lidar_frame_timestamps(&mut conn, id).await?
     };
     if frame_us.is_empty() {
@@ -341,12 +336,7 @@ pub async fn create(
     }
     // Parsing a large body is CPU work: off the async runtime.
     let upload = tokio::task::spawn_blocking(move || parse_upload(&body, &frame_us)).await??;
-    let mut tx = state
-        .store
-        .pool
-        .begin()
-        .await
-        .map_err(radlab_store::Error::from)?;
+    let mut tx = state.begin().await?;
     let set_id =
         seqs::insert_detection_set(&mut tx, id, &upload.view, &upload.frames, now_us()).await?;
     radlab_store::users::set_author(&mut *tx, Authored::DetectionSet(set_id), caller.user_id)

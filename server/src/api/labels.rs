@@ -106,12 +106,7 @@ pub async fn import(
     }
     seqs::get_sequence(&state.store.pool, id).await?;
     let (radar_us, lidar_us) = {
-        let mut conn = state
-            .store
-            .pool
-            .acquire()
-            .await
-            .map_err(radlab_store::Error::from)?;
+        let mut conn = state.conn().await?;
         (
             seqs::radar_scan_timestamps(&mut conn, id).await?,
             seqs::lidar_frame_timestamps(&mut conn, id).await?,
@@ -134,12 +129,7 @@ pub async fn import(
         .or(doc.kind.clone())
         .unwrap_or_else(|| "predictions".into());
     let kind = check_kind(&kind_name, "the document's kind")?;
-    let mut tx = state
-        .store
-        .pool
-        .begin()
-        .await
-        .map_err(radlab_store::Error::from)?;
+    let mut tx = state.begin().await?;
     let new = labels::NewLabelVersion {
         sequence_id: id,
         kind,

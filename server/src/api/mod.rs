@@ -69,6 +69,27 @@ pub(crate) type RowTiming = (Vec<i64>, Vec<f64>);
 const TIMING_CACHE_SCANS: usize = 4096;
 
 impl AppState {
+    /// A connection of the store's pool (store functions take one, so a
+    /// handler composes several on it).
+    pub async fn conn(&self) -> ApiResult<radlab_store::PoolConn> {
+        Ok(self
+            .store
+            .pool
+            .acquire()
+            .await
+            .map_err(radlab_store::Error::from)?)
+    }
+
+    /// A transaction of the store's pool.
+    pub async fn begin(&self) -> ApiResult<radlab_store::Tx> {
+        Ok(self
+            .store
+            .pool
+            .begin()
+            .await
+            .map_err(radlab_store::Error::from)?)
+    }
+
     pub fn new(store: Store, ingest_roots: Vec<PathBuf>) -> Self {
         AppState {
             store,

@@ -138,12 +138,7 @@ pub async fn review_queue(
     }
     .resolve()?;
     labels::get_label_version(&state.store.pool, id).await?;
-    let mut conn = state
-        .store
-        .pool
-        .acquire()
-        .await
-        .map_err(radlab_store::Error::from)?;
+    let mut conn = state.conn().await?;
     let Some(info) = radlab_store::queue::queue_info(&mut conn, id).await? else {
         return Err(ApiError::conflict(
             ConflictKind::QueueNotComputed,

@@ -126,12 +126,7 @@ pub async fn create_draft(
     ApiPath(id): ApiPath<i64>,
 ) -> ApiResult<(StatusCode, Json<LabelVersionDto>)> {
     let parent = labels::get_label_version(&state.store.pool, id).await?;
-    let mut tx = state
-        .store
-        .pool
-        .begin()
-        .await
-        .map_err(radlab_store::Error::from)?;
+    let mut tx = state.begin().await?;
     let draft = review::create_draft(&mut tx, &parent, &author(&caller), now_us()).await?;
     tx.commit().await.map_err(radlab_store::Error::from)?;
     let v = labels::get_label_version(&state.store.pool, draft).await?;
@@ -149,12 +144,7 @@ pub async fn publish(
     ApiPath(id): ApiPath<i64>,
 ) -> ApiResult<Json<LabelVersionDto>> {
     editable(&state, id).await?;
-    let mut tx = state
-        .store
-        .pool
-        .begin()
-        .await
-        .map_err(radlab_store::Error::from)?;
+    let mut tx = state.begin().await?;
     review::publish(&mut tx, id, &author(&caller), now_us()).await?;
     tx.commit().await.map_err(radlab_store::Error::from)?;
     Ok(Json(
@@ -177,12 +167,7 @@ pub async fn list_scans(
 ) -> ApiResult<Json<ScanSummaryList>> {
     let (offset, limit) = page.resolve()?;
     labels::get_label_version(&state.store.pool, id).await?;
-    let mut conn = state
-        .store
-        .pool
-        .acquire()
-        .await
-        .map_err(radlab_store::Error::from)?;
+    let mut conn = state.conn().await?;
     let (items, total) = review::version_scans(&mut conn, id, offset, limit).await?;
     Ok(Json(ScanSummaryList {
         items: items
@@ -207,12 +192,7 @@ pub async fn get_scan(
 ) -> ApiResult<Response> {
     let v = labels::get_label_version(&state.store.pool, id).await?;
     check_scan(&state, &v, ts).await?;
-    let mut conn = state
-        .store
-        .pool
-        .acquire()
-        .await
-        .map_err(radlab_store::Error::from)?;
+    let mut conn = state.conn().await?;
     let s = review::scan_state(&mut conn, id, ts).await?;
     let etag = s.etag.clone();
     Ok(with_etag(StatusCode::OK, &etag, ScanStateDto::from(s)))
@@ -458,12 +438,7 @@ pub async fn patch_scan(
     }
     stamp_added_boxes(&state, &v, ts, &mut ops).await?;
     let expected = revision_of_etag(&if_match, id, ts);
-    let mut tx = state
-        .store
-        .pool
-        .begin()
-        .await
-        .map_err(radlab_store::Error::from)?;
+    let mut tx = state.begin().await?;
     let applied = review::apply_edit(
         &mut tx,
         id,
@@ -507,12 +482,7 @@ pub async fn patch_scan(
         }
         Err(EditError::Stale { .. }) => {
             drop(tx);
-            let mut conn = state
-                .store
-                .pool
-                .acquire()
-                .await
-                .map_err(radlab_store::Error::from)?;
+            let mut conn = state.conn().await?;
             let current = review::scan_state(&mut conn, id, ts).await?;
             let msg = format!(
                 "scan {ts} of label version {id} changed since etag {if_match} (now {}): nothing was written; \
@@ -546,12 +516,7 @@ pub async fn history(
 ) -> ApiResult<Json<HistoryList>> {
     let (offset, limit) = page.resolve()?;
     labels::get_label_version(&state.store.pool, id).await?;
-    let mut conn = state
-        .store
-        .pool
-        .acquire()
-        .await
-        .map_err(radlab_store::Error::from)?;
+    let mut conn = state.conn().await?;
     let (items, total) = review::history(&mut conn, id, offset, limit).await?;
     Ok(Json(HistoryList {
         items: items.into_iter().map(Into::into).collect(),
@@ -570,12 +535,7 @@ pub async fn undo(
     ApiPath((id, edit_id)): ApiPath<(i64, i64)>,
 ) -> ApiResult<Response> {
     editable(&state, id).await?;
-    let mut tx = state
-        .store
-        .pool
-        .begin()
-        .await
-        .map_err(radlab_store::Error::from)?;
+    let mut tx = state.begin().await?;
     let a = review::undo(&mut tx, id, edit_id, &author(&caller), now_us())
         .await
         .map_err(edit_error)?;
@@ -596,12 +556,7 @@ pub async fn undo(
 // ------------------------------------------------------------------ tracks
 
 async fn track_dto(state: &AppState, id: i64, track_id: &str) -> ApiResult<TrackDto> {
-    let mut conn = state
-        .store
-        .pool
-        .acquire()
-        .await
-        .map_err(radlab_store::Error::from)?;
+    let mut conn = state.conn().await?;
     let boxes = review::track_boxes(&mut conn, id, track_id).await?;
     Ok(TrackDto {
         track_id: track_id.to_string(),
@@ -646,12 +601,7 @@ async fn plan_interpolation(
         )));
     }
     let boxes = {
-        let mut conn = state
-            .store
-            .pool
-            .acquire()
-            .await
-            .map_err(radlab_store::Error::from)?;
+        let mut conn = state.conn().await?;
         review::track_boxes(&mut conn, v.id, track_id).await?
     };
     let keys: Vec<&(i64, LabelBox)> = boxes
@@ -771,12 +721,7 @@ async fn write_planned(
             r#box: Some(b),
         });
     }
-    let mut tx = state
-        .store
-        .pool
-        .begin()
-        .await
-        .map_err(radlab_store::Error::from)?;
+    let mut tx = state.begin().await?;
     let now = now_us();
     for (ts, ops) in by_scan {
         review::apply_edit(
@@ -805,12 +750,7 @@ async fn reinterpolate_around(
     caller: &Caller,
 ) -> ApiResult<()> {
     let has_interpolated = {
-        let mut conn = state
-            .store
-            .pool
-            .acquire()
-            .await
-            .map_err(radlab_store::Error::from)?;
+        let mut conn = state.conn().await?;
         review::track_boxes(&mut conn, v.id, track)
             .await?
             .iter()
@@ -865,12 +805,7 @@ pub async fn split(
         .new_track_id
         .unwrap_or_else(|| format!("{track_id}-{}", body.from_timestamp_us));
     check_text("body", "new_track_id", &new_id)?;
-    let mut conn = state
-        .store
-        .pool
-        .acquire()
-        .await
-        .map_err(radlab_store::Error::from)?;
+    let mut conn = state.conn().await?;
     if !review::track_boxes(&mut conn, id, &new_id)
         .await?
         .is_empty()
@@ -920,12 +855,7 @@ pub async fn merge(
             "body.into: a track cannot merge into itself".into(),
         ));
     }
-    let mut conn = state
-        .store
-        .pool
-        .acquire()
-        .await
-        .map_err(radlab_store::Error::from)?;
+    let mut conn = state.conn().await?;
     let from = review::track_boxes(&mut conn, id, &track_id).await?;
     let into = review::track_boxes(&mut conn, id, &body.into).await?;
     drop(conn);
@@ -980,12 +910,7 @@ pub async fn put_review(
     let v = labels::get_label_version(&state.store.pool, id).await?;
     check_scan(&state, &v, ts).await?;
     check_comment(&body.comment)?;
-    let mut conn = state
-        .store
-        .pool
-        .acquire()
-        .await
-        .map_err(radlab_store::Error::from)?;
+    let mut conn = state.conn().await?;
     let r = review::set_review(
         &mut conn,
         id,
@@ -996,13 +921,7 @@ pub async fn put_review(
         now_us(),
     )
     .await?;
-    Ok(Json(ScanReviewDto {
-        timestamp_us: ts,
-        state: r.state,
-        user: r.user,
-        updated_us: r.updated_us,
-        comment: r.comment,
-    }))
+    Ok(Json(r.into()))
 }
 
 #[utoipa::path(get, path = "/api/v1/label-versions/{id}/reviews",
@@ -1014,25 +933,11 @@ pub async fn list_reviews(
     ApiPath(id): ApiPath<i64>,
 ) -> ApiResult<Json<ScanReviewList>> {
     labels::get_label_version(&state.store.pool, id).await?;
-    let mut conn = state
-        .store
-        .pool
-        .acquire()
-        .await
-        .map_err(radlab_store::Error::from)?;
+    let mut conn = state.conn().await?;
     let (items, summary) = review::list_reviews(&mut conn, id, false).await?;
     Ok(Json(ScanReviewList {
         total: items.len() as i64,
-        items: items
-            .into_iter()
-            .map(|r| ScanReviewDto {
-                timestamp_us: r.timestamp_us.unwrap_or_default(),
-                state: r.state,
-                user: r.user,
-                updated_us: r.updated_us,
-                comment: r.comment,
-            })
-            .collect(),
+        items: items.into_iter().map(Into::into).collect(),
         summary: summary.into(),
     }))
 }
@@ -1050,12 +955,7 @@ pub async fn put_track_review(
 ) -> ApiResult<Json<TrackReviewDto>> {
     labels::get_label_version(&state.store.pool, id).await?;
     check_comment(&body.comment)?;
-    let mut conn = state
-        .store
-        .pool
-        .acquire()
-        .await
-        .map_err(radlab_store::Error::from)?;
+    let mut conn = state.conn().await?;
     if review::track_boxes(&mut conn, id, &track_id)
         .await?
         .is_empty()
@@ -1074,13 +974,7 @@ pub async fn put_track_review(
         now_us(),
     )
     .await?;
-    Ok(Json(TrackReviewDto {
-        track_id,
-        state: r.state,
-        user: r.user,
-        updated_us: r.updated_us,
-        comment: r.comment,
-    }))
+    Ok(Json(r.into()))
 }
 
 #[utoipa::path(get, path = "/api/v1/label-versions/{id}/track-reviews",
@@ -1092,25 +986,11 @@ pub async fn list_track_reviews(
     ApiPath(id): ApiPath<i64>,
 ) -> ApiResult<Json<TrackReviewList>> {
     labels::get_label_version(&state.store.pool, id).await?;
-    let mut conn = state
-        .store
-        .pool
-        .acquire()
-        .await
-        .map_err(radlab_store::Error::from)?;
+    let mut conn = state.conn().await?;
     let (items, summary) = review::list_reviews(&mut conn, id, true).await?;
     Ok(Json(TrackReviewList {
         total: items.len() as i64,
-        items: items
-            .into_iter()
-            .map(|r| TrackReviewDto {
-                track_id: r.track_id.unwrap_or_default(),
-                state: r.state,
-                user: r.user,
-                updated_us: r.updated_us,
-                comment: r.comment,
-            })
-            .collect(),
+        items: items.into_iter().map(Into::into).collect(),
         summary: summary.into(),
     }))
 }
@@ -1137,12 +1017,7 @@ pub async fn add_comment(
             "body.text: must be 1 to 4000 characters, got {n}"
         )));
     }
-    let mut conn = state
-        .store
-        .pool
-        .acquire()
-        .await
-        .map_err(radlab_store::Error::from)?;
+    let mut conn = state.conn().await?;
     let c = review::add_comment(
         &mut conn,
         id,
@@ -1167,12 +1042,7 @@ pub async fn list_comments(
     ApiQuery(q): ApiQuery<CommentsQuery>,
 ) -> ApiResult<Json<CommentList>> {
     labels::get_label_version(&state.store.pool, id).await?;
-    let mut conn = state
-        .store
-        .pool
-        .acquire()
-        .await
-        .map_err(radlab_store::Error::from)?;
+    let mut conn = state.conn().await?;
     let items: Vec<CommentDto> = review::list_comments(&mut conn, id, q.timestamp_us)
         .await?
         .into_iter()

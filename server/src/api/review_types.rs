@@ -309,6 +309,30 @@ pub struct TrackReviewDto {
     pub comment: Option<String>,
 }
 
+impl From<radlab_store::review::Review> for ScanReviewDto {
+    fn from(r: radlab_store::review::Review) -> Self {
+        ScanReviewDto {
+            timestamp_us: r.timestamp_us.unwrap_or_default(),
+            state: r.state,
+            user: r.user,
+            updated_us: r.updated_us,
+            comment: r.comment,
+        }
+    }
+}
+
+impl From<radlab_store::review::Review> for TrackReviewDto {
+    fn from(r: radlab_store::review::Review) -> Self {
+        TrackReviewDto {
+            track_id: r.track_id.unwrap_or_default(),
+            state: r.state,
+            user: r.user,
+            updated_us: r.updated_us,
+            comment: r.comment,
+        }
+    }
+}
+
 /// Counts of a version's scans by review state.
 #[derive(Debug, Serialize, ToSchema)]
 pub struct ReviewSummaryDto {
