@@ -247,29 +247,7 @@ pub async fn motion_png(
     ApiPath(id): ApiPath<i64>,
     ApiQuery(q): ApiQuery<MotionQuery>,
 ) -> ApiResult<Response> {
-    let defaults = CartesianParams::default();
-    let params = CartesianParams {
-        resolution_m: q.resolution_m.unwrap_or(defaults.resolution_m),
-        width_px: q.width_px.unwrap_or(defaults.width_px),
-    };
-    if !(params.resolution_m.is_finite() && (0.01..=5.0).contains(&params.resolution_m)) {
-        return Err(ApiError::bad_field(
-            "resolution_m",
-            format!(
-                "query parameter resolution_m must be in [0.01, 5] m/px, got {}",
-                params.resolution_m
-            ),
-        ));
-    }
-    if !(16..=4096).contains(&params.width_px) {
-        return Err(ApiError::bad_field(
-            "width_px",
-            format!(
-                "query parameter width_px must be in 16..=4096, got {}",
-                params.width_px
-            ),
-        ));
-    }
+    let params = super::sensors::cartesian_params(q.resolution_m, q.width_px)?;
     let pool = &state.store.pool;
     let scan = seqs::get_radar_scan(pool, id).await?;
     let other_idx = if scan.idx > 0 { scan.idx - 1 } else { 1 };

@@ -195,24 +195,17 @@ pub async fn polar_png(
     .await
 }
 
-#[utoipa::path(get, path = "/api/v1/radar-scans/{id}/cartesian.png",
-    params(("id" = i64, Path, description = "radar scan id"), CartesianQuery),
-    responses((status = 200, description = "bilinear polar-to-Cartesian grey image, x forward = up, y right; strong ETag, Cache-Control (immutable unless undistort=estimated)", content_type = "image/png", body = Vec<u8>),
-              (status = 304, description = "If-None-Match named the current ETag"),
-              (status = 400, description = "a bad query value, the parameter named", body = ErrorBody),
-              (status = 404, description = "no such scan", body = ErrorBody),
-              (status = 409, description = "the file changed since ingest, or no ego velocity for undistort", body = ErrorBody),
-              (status = 410, description = "the scan's file was deleted since ingest (named relative to the sequence)", body = ErrorBody)))]
-pub async fn cartesian_png(
-    State(state): State<AppState>,
-    ApiPath(id): ApiPath<i64>,
-    ApiQuery(q): ApiQuery<CartesianQuery>,
-    headers: HeaderMap,
-) -> ApiResult<Response> {
+/// The Cartesian image geometry of a query (`resolution_m` in [0.01, 5]
+/// m/px, `width_px` in 16..=4096, defaults otherwise); shared by
+/// `cartesian.png` and the motion view.
+pub(crate) fn cartesian_params(
+    resolution_m: Option<f64>,
+    width_px: Option<usize>,
+) -> ApiResult<CartesianParams> {
     let defaults = CartesianParams::default();
     let params = CartesianParams {
-        resolution_m: q.resolution_m.unwrap_or(defaults.resolution_m),
-        width_px: q.width_px.unwrap_or(defaults.width_px),
+        resolution_m: resolution_m.unwrap_or(defaults.resolution_m),
+        width_px: width_px.unwrap_or(defaults.width_px),
     };
     if !(params.resolution_m.is_finite() && (0.01..=5.0).contains(&params.resolution_m)) {
         return Err(ApiError::bad_field(
@@ -232,6 +225,24 @@ pub async fn cartesian_png(
             ),
         ));
     }
+    Ok(params)
+}
+
+#[utoipa::path(get, path = "/api/v1/radar-scans/{id}/cartesian.png",
+    params(("id" = i64, Path, description = "radar scan id"), CartesianQuery),
+    responses((status = 200, description = "bilinear polar-to-Cartesian grey image, x forward = up, y right; strong ETag, Cache-Control (immutable unless undistort=estimated)", content_type = "image/png", body = Vec<u8>),
+              (status = 304, description = "If-None-Match named the current ETag"),
+              (status = 400, description = "a bad query value, the parameter named", body = ErrorBody),
+              (status = 404, description = "no such scan", body = ErrorBody),
+              (status = 409, description = "the file changed since ingest, or no ego velocity for undistort", body = ErrorBody),
+              (status = 410, description = "the scan's file was deleted since ingest (named relative to the sequence)", body = ErrorBody)))]
+pub async fn cartesian_png(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<i64>,
+    ApiQuery(q): ApiQuery<CartesianQuery>,
+    headers: HeaderMap,
+) -> ApiResult<Response> {
+    let params = cartesian_params(q.resolution_m, q.width_px)?;
     let source = q.undistort.unwrap_or(UndistortSource::None);
     let grid = state.grid(params);
     let kind = ImageKind::Cartesian {
