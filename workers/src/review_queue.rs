@@ -104,10 +104,13 @@ pub async fn compute_and_store(
         let mut params = p.proposals;
         params.beta_s = radar.beta_s;
         let mut finder = Some(ProposalFinder::new(params, poses.clone())?);
-        let mut boxes_of: HashMap<i64, Vec<LabelBox>> = doc
+        // Index of each scan of the version: a chunk copies only its own
+        // scans' boxes (the version is kept whole for the label risks).
+        let scan_of: HashMap<i64, usize> = doc
             .scans
             .iter()
-            .map(|s| (s.timestamp_us, s.boxes.clone()))
+            .enumerate()
+            .map(|(i, s)| (s.timestamp_us, i))
             .collect();
         let total = radar.scans.len();
         let mut candidates: Vec<Candidate> = Vec::new();
@@ -126,7 +129,10 @@ pub async fn compute_and_store(
                 .map(|r| {
                     (
                         r.clone(),
-                        boxes_of.remove(&r.timestamp_us).unwrap_or_default(),
+                        scan_of
+                            .get(&r.timestamp_us)
+                            .map(|&i| doc.scans[i].boxes.clone())
+                            .unwrap_or_default(),
                     )
                 })
                 .collect();
@@ -219,6 +225,18 @@ async fn with_doppler(
     for (i, p) in proposals.iter().enumerate() {
         by_ts.entry(p.scan_timestamp_us).or_default().push(i);
     }
+    // The stored ego estimates, read once.
+    let (rows, _) = radlab_store::ego::list_ego_velocities(
+        &store.pool,
+        radar.scans[0].sequence_id,
+        0,
+        i64::MAX,
+    )
+    .await?;
+    let stored: HashMap<i64, (f64, f64)> = rows
+        .into_iter()
+        .filter_map(|r| Some((r.radar_scan_id, r.vx_mps.zip(r.vy_mps)?)))
+        .collect();
     let mut work: Vec<(RadarScanRow, DopplerWork)> = Vec::new();
     for row in radar
         .scans
@@ -227,9 +245,8 @@ async fn with_doppler(
     {
         let idx = by_ts[&row.timestamp_us].clone();
         let boxes = idx.iter().map(|&i| proposals[i].label.clone()).collect();
-        let stored = radlab_store::ego::ego_velocity_of_scan(&store.pool, row.id).await?;
-        let ego = match stored.and_then(|e| e.vx_mps.zip(e.vy_mps)) {
-            Some(v) => v,
+        let ego = match stored.get(&row.id) {
+            Some(&v) => v,
             None => {
                 let s = sensor_pose_at(poses, row.timestamp_us, POSE_EXTRAPOLATION_US)?;
                 let v = s.T_enu_sensor.rotation.inverse() * s.v_enu_mps;
