@@ -519,10 +519,13 @@ impl ProposalFinder {
         let mut cells = HashSet::new();
         for row in 0..n_rows {
             let power = scan.row_power(row);
+            // Prefix sums only as far as the last training cell of the
+            // searched range (80 m is a quarter of a RAS6 row).
+            let end = (k_hi + guard + train + 1).min(scan.num_bins);
             self.prefix.clear();
             self.prefix.push(0);
             let mut acc = 0u32;
-            for &v in power {
+            for &v in &power[..end] {
                 acc += u32::from(v);
                 self.prefix.push(acc);
             }
