@@ -20,24 +20,8 @@ fn rt() -> tokio::runtime::Runtime {
         .unwrap()
 }
 
-/// One integer from the database (NULL: -1), on its own thread so it can
-/// be called inside the tests' runtimes.
 fn scalar(env: &Env, sql: &str) -> i64 {
-    let url = format!("sqlite://{}", env.db_path().display());
-    let sql = sql.to_string();
-    std::thread::spawn(move || {
-        rt().block_on(async {
-            let p = sqlx::SqlitePool::connect(&url).await.unwrap();
-            let v: Option<i64> = sqlx::query_scalar(sqlx::AssertSqlSafe(sql.clone()))
-                .fetch_one(&p)
-                .await
-                .unwrap_or_else(|e| panic!("{sql}: {e}"));
-            p.close().await;
-            v.unwrap_or(-1)
-        })
-    })
-    .join()
-    .unwrap()
+    env.scalar(sql)
 }
 
 /// The contract's roles (interfaces.md, "Authentication and roles"):

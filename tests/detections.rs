@@ -10,7 +10,7 @@ mod common;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use common::{Env, Server, db_counts, sim_copy, stderr_of, stdout_json};
+use common::{Env, Server, sim_copy, stderr_of, stdout_json};
 use nalgebra::{Isometry3, Point3, Vector2};
 use radlab_core::boreas::{LidarPoint, PoseTrack, decode_lidar_bin, parse_label_file};
 use radlab_core::lidar_ops::deskew_to_mid;
@@ -157,7 +157,7 @@ fn posted_detections_are_validated_stored_once_fused_and_fire_schedules() {
 
     // Every bad request is refused with the view, frame, box and field
     // named, and leaves every table as it was.
-    let before = db_counts(&env.db_path());
+    let before = env.db_counts();
     let n_in = |i: usize| body["frames"][i]["boxes"].as_array().unwrap().len();
     let last = (1..n_frames).rev().find(|&i| n_in(i) > 0).unwrap();
     let t_last = body["frames"][last]["timestamp_us"].as_i64().unwrap();
@@ -242,7 +242,7 @@ fn posted_detections_are_validated_stored_once_fused_and_fire_schedules() {
     assert_eq!(st, 400, "{e}");
     let (st, e) = post(&srv.api("/sequences/424242/detections"), &body);
     assert_eq!(st, 404, "{e}");
-    assert_eq!(db_counts(&env.db_path()), before, "a refused request wrote");
+    assert_eq!(env.db_counts(), before, "a refused request wrote");
 
     // The good body: 201 with the set, every box stored, one event.
     let (st, set) = post(&url, &body);
@@ -251,7 +251,7 @@ fn posted_detections_are_validated_stored_once_fused_and_fire_schedules() {
     assert_eq!(set["view"], view);
     assert_eq!(set["num_boxes"], n_boxes);
     assert!(set["id"].is_i64() && set["created_us"].is_i64(), "{set}");
-    let after = db_counts(&env.db_path());
+    let after = env.db_counts();
     assert_eq!(after["detection_sets"], before["detection_sets"] + 1);
     assert_eq!(after["detections"], before["detections"] + n_boxes as i64);
     assert_eq!(
@@ -273,13 +273,13 @@ fn posted_detections_are_validated_stored_once_fused_and_fire_schedules() {
         e["error"]["message"].as_str().unwrap().contains(view),
         "{e}"
     );
-    let now = db_counts(&env.db_path());
+    let now = env.db_counts();
     for t in ["detection_sets", "detections", "detection_events"] {
         assert_eq!(now[t], after[t], "{t} after a 409");
     }
 
     // The schedule fires a label run whose fuse job reads the new set.
-    let runs = |env: &Env| db_counts(&env.db_path())["label_runs"];
+    let runs = |env: &Env| env.db_counts()["label_runs"];
     wait_until("the schedule to fire", Duration::from_secs(30), || {
         runs(&env) > after["label_runs"]
     });
@@ -380,7 +380,7 @@ fn bad_detection_files_fail_ingest_with_view_frame_and_line_named() {
             && err.contains("no lidar frame"),
         "{err}"
     );
-    let counts = db_counts(&env.db_path());
+    let counts = env.db_counts();
     assert!(
         counts.iter().all(|(t, n)| *n == 0 || t == "jobs"),
         "a failed ingest stored rows: {counts:?}"

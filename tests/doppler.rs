@@ -8,7 +8,7 @@ mod common;
 
 use std::collections::HashMap;
 
-use common::{Env, db_counts, stderr_of, stdout_json};
+use common::{Env, stderr_of, stdout_json};
 use radlab_core::boreas::{RadarDecodeOptions, decode_radar_png};
 use radlab_core::labels::LabelDocument;
 use serde_json::Value;
@@ -215,7 +215,7 @@ fn doppler_job_on_truth_boxes() {
 
     // A lidar-frame version is refused, naming it; no version is written.
     let lidar_v = 1.to_string(); // labels_detection/ at ingest
-    let before = db_counts(&env.db_path());
+    let before = env.db_counts();
     let out = env.run(&["doppler", &lidar_v, "--wait"]);
     assert!(!out.status.success());
     let err = stderr_of(&out);
@@ -223,7 +223,7 @@ fn doppler_job_on_truth_boxes() {
         err.contains("label version 1") && err.contains("lidar frame"),
         "{err}"
     );
-    let after = db_counts(&env.db_path());
+    let after = env.db_counts();
     assert_eq!(before["label_versions"], after["label_versions"]);
     assert_eq!(before["label_boxes"], after["label_boxes"]);
 
@@ -287,7 +287,7 @@ fn track_radar_with_three_priors() {
     let truth_v = env.import_truth(&seq, sid_n).to_string();
 
     // The Doppler prior before the doppler stage ran: refused with the fix.
-    let before = db_counts(&env.db_path());
+    let before = env.db_counts();
     let out = env.run(&[
         "track-radar",
         &sid,
@@ -317,7 +317,7 @@ fn track_radar_with_three_priors() {
         "{}",
         stderr_of(&out)
     );
-    let after = db_counts(&env.db_path());
+    let after = env.db_counts();
     assert_eq!(before["label_versions"], after["label_versions"]);
 
     let out = env.run(&["doppler", &truth_v, "--wait"]);

@@ -227,7 +227,7 @@ fn a_copy_ingest_that_fails_to_write_leaves_no_blob() {
         stderr_of(&out)
     );
     // And nothing in the database.
-    let counts = common::db_counts(&env.db_path());
+    let counts = env.db_counts();
     assert_eq!(counts.get("files").copied().unwrap_or(0), 0, "{counts:?}");
 }
 

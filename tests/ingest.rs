@@ -7,7 +7,7 @@ mod common;
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
 
-use common::{Env, db_counts, fixtures, sim_copy, stderr_of, stdout_json};
+use common::{Env, fixtures, sim_copy, stderr_of, stdout_json};
 use radlab_core::boreas::{LidarPoint, encode_lidar_bin};
 
 /// A sequence directory made of the real boreas-objects-v1 calibration,
@@ -123,7 +123,7 @@ fn ingesting_the_same_directory_twice_gives_the_same_sequence() {
     let seq = sim_copy(env.path(), "drive");
     let a = env.run(&["ingest", seq.to_str().unwrap()]);
     assert!(a.status.success(), "{}", stderr_of(&a));
-    let before = db_counts(&env.db_path());
+    let before = env.db_counts();
     // Through a different spelling of the same path.
     let other = env.path().join("./drive/../drive");
     let b = env.run(&["ingest", other.to_str().unwrap()]);
@@ -133,11 +133,7 @@ fn ingesting_the_same_directory_twice_gives_the_same_sequence() {
         stdout_json(&b)["sequence_id"]
     );
     assert_eq!(stdout_json(&b)["created"], false);
-    assert_eq!(
-        db_counts(&env.db_path()),
-        before,
-        "a second ingest must not add rows"
-    );
+    assert_eq!(env.db_counts(), before, "a second ingest must not add rows");
     assert!(
         before["radar_scans"] > 0 && before["lidar_frames"] > 0 && before["detection_sets"] == 12
     );
@@ -151,7 +147,7 @@ fn assert_rejected(corrupt: impl FnOnce(&Path), file_part: &str, where_part: &st
     let good = sim_copy(env.path(), "good");
     let ok = env.run(&["ingest", good.to_str().unwrap()]);
     assert!(ok.status.success(), "{}", stderr_of(&ok));
-    let before = db_counts(&env.db_path());
+    let before = env.db_counts();
     let bad = sim_copy(env.path(), "bad");
     corrupt(&bad);
     let out = env.run(&["ingest", bad.to_str().unwrap()]);
@@ -169,7 +165,7 @@ fn assert_rejected(corrupt: impl FnOnce(&Path), file_part: &str, where_part: &st
         "error does not say {where_part:?}: {err}"
     );
     assert_eq!(
-        db_counts(&env.db_path()),
+        env.db_counts(),
         before,
         "a failed ingest left rows behind ({err})"
     );

@@ -14,7 +14,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use common::{Env, db_counts, sim_copy, stderr_of};
+use common::{Env, sim_copy, stderr_of};
 use radlab_core::ros2::{CdrReader, PointCloud2, Time};
 use serde_json::Value;
 
@@ -255,9 +255,9 @@ fn python_bag_ingests_like_the_folder_and_labels_the_same() {
     assert_ne!(f, b);
     assert_same_sequence(&env.db_path(), f, b);
     // Idempotent: the same bag again is the same sequence, nothing added.
-    let before = db_counts(&env.db_path());
+    let before = env.db_counts();
     assert_eq!(ingest(&env, &bag), b);
-    assert_eq!(db_counts(&env.db_path()), before);
+    assert_eq!(env.db_counts(), before);
 
     // Reading back seeks into the bag: the same bytes as the folder's files.
     let server = env.serve(&[]);
@@ -600,7 +600,7 @@ fn bad_bags_name_topic_message_and_field_and_store_nothing() {
     ));
 
     for (what, path, needles) in cases {
-        let before = db_counts(&env.db_path());
+        let before = env.db_counts();
         let out = env.run(&["ingest", path.to_str().unwrap()]);
         let err = stderr_of(&out);
         assert!(!out.status.success(), "{what}: ingest succeeded");
@@ -611,11 +611,7 @@ fn bad_bags_name_topic_message_and_field_and_store_nothing() {
             err.contains(path.to_str().unwrap()),
             "{what}: error names the bag: {err}"
         );
-        assert_eq!(
-            db_counts(&env.db_path()),
-            before,
-            "{what}: something was stored"
-        );
+        assert_eq!(env.db_counts(), before, "{what}: something was stored");
     }
     // The good bag still ingests.
     ingest(&env, &good);
@@ -757,7 +753,7 @@ fn navtech_driver_bags_ingest_to_the_folders_scans() {
             *data = m.encode();
         }
     });
-    let before = db_counts(&env.db_path());
+    let before = env.db_counts();
     let out = env.run(&["ingest", bad.to_str().unwrap()]);
     let err = stderr_of(&out);
     assert!(!out.status.success());
@@ -768,7 +764,7 @@ fn navtech_driver_bags_ingest_to_the_folders_scans() {
     ] {
         assert!(err.contains(needle), "error lacks {needle:?}: {err}");
     }
-    assert_eq!(db_counts(&env.db_path()), before, "something was stored");
+    assert_eq!(env.db_counts(), before, "something was stored");
 
     // On a fresh store the scans assembled before the bad message were
     // new blobs: the failed ingest removes them again.

@@ -21,27 +21,16 @@ fn rt() -> tokio::runtime::Runtime {
         .expect("runtime")
 }
 
-fn pool(env: &Env) -> sqlx::SqlitePool {
+fn pool(env: &Env) -> radlab_store::DbPool {
     rt().block_on(async {
-        sqlx::sqlite::SqlitePoolOptions::new()
-            .max_connections(1)
-            .connect(&format!("sqlite://{}", env.db_path().display()))
+        radlab_store::connect(&env.db_url(), 1)
             .await
             .expect("open db")
     })
 }
 
-/// One integer from the test's own connection to the database.
 fn scalar(env: &Env, sql: &str) -> i64 {
-    let p = pool(env);
-    rt().block_on(async {
-        let v: i64 = sqlx::query_scalar(sqlx::AssertSqlSafe(sql.to_string()))
-            .fetch_one(&p)
-            .await
-            .unwrap_or_else(|e| panic!("{sql}: {e}"));
-        p.close().await;
-        v
-    })
+    env.scalar(sql)
 }
 
 fn http(url: &str) -> reqwest::Client {
@@ -262,7 +251,7 @@ fn kill_9_mid_job_ten_times_loses_nothing_duplicates_nothing_leaves_no_half_vers
         scalar(&env, "SELECT COUNT(*) FROM label_versions"),
         versions_before + 10
     );
-    let attempts = scalar(&env, "SELECT SUM(attempts) FROM jobs");
+    let attempts = scalar(&env, "SELECT CAST(SUM(attempts) AS BIGINT) FROM jobs");
     assert!(
         attempts > 10,
         "the kills cost no retries? attempts {attempts}"
@@ -303,10 +292,15 @@ fn two_worker_processes_work_off_1000_jobs_each_exactly_once() {
         "a job was claimed twice"
     );
     let p = pool(&env);
+    let worker = if common::on_postgres() {
+        "CAST(result_json AS json)->>'worker'"
+    } else {
+        "json_extract(result_json, '$.worker')"
+    };
     let per_worker: Vec<(String, i64)> = rt().block_on(async {
-        sqlx::query_as(
-            "SELECT json_extract(result_json, '$.worker'), COUNT(*) FROM jobs GROUP BY 1 ORDER BY 1",
-        )
+        sqlx::query_as(sqlx::AssertSqlSafe(format!(
+            "SELECT {worker}, COUNT(*) FROM jobs GROUP BY 1 ORDER BY 1"
+        )))
         .fetch_all(&p)
         .await
         .unwrap()
@@ -484,7 +478,7 @@ fn a_two_second_schedule_with_two_workers_fires_once_per_period() {
     let p = pool(&env);
     let runs: Vec<(i64, String)> = rt().block_on(async {
         sqlx::query_as(
-            "SELECT id, idempotency_key FROM label_runs WHERE schedule_id = ? ORDER BY id",
+            "SELECT id, idempotency_key FROM label_runs WHERE schedule_id = $1 ORDER BY id",
         )
         .bind(sid)
         .fetch_all(&p)
@@ -750,3 +744,72 @@ fn diff_reports_added_removed_and_moved_boxes() {
 
 #[allow(dead_code)]
 fn unused(_: &Path, _: PathBuf, _: BTreeMap<(), ()>) {}
+
+/// The scale-out guarantee: four worker processes drain 10,000 jobs, each
+/// exactly once, while a worker is killed with SIGKILL ten times mid-run
+/// (and started again). On Postgres (`RADLAB_TEST_DB=postgres`) the claims
+/// race for rows with `FOR UPDATE SKIP LOCKED`; on SQLite they serialise.
+#[test]
+fn four_worker_processes_drain_10000_jobs_exactly_once_through_ten_kill_9s() {
+    const N: i64 = 10_000;
+    let env = Env::new();
+    let (url, data) = (env.db_url(), env.path().join("radlab-data"));
+    rt().block_on(async {
+        let store = radlab_store::Store::open(&url, &data).await.unwrap();
+        let mut tx = store.pool.begin().await.unwrap();
+        for _ in 0..N {
+            let job = radlab_store::jobs::NewJob::new("noop", json!({"sleep_ms": 10}));
+            radlab_store::jobs::enqueue_in(&mut tx, &job).await.unwrap();
+        }
+        tx.commit().await.unwrap();
+        store.pool.close().await;
+    });
+    let cfg = [("RADLAB_LEASE_MS", "3000")];
+    let mut workers: Vec<Child> = (0..4).map(|_| spawn_worker(&env, 4, &cfg)).collect();
+    let mut killed_with_jobs_in_hand = 0;
+    for k in 0..10 {
+        std::thread::sleep(Duration::from_millis(600));
+        let running = scalar(&env, "SELECT COUNT(*) FROM jobs WHERE status = 'running'");
+        killed_with_jobs_in_hand += i64::from(running > 0);
+        let victim = &mut workers[k % 4];
+        victim.kill().expect("kill -9");
+        victim.wait().expect("reap");
+        *victim = spawn_worker(&env, 4, &cfg);
+    }
+    wait_until("10,000 jobs done", Duration::from_secs(600), || {
+        scalar(
+            &env,
+            "SELECT COUNT(*) FROM jobs WHERE status IN ('queued', 'running')",
+        ) == 0
+    });
+    for w in workers {
+        assert!(sigterm_and_wait(w).success());
+    }
+    assert_eq!(
+        scalar(&env, "SELECT COUNT(*) FROM jobs"),
+        N,
+        "jobs appeared or vanished"
+    );
+    assert_eq!(
+        scalar(&env, "SELECT COUNT(*) FROM jobs WHERE status = 'succeeded'"),
+        N,
+        "a job was lost (failed: {})",
+        scalar(
+            &env,
+            "SELECT COUNT(*) FROM jobs WHERE status <> 'succeeded'"
+        )
+    );
+    // Each success was recorded once, by the lease holder. Claims beyond
+    // one per job come from the kills (at most 4 jobs in hand each, which
+    // may be hit again) and from leases that ran out on a loaded machine:
+    // a handful, not a job taken twice at once on every claim.
+    let extra_claims = scalar(&env, "SELECT CAST(SUM(attempts) AS BIGINT) FROM jobs") - N;
+    assert!(
+        (0..=10 * 4 * 2).contains(&extra_claims),
+        "{extra_claims} claims beyond one per job after 10 kills of 4-job workers"
+    );
+    assert!(killed_with_jobs_in_hand >= 5, "the kills missed the run");
+    eprintln!(
+        "10 kills (≥{killed_with_jobs_in_hand} mid-run): {extra_claims} jobs re-claimed after a lost lease"
+    );
+}

@@ -112,7 +112,7 @@ fn bad_stage_params_are_refused_when_posted() {
     let env = Env::new();
     let (_dir, sid) = env.ingest_sim();
     let sid_s = sid.to_string();
-    let before = common::db_counts(&env.db_path());
+    let before = env.db_counts();
     for (set, field) in [
         ("fuse.method=nearest-frame", "method"),
         ("transfer.method=bogus", "params.transfer.method"),
@@ -127,11 +127,7 @@ fn bad_stage_params_are_refused_when_posted() {
     }
     let out = env.run(&["label", &sid_s, "--stages", "fuse,bogus"]);
     assert!(stderr_of(&out).contains("stages[1]"), "{}", stderr_of(&out));
-    assert_eq!(
-        common::db_counts(&env.db_path()),
-        before,
-        "a refused run wrote rows"
-    );
+    assert_eq!(env.db_counts(), before, "a refused run wrote rows");
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -140,13 +136,8 @@ async fn bad_params_are_refused_over_http_naming_the_field() {
     let (_dir, sid) = env.ingest_sim();
     let server = env.serve_workers(0, &[]);
     let client = server.client();
-    let db = env.db_path();
-    let counts = move || {
-        let db = db.clone();
-        std::thread::spawn(move || common::db_counts(&db))
-            .join()
-            .unwrap()
-    };
+    let url = env.db_url();
+    let counts = move || common::db_counts_url(&url);
     let before = counts();
     let cases = [
         (

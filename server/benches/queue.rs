@@ -73,7 +73,7 @@ async fn claim_latency(n: usize) {
     let mut lat = Vec::with_capacity(n);
     for _ in 0..n {
         let t = Instant::now();
-        let j = jobs::claim(&store.pool, "bench", 30_000_000)
+        let j = jobs::claim(&store.pool, "bench", 30_000_000, &[])
             .await
             .unwrap()
             .expect("a job");

@@ -36,6 +36,11 @@ pub struct Cli {
         global = true
     )]
     pub data_dir: PathBuf,
+    /// Keep blobs (`--copy` ingests) in an S3-compatible object store,
+    /// `s3://bucket/prefix`, configured by the usual `AWS_*` variables;
+    /// default: `<data-dir>/blobs`.
+    #[arg(long, env = "RADLAB_BLOBS", global = true)]
+    pub blobs: Option<String>,
     #[command(subcommand)]
     pub command: Command,
 }
@@ -53,6 +58,10 @@ pub enum Command {
     Worker {
         #[arg(long, default_value_t = 1)]
         concurrency: usize,
+        /// Claim only jobs of these kinds (comma-separated job kinds, e.g.
+        /// `ego-doppler,doppler`); default: every kind.
+        #[arg(long, value_delimiter = ',')]
+        kinds: Vec<String>,
     },
     /// Ingest a Boreas / Boreas-RT sequence directory.
     Ingest {
@@ -65,6 +74,18 @@ pub enum Command {
         /// MCAP bags only: the topics map (TOML; default topics otherwise).
         #[arg(long)]
         map: Option<PathBuf>,
+    },
+    /// Copy every row of one database into another, empty one: move a
+    /// deployment from SQLite to Postgres (or back) without losing a version
+    /// or an edit. Both are migrated to this radlab's schema first; blobs
+    /// stay where `RADLAB_DATA_DIR` / `RADLAB_BLOBS` keep them.
+    MigrateDb {
+        /// The source database URL (`sqlite://...` or `postgres://...`).
+        #[arg(long)]
+        from: String,
+        /// The destination database URL; it must hold no rows.
+        #[arg(long)]
+        to: String,
     },
     /// Print a sequence's label versions as JSON lines.
     Versions { seq: String },
@@ -581,7 +602,9 @@ fn env_ms(name: &str) -> Result<Option<std::time::Duration>> {
     }
 }
 
-/// A worker configuration; `RADLAB_LEASE_MS`, `RADLAB_POLL_MS`,
+/// A worker configuration; `RADLAB_LEASE_MS`, `RADLAB_POLL_MS` (the wait
+/// between claims), `RADLAB_MAX_POLL_MS` (the longest wait an empty queue
+/// backs off to; default 1000, at least the poll interval),
 /// `RADLAB_SCHEDULER_TICK_MS` (0 = no scheduler in this process) and
 /// `RADLAB_SHUTDOWN_GRACE_MS` override the defaults.
 pub fn worker_config(id: String, concurrency: usize) -> Result<WorkerConfig> {
@@ -591,6 +614,9 @@ pub fn worker_config(id: String, concurrency: usize) -> Result<WorkerConfig> {
     }
     if let Some(d) = env_ms("RADLAB_POLL_MS")? {
         cfg.poll_interval = d.max(std::time::Duration::from_millis(1));
+    }
+    if let Some(d) = env_ms("RADLAB_MAX_POLL_MS")? {
+        cfg.max_poll_interval = d;
     }
     if let Some(d) = env_ms("RADLAB_SCHEDULER_TICK_MS")? {
         cfg.scheduler_tick = (!d.is_zero()).then_some(d);
@@ -655,17 +681,41 @@ pub async fn serve(
 pub async fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Serve { addr, workers } => {
-            let store = Store::open(&cli.db, &cli.data_dir).await?;
+            let store = Store::open_with(&cli.db, &cli.data_dir, cli.blobs.as_deref()).await?;
             serve(store, addr, workers, None).await
         }
-        Command::Worker { concurrency } => {
-            let store = Store::open(&cli.db, &cli.data_dir).await?;
+        Command::Worker { concurrency, kinds } => {
+            let mut kinds_parsed = Vec::with_capacity(kinds.len());
+            for k in &kinds {
+                let Some(kind) = radlab_workers::stages::JobKind::ALL
+                    .into_iter()
+                    .find(|j| j.name() == k.as_str())
+                else {
+                    let names: Vec<&str> = radlab_workers::stages::JobKind::ALL
+                        .iter()
+                        .map(|j| j.name())
+                        .collect();
+                    bail!(
+                        "--kinds: unknown job kind {k:?}; the kinds are {}",
+                        names.join(", ")
+                    );
+                };
+                kinds_parsed.push(kind);
+            }
+            let store = Store::open_with(&cli.db, &cli.data_dir, cli.blobs.as_deref()).await?;
             let (stop_tx, stop_rx) = watch::channel(false);
             let id = worker_id("worker");
+            let which = if kinds.is_empty() {
+                "every kind".to_string()
+            } else {
+                kinds.join(", ")
+            };
             eprintln!(
-                "radlab worker {id} running {concurrency} job(s) at a time; SIGINT/SIGTERM to stop"
+                "radlab worker {id} running {concurrency} job(s) at a time ({which}); SIGINT/SIGTERM to stop"
             );
-            let task = tokio::spawn(run_worker(store, worker_config(id, concurrency)?, stop_rx));
+            let mut cfg = worker_config(id, concurrency)?;
+            cfg.kinds = kinds_parsed;
+            let task = tokio::spawn(run_worker(store, cfg, stop_rx));
             shutdown_signal().await;
             eprintln!(
                 "stopping: finishing the jobs in hand (or releasing them after the grace period)"
@@ -680,7 +730,7 @@ pub async fn run(cli: Cli) -> Result<()> {
             copy,
             map,
         } => {
-            let store = Store::open(&cli.db, &cli.data_dir).await?;
+            let store = Store::open_with(&cli.db, &cli.data_dir, cli.blobs.as_deref()).await?;
             if map.is_some() && !radlab_workers::ingest::is_mcap_path(&path) {
                 bail!(
                     "--map applies to .mcap bags only; {} is not one",
@@ -697,8 +747,23 @@ pub async fn run(cli: Cli) -> Result<()> {
             stdout_json(&serde_json::to_value(&out)?);
             Ok(())
         }
+        Command::MigrateDb { from, to } => {
+            let src = radlab_store::connect(&from, 2).await?;
+            radlab_store::Backend::of_pool(&src)
+                .migrator()
+                .run(&src)
+                .await?;
+            let dst = radlab_store::connect(&to, 2).await?;
+            radlab_store::Backend::of_pool(&dst)
+                .migrator()
+                .run(&dst)
+                .await?;
+            let m = radlab_store::migrate_db::migrate(&src, &dst).await?;
+            println!("{}", serde_json::to_string(&m)?);
+            Ok(())
+        }
         Command::Versions { seq } => {
-            let store = Store::open(&cli.db, &cli.data_dir).await?;
+            let store = Store::open_with(&cli.db, &cli.data_dir, cli.blobs.as_deref()).await?;
             let s = sequences::resolve_sequence(&store.pool, &seq).await?;
             for v in labels::list_label_versions(&store.pool, s.id).await? {
                 println!("{}", serde_json::to_string(&v)?);
@@ -729,7 +794,7 @@ pub async fn run(cli: Cli) -> Result<()> {
                 resolution_m,
                 width_px,
             };
-            let store = Store::open(&cli.db, &cli.data_dir).await?;
+            let store = Store::open_with(&cli.db, &cli.data_dir, cli.blobs.as_deref()).await?;
             let bar = progress_bar("export");
             let summary = radlab_workers::export::export_version(
                 &store,
@@ -754,7 +819,7 @@ pub async fn run(cli: Cli) -> Result<()> {
             set,
         } => {
             let stage_params = stage_params_from_sets(&set)?;
-            let store = Store::open(&cli.db, &cli.data_dir).await?;
+            let store = Store::open_with(&cli.db, &cli.data_dir, cli.blobs.as_deref()).await?;
             let s = sequences::resolve_sequence(&store.pool, &seq).await?;
             let plan = radlab_workers::stages::plan_run(
                 s.id,
@@ -866,7 +931,7 @@ pub async fn run(cli: Cli) -> Result<()> {
             prior,
             wait,
         } => {
-            let store = Store::open(&cli.db, &cli.data_dir).await?;
+            let store = Store::open_with(&cli.db, &cli.data_dir, cli.blobs.as_deref()).await?;
             let s = sequences::resolve_sequence(&store.pool, &seq).await?;
             let job = radlab_store::jobs::NewJob::new(
                 "track-radar",
@@ -884,7 +949,7 @@ pub async fn run(cli: Cli) -> Result<()> {
             buffer_m,
             vehicle_method,
         } => {
-            let store = Store::open(&cli.db, &cli.data_dir).await?;
+            let store = Store::open_with(&cli.db, &cli.data_dir, cli.blobs.as_deref()).await?;
             let v = labels::get_label_version(&store.pool, version).await?;
             let job = radlab_store::jobs::NewJob {
                 sequence_id: Some(v.sequence_id),
@@ -900,7 +965,7 @@ pub async fn run(cli: Cli) -> Result<()> {
             recompute,
             method,
         } => {
-            let store = Store::open(&cli.db, &cli.data_dir).await?;
+            let store = Store::open_with(&cli.db, &cli.data_dir, cli.blobs.as_deref()).await?;
             let s = sequences::resolve_sequence(&store.pool, &seq).await?;
             let m =
                 radlab_workers::doppler_stages::EgoMethod::parse(&method).with_context(|| {
@@ -964,7 +1029,7 @@ pub async fn run(cli: Cli) -> Result<()> {
             {
                 anyhow::bail!("--limit {l}: must be >= 1");
             }
-            let store = Store::open(&cli.db, &cli.data_dir).await?;
+            let store = Store::open_with(&cli.db, &cli.data_dir, cli.blobs.as_deref()).await?;
             radlab_store::labels::get_label_version(&store.pool, version).await?;
             let mut conn = store.pool.acquire().await?;
             let stored = radlab_store::queue::queue_info(&mut conn, version).await?;
@@ -1010,15 +1075,15 @@ pub async fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::User { action } => {
-            let store = Store::open(&cli.db, &cli.data_dir).await?;
+            let store = Store::open_with(&cli.db, &cli.data_dir, cli.blobs.as_deref()).await?;
             users_cli(&store, action).await
         }
         Command::Token { action } => {
-            let store = Store::open(&cli.db, &cli.data_dir).await?;
+            let store = Store::open_with(&cli.db, &cli.data_dir, cli.blobs.as_deref()).await?;
             tokens_cli(&store, action).await
         }
         Command::Dataset { action } => {
-            let store = Store::open(&cli.db, &cli.data_dir).await?;
+            let store = Store::open_with(&cli.db, &cli.data_dir, cli.blobs.as_deref()).await?;
             dataset_cli(&store, action).await
         }
         Command::Sequence {
@@ -1029,7 +1094,7 @@ pub async fn run(cli: Cli) -> Result<()> {
                     weather,
                 },
         } => {
-            let store = Store::open(&cli.db, &cli.data_dir).await?;
+            let store = Store::open_with(&cli.db, &cli.data_dir, cli.blobs.as_deref()).await?;
             let s = sequences::resolve_sequence(&store.pool, &seq).await?;
             let mut conn = store.pool.acquire().await?;
             sequences::set_sequence_meta(&mut conn, s.id, route.as_deref(), weather.as_deref())
@@ -1041,7 +1106,7 @@ pub async fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::ImportLabels { seq, file, kind } => {
-            let store = Store::open(&cli.db, &cli.data_dir).await?;
+            let store = Store::open_with(&cli.db, &cli.data_dir, cli.blobs.as_deref()).await?;
             let s = sequences::resolve_sequence(&store.pool, &seq).await?;
             let id = import_file(&store, s.id, &file, kind, "cli").await?;
             stdout_json(&serde_json::json!({"label_version_id": id}));

@@ -343,9 +343,12 @@ impl From<radlab_store::Error> for ApiError {
             E::FileChanged { .. } => ApiError::FileChanged(e.to_string()),
             E::FileMissing { .. } => ApiError::FileMissing(e.to_string()),
             E::Core(_) => ApiError::unprocessable(e.to_string()),
-            E::Io { .. } | E::Db(_) | E::Migrate(_) | E::Blob(_) | E::Corrupt { .. } => {
-                ApiError::internal(e)
-            }
+            E::Io { .. }
+            | E::Db(_)
+            | E::Migrate(_)
+            | E::Blob(_)
+            | E::Corrupt { .. }
+            | E::Config(_) => ApiError::internal(e),
         }
     }
 }

@@ -11,9 +11,10 @@
 
 use std::io::{Read, Seek, SeekFrom};
 
+use crate::{DbConn, DbPool};
 use radlab_core::boreas::encode_lidar_bin;
 use radlab_core::ros2::{CdrReader, CompressedImage, PointCloud2, pointcloud_to_lidar_points};
-use sqlx::{FromRow, SqliteConnection, SqlitePool};
+use sqlx::FromRow;
 
 use crate::{Error, Result};
 
@@ -171,10 +172,10 @@ pub struct NewSlice {
     pub payload: SlicePayload,
 }
 
-pub async fn insert_slice(conn: &mut SqliteConnection, s: &NewSlice) -> Result<()> {
+pub async fn insert_slice(conn: &mut DbConn, s: &NewSlice) -> Result<()> {
     sqlx::query(
         "INSERT INTO file_slices (file_id, container_id, chunk_offset, chunk_length, chunk_uncompressed, \
-         compression, data_offset, data_length, payload) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+         compression, data_offset, data_length, payload) VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9)",
     )
     .bind(s.file_id)
     .bind(s.container_id)
@@ -191,12 +192,12 @@ pub async fn insert_slice(conn: &mut SqliteConnection, s: &NewSlice) -> Result<(
 }
 
 /// The slice of file `file_id`, if it is one.
-pub async fn get_slice(pool: &SqlitePool, file_id: i64) -> Result<Option<SliceRow>> {
+pub async fn get_slice(pool: &DbPool, file_id: i64) -> Result<Option<SliceRow>> {
     Ok(sqlx::query_as(
         "SELECT s.file_id, s.container_id, c.location AS container_location, \
          c.size_bytes AS container_size_bytes, s.chunk_offset, s.chunk_length, s.chunk_uncompressed, \
          s.compression, s.data_offset, s.data_length, s.payload \
-         FROM file_slices s JOIN files c ON c.id = s.container_id WHERE s.file_id = ?",
+         FROM file_slices s JOIN files c ON c.id = s.container_id WHERE s.file_id = $1",
     )
     .bind(file_id)
     .fetch_optional(pool)

@@ -3,8 +3,9 @@
 //! materialised exports. Functions that write take a connection, so a
 //! caller composes them in one transaction.
 
+use crate::{DbConn, DbPool};
 use serde::{Deserialize, Serialize};
-use sqlx::{FromRow, SqliteConnection, SqlitePool};
+use sqlx::FromRow;
 
 use crate::{Error, Result};
 
@@ -140,14 +141,14 @@ pub struct DatasetItem {
 /// Insert a dataset (status `building`) with its items; the name must be
 /// new (409-worthy [`Error::Conflict`] otherwise).
 pub async fn insert_dataset(
-    conn: &mut SqliteConnection,
+    conn: &mut DbConn,
     name: &str,
     options_json: &str,
     created_by: Option<i64>,
     items: &[DatasetItem],
     now_us: i64,
 ) -> Result<i64> {
-    let taken: Option<i64> = sqlx::query_scalar("SELECT id FROM datasets WHERE name = ?")
+    let taken: Option<i64> = sqlx::query_scalar("SELECT id FROM datasets WHERE name = $1")
         .bind(name)
         .fetch_optional(&mut *conn)
         .await?;
@@ -158,7 +159,7 @@ pub async fn insert_dataset(
     }
     let id: i64 = sqlx::query_scalar(
         "INSERT INTO datasets (name, status, options_json, created_by, created_us) \
-         VALUES (?, 'building', ?, ?, ?) RETURNING id",
+         VALUES ($1, 'building', $2, $3, $4) RETURNING id",
     )
     .bind(name)
     .bind(options_json)
@@ -168,7 +169,7 @@ pub async fn insert_dataset(
     .await?;
     for it in items {
         sqlx::query(
-            "INSERT INTO dataset_items (dataset_id, sequence_id, label_version_id, split) VALUES (?, ?, ?, ?)",
+            "INSERT INTO dataset_items (dataset_id, sequence_id, label_version_id, split) VALUES ($1, $2, $3, $4)",
         )
         .bind(id)
         .bind(it.sequence_id)
@@ -180,8 +181,8 @@ pub async fn insert_dataset(
     Ok(id)
 }
 
-pub async fn set_dataset_job(conn: &mut SqliteConnection, id: i64, job_id: i64) -> Result<()> {
-    sqlx::query("UPDATE datasets SET job_id = ? WHERE id = ?")
+pub async fn set_dataset_job(conn: &mut DbConn, id: i64, job_id: i64) -> Result<()> {
+    sqlx::query("UPDATE datasets SET job_id = $1 WHERE id = $2")
         .bind(job_id)
         .bind(id)
         .execute(&mut *conn)
@@ -189,9 +190,9 @@ pub async fn set_dataset_job(conn: &mut SqliteConnection, id: i64, job_id: i64) 
     Ok(())
 }
 
-pub async fn get_dataset(pool: &SqlitePool, id: i64) -> Result<Dataset> {
+pub async fn get_dataset(pool: &DbPool, id: i64) -> Result<Dataset> {
     let row: Option<DatasetDbRow> =
-        sqlx::query_as(sqlx::AssertSqlSafe(format!("{DATASET_COLS} WHERE id = ?")))
+        sqlx::query_as(sqlx::AssertSqlSafe(format!("{DATASET_COLS} WHERE id = $1")))
             .bind(id)
             .fetch_optional(pool)
             .await?;
@@ -203,13 +204,9 @@ pub async fn get_dataset(pool: &SqlitePool, id: i64) -> Result<Dataset> {
 }
 
 /// A page of datasets, newest first, and the total.
-pub async fn list_datasets(
-    pool: &SqlitePool,
-    offset: i64,
-    limit: i64,
-) -> Result<(Vec<Dataset>, i64)> {
+pub async fn list_datasets(pool: &DbPool, offset: i64, limit: i64) -> Result<(Vec<Dataset>, i64)> {
     let rows: Vec<DatasetDbRow> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
-        "{DATASET_COLS} ORDER BY id DESC LIMIT ? OFFSET ?"
+        "{DATASET_COLS} ORDER BY id DESC LIMIT $1 OFFSET $2"
     )))
     .bind(limit)
     .bind(offset)
@@ -227,9 +224,9 @@ pub async fn list_datasets(
 }
 
 /// The items of a dataset, by sequence id.
-pub async fn dataset_items(pool: &SqlitePool, id: i64) -> Result<Vec<DatasetItem>> {
+pub async fn dataset_items(pool: &DbPool, id: i64) -> Result<Vec<DatasetItem>> {
     let rows: Vec<(i64, i64, String)> = sqlx::query_as(
-        "SELECT sequence_id, label_version_id, split FROM dataset_items WHERE dataset_id = ? ORDER BY sequence_id",
+        "SELECT sequence_id, label_version_id, split FROM dataset_items WHERE dataset_id = $1 ORDER BY sequence_id",
     )
     .bind(id)
     .fetch_all(pool)
@@ -267,24 +264,20 @@ pub struct Sample {
 }
 
 /// Remove a dataset's samples (a build that starts again).
-pub async fn clear_samples(conn: &mut SqliteConnection, id: i64) -> Result<()> {
-    sqlx::query("DELETE FROM dataset_samples WHERE dataset_id = ?")
+pub async fn clear_samples(conn: &mut DbConn, id: i64) -> Result<()> {
+    sqlx::query("DELETE FROM dataset_samples WHERE dataset_id = $1")
         .bind(id)
         .execute(&mut *conn)
         .await?;
     Ok(())
 }
 
-pub async fn insert_samples(
-    conn: &mut SqliteConnection,
-    id: i64,
-    samples: &[Sample],
-) -> Result<()> {
+pub async fn insert_samples(conn: &mut DbConn, id: i64, samples: &[Sample]) -> Result<()> {
     for s in samples {
         sqlx::query(
             "INSERT INTO dataset_samples (dataset_id, ordinal, split, sequence_id, label_version_id, \
              frame_timestamp_us, frame_index, radar_scan_id, num_boxes, ego_speed_mps, speed_bin, route, weather) \
-             VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+             VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13)",
         )
         .bind(id)
         .bind(s.ordinal)
@@ -317,19 +310,19 @@ pub struct SampleFilter {
 
 /// A page of a dataset's samples in ordinal order, and the total matching.
 pub async fn list_samples(
-    pool: &SqlitePool,
+    pool: &DbPool,
     id: i64,
     f: &SampleFilter,
     offset: i64,
     limit: i64,
 ) -> Result<(Vec<Sample>, i64)> {
-    const WHERE: &str = "WHERE dataset_id = ?1 AND (?2 IS NULL OR split = ?2) AND (?3 IS NULL OR route = ?3) \
-         AND (?4 IS NULL OR speed_bin = ?4) AND (?5 IS NULL OR weather = ?5) AND (?6 IS NULL OR sequence_id = ?6)";
+    const WHERE: &str = "WHERE dataset_id = $1 AND ($2 IS NULL OR split = $2) AND ($3 IS NULL OR route = $3) \
+         AND ($4 IS NULL OR speed_bin = $4) AND ($5 IS NULL OR weather = $5) AND ($6 IS NULL OR sequence_id = $6)";
     let split = f.split.map(|s| s.as_str());
     let rows: Vec<Sample> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
         "SELECT ordinal, split, sequence_id, label_version_id, frame_timestamp_us, frame_index, radar_scan_id, \
          num_boxes, ego_speed_mps, speed_bin, route, weather FROM dataset_samples {WHERE} \
-         ORDER BY ordinal LIMIT ?7 OFFSET ?8"
+         ORDER BY ordinal LIMIT $7 OFFSET $8"
     )))
     .bind(id)
     .bind(split)
@@ -356,16 +349,11 @@ pub async fn list_samples(
 }
 
 /// The samples with ordinals in `from..to`, in order (a primary-key range).
-pub async fn samples_in_range(
-    pool: &SqlitePool,
-    id: i64,
-    from: i64,
-    to: i64,
-) -> Result<Vec<Sample>> {
+pub async fn samples_in_range(pool: &DbPool, id: i64, from: i64, to: i64) -> Result<Vec<Sample>> {
     Ok(sqlx::query_as(
         "SELECT ordinal, split, sequence_id, label_version_id, frame_timestamp_us, frame_index, radar_scan_id, \
          num_boxes, ego_speed_mps, speed_bin, route, weather FROM dataset_samples \
-         WHERE dataset_id = ? AND ordinal >= ? AND ordinal < ? ORDER BY ordinal",
+         WHERE dataset_id = $1 AND ordinal >= $2 AND ordinal < $3 ORDER BY ordinal",
     )
     .bind(id)
     .bind(from)
@@ -375,9 +363,9 @@ pub async fn samples_in_range(
 }
 
 /// The sample counts of a dataset per split.
-pub async fn sample_counts(pool: &SqlitePool, id: i64) -> Result<Vec<(String, i64)>> {
+pub async fn sample_counts(pool: &DbPool, id: i64) -> Result<Vec<(String, i64)>> {
     Ok(sqlx::query_as(
-        "SELECT split, COUNT(*) FROM dataset_samples WHERE dataset_id = ? GROUP BY split ORDER BY split",
+        "SELECT split, COUNT(*) FROM dataset_samples WHERE dataset_id = $1 GROUP BY split ORDER BY split",
     )
     .bind(id)
     .fetch_all(pool)
@@ -386,15 +374,15 @@ pub async fn sample_counts(pool: &SqlitePool, id: i64) -> Result<Vec<(String, i6
 
 /// Mark a dataset ready with its manifest (only while building).
 pub async fn finish_dataset(
-    conn: &mut SqliteConnection,
+    conn: &mut DbConn,
     id: i64,
     manifest_json: &str,
     manifest_blake3: &str,
     now_us: i64,
 ) -> Result<()> {
     let n = sqlx::query(
-        "UPDATE datasets SET status = 'ready', manifest_json = ?, manifest_blake3 = ?, error = NULL, finished_us = ? \
-         WHERE id = ? AND status = 'building'",
+        "UPDATE datasets SET status = 'ready', manifest_json = $1, manifest_blake3 = $2, error = NULL, finished_us = $3 \
+         WHERE id = $4 AND status = 'building'",
     )
     .bind(manifest_json)
     .bind(manifest_blake3)
@@ -410,15 +398,10 @@ pub async fn finish_dataset(
 }
 
 /// Mark a dataset failed (its samples are removed).
-pub async fn fail_dataset(
-    conn: &mut SqliteConnection,
-    id: i64,
-    error: &str,
-    now_us: i64,
-) -> Result<()> {
+pub async fn fail_dataset(conn: &mut DbConn, id: i64, error: &str, now_us: i64) -> Result<()> {
     clear_samples(conn, id).await?;
     sqlx::query(
-        "UPDATE datasets SET status = 'failed', error = ?, finished_us = ? WHERE id = ? AND status = 'building'",
+        "UPDATE datasets SET status = 'failed', error = $1, finished_us = $2 WHERE id = $3 AND status = 'building'",
     )
     .bind(error)
     .bind(now_us)
@@ -442,7 +425,7 @@ pub struct DatasetExport {
 }
 
 pub async fn get_export(
-    pool: &SqlitePool,
+    pool: &DbPool,
     id: i64,
     format: &str,
     image: &str,
@@ -450,7 +433,7 @@ pub async fn get_export(
 ) -> Result<Option<DatasetExport>> {
     Ok(sqlx::query_as(
         "SELECT dataset_id, format, image, frames, rel_path, size_bytes, blake3, created_us FROM dataset_exports \
-         WHERE dataset_id = ? AND format = ? AND image = ? AND frames = ?",
+         WHERE dataset_id = $1 AND format = $2 AND image = $3 AND frames = $4",
     )
     .bind(id)
     .bind(format)
@@ -460,20 +443,21 @@ pub async fn get_export(
     .await?)
 }
 
-pub async fn list_exports(pool: &SqlitePool, id: i64) -> Result<Vec<DatasetExport>> {
+pub async fn list_exports(pool: &DbPool, id: i64) -> Result<Vec<DatasetExport>> {
     Ok(sqlx::query_as(
         "SELECT dataset_id, format, image, frames, rel_path, size_bytes, blake3, created_us FROM dataset_exports \
-         WHERE dataset_id = ? ORDER BY format, image, frames",
+         WHERE dataset_id = $1 ORDER BY format, image, frames",
     )
     .bind(id)
     .fetch_all(pool)
     .await?)
 }
 
-pub async fn insert_export(conn: &mut SqliteConnection, e: &DatasetExport) -> Result<()> {
+pub async fn insert_export(conn: &mut DbConn, e: &DatasetExport) -> Result<()> {
     sqlx::query(
-        "INSERT OR REPLACE INTO dataset_exports (dataset_id, format, image, frames, rel_path, size_bytes, blake3, created_us) \
-         VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+        "INSERT INTO dataset_exports (dataset_id, format, image, frames, rel_path, size_bytes, blake3, created_us) \
+         VALUES ($1, $2, $3, $4, $5, $6, $7, $8) ON CONFLICT (dataset_id, format, image, frames) DO UPDATE SET \
+         rel_path = excluded.rel_path, size_bytes = excluded.size_bytes, blake3 = excluded.blake3, created_us = excluded.created_us",
     )
     .bind(e.dataset_id)
     .bind(&e.format)

@@ -1,8 +1,9 @@
 //! Radar ego velocities estimated from Doppler, one row per radar scan
 //! (table `radar_ego_velocities`, written by the `ego-doppler` job).
 
+use crate::{DbConn, DbPool};
 use serde::Serialize;
-use sqlx::{FromRow, SqliteConnection, SqlitePool};
+use sqlx::FromRow;
 
 use crate::Result;
 
@@ -28,18 +29,18 @@ const COLS: &str = "SELECT radar_scan_id, sequence_id, timestamp_us, vx_mps, vy_
 /// Replace every estimate of `sequence_id` by `rows` (call inside a
 /// transaction: the old rows are deleted first).
 pub async fn replace_ego_velocities(
-    conn: &mut SqliteConnection,
+    conn: &mut DbConn,
     sequence_id: i64,
     rows: &[EgoVelocityRow],
 ) -> Result<()> {
-    sqlx::query("DELETE FROM radar_ego_velocities WHERE sequence_id = ?")
+    sqlx::query("DELETE FROM radar_ego_velocities WHERE sequence_id = $1")
         .bind(sequence_id)
         .execute(&mut *conn)
         .await?;
     for r in rows {
         sqlx::query(
             "INSERT INTO radar_ego_velocities (radar_scan_id, sequence_id, timestamp_us, vx_mps, vy_mps, inliers, \
-             measurements, method, job_id, created_us) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+             measurements, method, job_id, created_us) VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10)",
         )
         .bind(r.radar_scan_id)
         .bind(sequence_id)
@@ -59,13 +60,13 @@ pub async fn replace_ego_velocities(
 
 /// A page of a sequence's estimates by time, and the total.
 pub async fn list_ego_velocities(
-    pool: &SqlitePool,
+    pool: &DbPool,
     sequence_id: i64,
     offset: i64,
     limit: i64,
 ) -> Result<(Vec<EgoVelocityRow>, i64)> {
     let rows = sqlx::query_as(sqlx::AssertSqlSafe(format!(
-        "{COLS} WHERE sequence_id = ? ORDER BY timestamp_us LIMIT ? OFFSET ?"
+        "{COLS} WHERE sequence_id = $1 ORDER BY timestamp_us LIMIT $2 OFFSET $3"
     )))
     .bind(sequence_id)
     .bind(limit)
@@ -73,7 +74,7 @@ pub async fn list_ego_velocities(
     .fetch_all(pool)
     .await?;
     let total: i64 =
-        sqlx::query_scalar("SELECT COUNT(*) FROM radar_ego_velocities WHERE sequence_id = ?")
+        sqlx::query_scalar("SELECT COUNT(*) FROM radar_ego_velocities WHERE sequence_id = $1")
             .bind(sequence_id)
             .fetch_one(pool)
             .await?;
@@ -82,11 +83,11 @@ pub async fn list_ego_velocities(
 
 /// The estimate of one radar scan, if computed.
 pub async fn ego_velocity_of_scan(
-    pool: &SqlitePool,
+    pool: &DbPool,
     radar_scan_id: i64,
 ) -> Result<Option<EgoVelocityRow>> {
     Ok(sqlx::query_as(sqlx::AssertSqlSafe(format!(
-        "{COLS} WHERE radar_scan_id = ?"
+        "{COLS} WHERE radar_scan_id = $1"
     )))
     .bind(radar_scan_id)
     .fetch_optional(pool)

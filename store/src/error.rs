@@ -13,6 +13,9 @@ pub enum Error {
     NotFound { what: &'static str, id: String },
     #[error("conflict: {0}")]
     Conflict(String),
+    /// A setting (database URL, blob store URL) that cannot be used.
+    #[error("configuration: {0}")]
+    Config(String),
     /// A stored file no longer matches what was ingested.
     #[error("file {path} changed since ingest ({detail}); re-ingest the sequence")]
     FileChanged { path: String, detail: String },

@@ -1,7 +1,8 @@
 //! Stored evaluations (the metrics object of two label versions).
 
+use crate::{DbConn, DbPool};
 use serde::Serialize;
-use sqlx::{FromRow, SqliteConnection, SqlitePool};
+use sqlx::FromRow;
 
 use crate::{Error, Result};
 
@@ -31,7 +32,7 @@ impl EvaluationRow {
 /// Store the result of evaluation job `job_id` (a second call for the same
 /// job keeps the first row).
 pub async fn insert_evaluation(
-    conn: &mut SqliteConnection,
+    conn: &mut DbConn,
     job_id: i64,
     reference_version: i64,
     predictions_version: i64,
@@ -40,8 +41,8 @@ pub async fn insert_evaluation(
     created_us: i64,
 ) -> Result<()> {
     sqlx::query(
-        "INSERT OR IGNORE INTO evaluations (job_id, reference_version, predictions_version, kind, metrics_json, created_us) \
-         VALUES (?, ?, ?, ?, ?, ?)",
+        "INSERT INTO evaluations (job_id, reference_version, predictions_version, kind, metrics_json, created_us) \
+         VALUES ($1, $2, $3, $4, $5, $6) ON CONFLICT DO NOTHING",
     )
     .bind(job_id)
     .bind(reference_version)
@@ -56,9 +57,9 @@ pub async fn insert_evaluation(
 
 const COLS: &str = "SELECT id, job_id, reference_version, predictions_version, kind, metrics_json, created_us FROM evaluations";
 
-pub async fn evaluation_for_job(pool: &SqlitePool, job_id: i64) -> Result<Option<EvaluationRow>> {
+pub async fn evaluation_for_job(pool: &DbPool, job_id: i64) -> Result<Option<EvaluationRow>> {
     Ok(
-        sqlx::query_as(sqlx::AssertSqlSafe(format!("{COLS} WHERE job_id = ?")))
+        sqlx::query_as(sqlx::AssertSqlSafe(format!("{COLS} WHERE job_id = $1")))
             .bind(job_id)
             .fetch_optional(pool)
             .await?,
@@ -66,9 +67,9 @@ pub async fn evaluation_for_job(pool: &SqlitePool, job_id: i64) -> Result<Option
 }
 
 /// Evaluations that involve `version` on either side, newest first.
-pub async fn evaluations_of_version(pool: &SqlitePool, version: i64) -> Result<Vec<EvaluationRow>> {
+pub async fn evaluations_of_version(pool: &DbPool, version: i64) -> Result<Vec<EvaluationRow>> {
     Ok(sqlx::query_as(sqlx::AssertSqlSafe(format!(
-        "{COLS} WHERE reference_version = ?1 OR predictions_version = ?1 ORDER BY id DESC"
+        "{COLS} WHERE reference_version = $1 OR predictions_version = $1 ORDER BY id DESC"
     )))
     .bind(version)
     .fetch_all(pool)

@@ -78,7 +78,7 @@ impl Store {
         let mut deleted = 0;
         for key in keys {
             let used: Option<i64> = sqlx::query_scalar(
-                "SELECT id FROM files WHERE storage = 'blob' AND location = ? LIMIT 1",
+                "SELECT id FROM files WHERE storage = 'blob' AND location = $1 LIMIT 1",
             )
             .bind(key)
             .fetch_optional(&self.pool)

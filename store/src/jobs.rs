@@ -7,34 +7,42 @@
 //! is recorded only by the lease holder, in the same transaction as the
 //! job's output, so a job's output is committed at most once.
 
+use crate::{DbConn, DbPool};
 use serde::Serialize;
-use sqlx::{FromRow, SqliteConnection, SqlitePool};
+use sqlx::FromRow;
 
-use crate::{Error, Result, now_us};
+use crate::{Backend, Error, Result, now_us};
 
 /// The status of a job: the one list of statuses. The schema's CHECK on
 /// `jobs.status` is tested equal to [`JobStatus::ALL`]
 /// (`store/tests/schema.rs`).
 #[derive(
-    Debug,
-    Clone,
-    Copy,
-    PartialEq,
-    Eq,
-    Hash,
-    Serialize,
-    serde::Deserialize,
-    sqlx::Type,
-    utoipa::ToSchema,
+    Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, serde::Deserialize, utoipa::ToSchema,
 )]
 #[serde(rename_all = "lowercase")]
-#[sqlx(rename_all = "lowercase")]
 pub enum JobStatus {
     Queued,
     Running,
     Succeeded,
     Failed,
     Cancelled,
+}
+
+/// Stored as its name (TEXT on both backends).
+impl sqlx::Type<sqlx::Any> for JobStatus {
+    fn type_info() -> sqlx::any::AnyTypeInfo {
+        <&str as sqlx::Type<sqlx::Any>>::type_info()
+    }
+    fn compatible(ty: &sqlx::any::AnyTypeInfo) -> bool {
+        <&str as sqlx::Type<sqlx::Any>>::compatible(ty)
+    }
+}
+
+impl<'r> sqlx::Decode<'r, sqlx::Any> for JobStatus {
+    fn decode(value: sqlx::any::AnyValueRef<'r>) -> Result<Self, sqlx::error::BoxDynError> {
+        let s = <&str as sqlx::Decode<sqlx::Any>>::decode(value)?;
+        JobStatus::parse(s).ok_or_else(|| format!("unknown job status {s:?}").into())
+    }
 }
 
 impl JobStatus {
@@ -165,7 +173,7 @@ impl NewJob {
 
 /// Enqueue a job; with an idempotency key already used, the first job is
 /// returned instead (`false` = not newly created).
-pub async fn enqueue(pool: &SqlitePool, job: &NewJob) -> Result<(Job, bool)> {
+pub async fn enqueue(pool: &DbPool, job: &NewJob) -> Result<(Job, bool)> {
     if let Some(key) = &job.idempotency_key
         && let Some(existing) = find_by_idempotency_key(pool, key).await?
     {
@@ -196,11 +204,11 @@ pub async fn enqueue(pool: &SqlitePool, job: &NewJob) -> Result<(Job, bool)> {
 /// Insert a job and its dependencies on `conn` (inside the caller's
 /// transaction). A dependency that does not exist is a conflict; one that
 /// already failed or was cancelled fails the new job at once.
-pub async fn enqueue_in(conn: &mut SqliteConnection, job: &NewJob) -> Result<Job> {
+pub async fn enqueue_in(conn: &mut DbConn, job: &NewJob) -> Result<Job> {
     let now = now_us();
     let inserted: Job = sqlx::query_as(sqlx::AssertSqlSafe(format!(
         "INSERT INTO jobs (kind, sequence_id, params_json, status, priority, max_attempts, run_after_us, \
-         idempotency_key, run_id, created_us) VALUES (?, ?, ?, 'queued', ?, ?, ?, ?, ?, ?) RETURNING {JOB_COLS}"
+         idempotency_key, run_id, created_us) VALUES ($1, $2, $3, 'queued', $4, $5, $6, $7, $8, $9) RETURNING {JOB_COLS}"
     )))
     .bind(&job.kind)
     .bind(job.sequence_id)
@@ -215,7 +223,7 @@ pub async fn enqueue_in(conn: &mut SqliteConnection, job: &NewJob) -> Result<Job
     .await?;
     for dep in &job.depends_on {
         let status: Option<(String, Option<String>)> =
-            sqlx::query_as("SELECT status, error FROM jobs WHERE id = ?")
+            sqlx::query_as("SELECT status, error FROM jobs WHERE id = $1")
                 .bind(dep)
                 .fetch_optional(&mut *conn)
                 .await?;
@@ -224,7 +232,7 @@ pub async fn enqueue_in(conn: &mut SqliteConnection, job: &NewJob) -> Result<Job
                 "depends_on: job {dep} does not exist"
             )));
         };
-        sqlx::query("INSERT OR IGNORE INTO job_dependencies (job_id, depends_on) VALUES (?, ?)")
+        sqlx::query("INSERT INTO job_dependencies (job_id, depends_on) VALUES ($1, $2) ON CONFLICT DO NOTHING")
             .bind(inserted.id)
             .bind(dep)
             .execute(&mut *conn)
@@ -232,8 +240,8 @@ pub async fn enqueue_in(conn: &mut SqliteConnection, job: &NewJob) -> Result<Job
         if status == "failed" || status == "cancelled" {
             let reason = dependency_reason(*dep, &status, error.as_deref());
             sqlx::query(
-                "UPDATE jobs SET status = 'failed', error = ?1, message = 'failed: ' || ?1, finished_us = ?2 \
-                 WHERE id = ?3 AND status = 'queued'",
+                "UPDATE jobs SET status = 'failed', error = $1, message = 'failed: ' || $1, finished_us = $2 \
+                 WHERE id = $3 AND status = 'queued'",
             )
             .bind(&reason)
             .bind(now)
@@ -259,7 +267,7 @@ fn dependency_reason(dep: i64, status: &str, error: Option<&str>) -> String {
 /// Fail every queued job that (transitively) depends on `id`, naming `id`
 /// and its reason.
 pub async fn fail_dependants(
-    conn: &mut SqliteConnection,
+    conn: &mut DbConn,
     id: i64,
     status: &str,
     error: Option<&str>,
@@ -267,9 +275,9 @@ pub async fn fail_dependants(
     let reason = dependency_reason(id, status, error);
     Ok(sqlx::query(
         "WITH RECURSIVE dependants(id) AS ( \
-             SELECT job_id FROM job_dependencies WHERE depends_on = ?1 \
+             SELECT job_id FROM job_dependencies WHERE depends_on = $1 \
              UNION SELECT d.job_id FROM job_dependencies d JOIN dependants x ON d.depends_on = x.id) \
-         UPDATE jobs SET status = 'failed', error = ?2, message = 'failed: ' || ?2, finished_us = ?3 \
+         UPDATE jobs SET status = 'failed', error = $2, message = 'failed: ' || $2, finished_us = $3 \
          WHERE id IN (SELECT id FROM dependants) AND status = 'queued'",
     )
     .bind(id)
@@ -281,18 +289,18 @@ pub async fn fail_dependants(
 }
 
 /// The ids of the jobs `id` depends on.
-pub async fn dependencies(pool: &SqlitePool, id: i64) -> Result<Vec<i64>> {
+pub async fn dependencies(pool: &DbPool, id: i64) -> Result<Vec<i64>> {
     Ok(sqlx::query_scalar(
-        "SELECT depends_on FROM job_dependencies WHERE job_id = ? ORDER BY depends_on",
+        "SELECT depends_on FROM job_dependencies WHERE job_id = $1 ORDER BY depends_on",
     )
     .bind(id)
     .fetch_all(pool)
     .await?)
 }
 
-async fn get_job_in(conn: &mut SqliteConnection, id: i64) -> Result<Job> {
+async fn get_job_in(conn: &mut DbConn, id: i64) -> Result<Job> {
     sqlx::query_as(sqlx::AssertSqlSafe(format!(
-        "SELECT {JOB_COLS} FROM jobs WHERE id = ?"
+        "SELECT {JOB_COLS} FROM jobs WHERE id = $1"
     )))
     .bind(id)
     .fetch_optional(&mut *conn)
@@ -303,18 +311,18 @@ async fn get_job_in(conn: &mut SqliteConnection, id: i64) -> Result<Job> {
     })
 }
 
-pub async fn find_by_idempotency_key(pool: &SqlitePool, key: &str) -> Result<Option<Job>> {
+pub async fn find_by_idempotency_key(pool: &DbPool, key: &str) -> Result<Option<Job>> {
     Ok(sqlx::query_as(sqlx::AssertSqlSafe(format!(
-        "SELECT {JOB_COLS} FROM jobs WHERE idempotency_key = ?"
+        "SELECT {JOB_COLS} FROM jobs WHERE idempotency_key = $1"
     )))
     .bind(key)
     .fetch_optional(pool)
     .await?)
 }
 
-pub async fn get_job(pool: &SqlitePool, id: i64) -> Result<Job> {
+pub async fn get_job(pool: &DbPool, id: i64) -> Result<Job> {
     sqlx::query_as(sqlx::AssertSqlSafe(format!(
-        "SELECT {JOB_COLS} FROM jobs WHERE id = ?"
+        "SELECT {JOB_COLS} FROM jobs WHERE id = $1"
     )))
     .bind(id)
     .fetch_optional(pool)
@@ -326,14 +334,14 @@ pub async fn get_job(pool: &SqlitePool, id: i64) -> Result<Job> {
 }
 
 pub async fn list_jobs(
-    pool: &SqlitePool,
+    pool: &DbPool,
     status: Option<JobStatus>,
     offset: i64,
     limit: i64,
 ) -> Result<(Vec<Job>, i64)> {
     let status = status.map(JobStatus::as_str);
     let rows = sqlx::query_as(sqlx::AssertSqlSafe(format!(
-        "SELECT {JOB_COLS} FROM jobs WHERE (?1 IS NULL OR status = ?1) ORDER BY id DESC LIMIT ?2 OFFSET ?3"
+        "SELECT {JOB_COLS} FROM jobs WHERE ($1 IS NULL OR status = $1) ORDER BY id DESC LIMIT $2 OFFSET $3"
     )))
     .bind(status)
     .bind(limit)
@@ -341,7 +349,7 @@ pub async fn list_jobs(
     .fetch_all(pool)
     .await?;
     let total: i64 =
-        sqlx::query_scalar("SELECT COUNT(*) FROM jobs WHERE (?1 IS NULL OR status = ?1)")
+        sqlx::query_scalar("SELECT COUNT(*) FROM jobs WHERE ($1 IS NULL OR status = $1)")
             .bind(status)
             .fetch_one(pool)
             .await?;
@@ -350,32 +358,55 @@ pub async fn list_jobs(
 
 /// Claim the most urgent runnable job (queued, due and with every
 /// dependency succeeded; or running with an expired lease and attempts
-/// left) for `worker`, leasing it for `lease_us`. One statement: on Postgres
-/// the inner select gains `FOR UPDATE SKIP LOCKED`.
-pub async fn claim(pool: &SqlitePool, worker: &str, lease_us: i64) -> Result<Option<Job>> {
+/// left) for `worker`, leasing it for `lease_us`. `kinds` limits the claim
+/// to jobs of those kinds (a worker takes only what it can run); empty
+/// claims any kind. One statement: SQLite serialises writers, so the inner
+/// select and the update cannot interleave with another claim; on Postgres
+/// the inner select locks the row it picks and skips rows locked by other
+/// claims (`FOR UPDATE SKIP LOCKED`), so concurrent workers never take one
+/// job twice and never wait on each other.
+pub async fn claim(
+    pool: &DbPool,
+    worker: &str,
+    lease_us: i64,
+    kinds: &[&str],
+) -> Result<Option<Job>> {
     let now = now_us();
-    Ok(sqlx::query_as(sqlx::AssertSqlSafe(format!(
-        "UPDATE jobs SET status = 'running', lease_owner = ?1, lease_expires_us = ?2 + ?3, heartbeat_us = ?2, \
-                attempts = attempts + 1, started_us = COALESCE(started_us, ?2), message = 'claimed by ' || ?1 \
+    let kind_filter = if kinds.is_empty() {
+        String::new()
+    } else {
+        let list: Vec<String> = (0..kinds.len()).map(|i| format!("${}", i + 4)).collect();
+        format!("AND j.kind IN ({}) ", list.join(", "))
+    };
+    let lock = match Backend::of_pool(pool) {
+        Backend::Sqlite => "",
+        Backend::Postgres => " FOR UPDATE OF j SKIP LOCKED",
+    };
+    let mut q = sqlx::query_as(sqlx::AssertSqlSafe(format!(
+        "UPDATE jobs SET status = 'running', lease_owner = $1, lease_expires_us = $2 + $3, heartbeat_us = $2, \
+                attempts = attempts + 1, started_us = COALESCE(started_us, $2), message = 'claimed by ' || $1 \
          WHERE id = (SELECT j.id FROM jobs j \
-                     WHERE ((j.status = 'queued' AND j.run_after_us <= ?2) \
-                            OR (j.status = 'running' AND j.lease_expires_us < ?2 AND j.attempts < j.max_attempts)) \
+                     WHERE ((j.status = 'queued' AND j.run_after_us <= $2) \
+                            OR (j.status = 'running' AND j.lease_expires_us < $2 AND j.attempts < j.max_attempts)) \
+                       {kind_filter}\
                        AND NOT EXISTS (SELECT 1 FROM job_dependencies d JOIN jobs p ON p.id = d.depends_on \
                                        WHERE d.job_id = j.id AND p.status <> 'succeeded') \
-                     ORDER BY j.priority DESC, j.id LIMIT 1) \
+                     ORDER BY j.priority DESC, j.id LIMIT 1{lock}) \
          RETURNING {JOB_COLS}"
     )))
     .bind(worker)
     .bind(now)
-    .bind(lease_us)
-    .fetch_optional(pool)
-    .await?)
+    .bind(lease_us);
+    for k in kinds {
+        q = q.bind(*k);
+    }
+    Ok(q.fetch_optional(pool).await?)
 }
 
 /// Renew the lease; `false` when the job is no longer this worker's (lease
 /// lost) or a cancel was requested.
 pub async fn heartbeat(
-    pool: &SqlitePool,
+    pool: &DbPool,
     id: i64,
     worker: &str,
     lease_us: i64,
@@ -386,9 +417,9 @@ pub async fn heartbeat(
         .map(|(p, m)| (Some(p.clamp(0.0, 1.0)), Some(m)))
         .unwrap_or((None, None));
     let n = sqlx::query(
-        "UPDATE jobs SET lease_expires_us = ?1 + ?2, heartbeat_us = ?1, progress = COALESCE(?3, progress), \
-                message = COALESCE(?4, message) \
-         WHERE id = ?5 AND status = 'running' AND lease_owner = ?6 AND cancel_requested = 0",
+        "UPDATE jobs SET lease_expires_us = $1 + $2, heartbeat_us = $1, progress = COALESCE($3, progress), \
+                message = COALESCE($4, message) \
+         WHERE id = $5 AND status = 'running' AND lease_owner = $6 AND cancel_requested = 0",
     )
     .bind(now)
     .bind(lease_us)
@@ -405,15 +436,15 @@ pub async fn heartbeat(
 /// Record success, inside the transaction that wrote the job's output.
 /// Returns `false` (and the caller must roll back) when the lease was lost.
 pub async fn succeed(
-    conn: &mut SqliteConnection,
+    conn: &mut DbConn,
     id: i64,
     worker: &str,
     result: &serde_json::Value,
 ) -> Result<bool> {
     let n = sqlx::query(
-        "UPDATE jobs SET status = 'succeeded', progress = 1, message = 'done', result_json = ?1, finished_us = ?2, \
+        "UPDATE jobs SET status = 'succeeded', progress = 1, message = 'done', result_json = $1, finished_us = $2, \
                 lease_owner = NULL, lease_expires_us = NULL \
-         WHERE id = ?3 AND status = 'running' AND lease_owner = ?4",
+         WHERE id = $3 AND status = 'running' AND lease_owner = $4",
     )
     .bind(result.to_string())
     .bind(now_us())
@@ -429,7 +460,7 @@ pub async fn succeed(
 /// while attempts remain and `retryable`, else failed for good, failing its
 /// dependants with the reason in the same transaction.
 pub async fn fail(
-    pool: &SqlitePool,
+    pool: &DbPool,
     id: i64,
     worker: &str,
     error: &str,
@@ -439,11 +470,11 @@ pub async fn fail(
     let mut tx = pool.begin().await?;
     let status: Option<String> = sqlx::query_scalar(
         "UPDATE jobs SET \
-            status = CASE WHEN ?1 AND attempts < max_attempts THEN 'queued' ELSE 'failed' END, \
-            run_after_us = ?2 + (1000000 << MIN(attempts, 10)), \
-            finished_us = CASE WHEN ?1 AND attempts < max_attempts THEN NULL ELSE ?2 END, \
-            error = ?3, message = 'failed: ' || ?3, lease_owner = NULL, lease_expires_us = NULL \
-         WHERE id = ?4 AND status = 'running' AND lease_owner = ?5 RETURNING status",
+            status = CASE WHEN $1 AND attempts < max_attempts THEN 'queued' ELSE 'failed' END, \
+            run_after_us = $2 + (1000000 << CAST(CASE WHEN attempts < 10 THEN attempts ELSE 10 END AS INTEGER)), \
+            finished_us = CASE WHEN $1 AND attempts < max_attempts THEN NULL ELSE $2 END, \
+            error = $3, message = 'failed: ' || $3, lease_owner = NULL, lease_expires_us = NULL \
+         WHERE id = $4 AND status = 'running' AND lease_owner = $5 RETURNING status",
     )
     .bind(retryable)
     .bind(now)
@@ -461,14 +492,14 @@ pub async fn fail(
 
 /// Fail the running jobs whose lease expired with no attempts left (their
 /// workers died on every attempt), and their dependants. Returns how many.
-pub async fn reap_expired(pool: &SqlitePool) -> Result<u64> {
+pub async fn reap_expired(pool: &DbPool) -> Result<u64> {
     let now = now_us();
     let mut tx = pool.begin().await?;
     let ids: Vec<(i64, i64)> = sqlx::query_as(
-        "UPDATE jobs SET status = 'failed', finished_us = ?1, lease_owner = NULL, lease_expires_us = NULL, \
+        "UPDATE jobs SET status = 'failed', finished_us = $1, lease_owner = NULL, lease_expires_us = NULL, \
                 error = 'lease expired on every one of ' || attempts || ' attempts (worker died?)', \
                 message = 'failed: lease expired on every attempt' \
-         WHERE status = 'running' AND lease_expires_us < ?1 AND attempts >= max_attempts RETURNING id, attempts",
+         WHERE status = 'running' AND lease_expires_us < $1 AND attempts >= max_attempts RETURNING id, attempts",
     )
     .bind(now)
     .fetch_all(&mut *tx)
@@ -483,11 +514,11 @@ pub async fn reap_expired(pool: &SqlitePool) -> Result<u64> {
 
 /// Give a running job back to the queue without counting the attempt (the
 /// worker is shutting down before it finished).
-pub async fn release(pool: &SqlitePool, id: i64, worker: &str) -> Result<bool> {
+pub async fn release(pool: &DbPool, id: i64, worker: &str) -> Result<bool> {
     let n = sqlx::query(
-        "UPDATE jobs SET status = 'queued', attempts = MAX(attempts - 1, 0), lease_owner = NULL, \
-                lease_expires_us = NULL, run_after_us = ?1, message = 'released by ' || ?3 || ' (shutdown)' \
-         WHERE id = ?2 AND status = 'running' AND lease_owner = ?3",
+        "UPDATE jobs SET status = 'queued', attempts = CASE WHEN attempts > 0 THEN attempts - 1 ELSE 0 END, lease_owner = NULL, \
+                lease_expires_us = NULL, run_after_us = $1, message = 'released by ' || $3 || ' (shutdown)' \
+         WHERE id = $2 AND status = 'running' AND lease_owner = $3",
     )
     .bind(now_us())
     .bind(id)
@@ -510,9 +541,9 @@ pub enum StepState {
 }
 
 /// One cheap read: should the job held by `worker` go on?
-pub async fn step_state(pool: &SqlitePool, id: i64, worker: &str) -> Result<StepState> {
+pub async fn step_state(pool: &DbPool, id: i64, worker: &str) -> Result<StepState> {
     let row: Option<(String, Option<String>, i64)> =
-        sqlx::query_as("SELECT status, lease_owner, cancel_requested FROM jobs WHERE id = ?")
+        sqlx::query_as("SELECT status, lease_owner, cancel_requested FROM jobs WHERE id = $1")
             .bind(id)
             .fetch_optional(pool)
             .await?;
@@ -527,11 +558,11 @@ pub async fn step_state(pool: &SqlitePool, id: i64, worker: &str) -> Result<Step
 
 /// Mark a job cancelled by its worker after it saw the cancel request, and
 /// fail its dependants.
-pub async fn mark_cancelled(pool: &SqlitePool, id: i64, message: &str) -> Result<()> {
+pub async fn mark_cancelled(pool: &DbPool, id: i64, message: &str) -> Result<()> {
     let mut tx = pool.begin().await?;
     let n = sqlx::query(
-        "UPDATE jobs SET status = 'cancelled', finished_us = ?1, message = ?3, lease_owner = NULL, \
-         lease_expires_us = NULL WHERE id = ?2 AND status IN ('queued', 'running')",
+        "UPDATE jobs SET status = 'cancelled', finished_us = $1, message = $3, lease_owner = NULL, \
+         lease_expires_us = NULL WHERE id = $2 AND status IN ('queued', 'running')",
     )
     .bind(now_us())
     .bind(id)
@@ -548,18 +579,18 @@ pub async fn mark_cancelled(pool: &SqlitePool, id: i64, message: &str) -> Result
 
 /// Ask for cancellation: a queued job is cancelled at once, a running one
 /// at its next progress step. Dependants of a cancelled job fail.
-pub async fn request_cancel(pool: &SqlitePool, id: i64) -> Result<Job> {
+pub async fn request_cancel(pool: &DbPool, id: i64) -> Result<Job> {
     let mut tx = pool.begin().await?;
     let now = now_us();
     sqlx::query(
-        "UPDATE jobs SET cancel_requested = 1, cancel_requested_us = COALESCE(cancel_requested_us, ?2) \
-         WHERE id = ?1 AND status IN ('queued', 'running')",
+        "UPDATE jobs SET cancel_requested = 1, cancel_requested_us = COALESCE(cancel_requested_us, $2) \
+         WHERE id = $1 AND status IN ('queued', 'running')",
     )
     .bind(id)
     .bind(now)
     .execute(&mut *tx)
     .await?;
-    let n = sqlx::query("UPDATE jobs SET status = 'cancelled', finished_us = ?1, message = 'cancelled' WHERE id = ?2 AND status = 'queued'")
+    let n = sqlx::query("UPDATE jobs SET status = 'cancelled', finished_us = $1, message = 'cancelled' WHERE id = $2 AND status = 'queued'")
         .bind(now)
         .bind(id)
         .execute(&mut *tx)
@@ -577,8 +608,8 @@ pub async fn request_cancel(pool: &SqlitePool, id: i64) -> Result<Job> {
 /// that records a job's success, so that transaction takes SQLite's write
 /// lock at once and cannot fail later on a stale read snapshot
 /// (SQLITE_BUSY).
-pub async fn touch_heartbeat(conn: &mut SqliteConnection, id: i64) -> Result<()> {
-    sqlx::query("UPDATE jobs SET heartbeat_us = ? WHERE id = ?")
+pub async fn touch_heartbeat(conn: &mut DbConn, id: i64) -> Result<()> {
+    sqlx::query("UPDATE jobs SET heartbeat_us = $1 WHERE id = $2")
         .bind(now_us())
         .bind(id)
         .execute(&mut *conn)

@@ -5,11 +5,12 @@
 
 use std::collections::{BTreeMap, BTreeSet};
 
+use crate::{DbConn, DbPool};
 use radlab_core::labels::{
     DopplerEstimate, EgoVelocity, LabelBox, LabelDocument, LabelFrame, LabelScan,
 };
 use serde::Serialize;
-use sqlx::{FromRow, SqliteConnection, SqlitePool};
+use sqlx::FromRow;
 
 use crate::{CODE_VERSION, Error, Result};
 
@@ -239,14 +240,14 @@ pub fn summarise(scans: &[LabelScan]) -> serde_json::Value {
 /// Write a new version with all its boxes. Call inside a transaction so the
 /// version appears whole or not at all.
 pub async fn insert_label_version(
-    conn: &mut SqliteConnection,
+    conn: &mut DbConn,
     v: &NewLabelVersion<'_>,
     scans: &[LabelScan],
 ) -> Result<i64> {
     let stats = summarise(scans);
     let id: i64 = sqlx::query_scalar(
         "INSERT INTO label_versions (sequence_id, kind, frame, parents_json, job_id, params_json, code_version, \
-         creator, created_us, stats_json) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?) RETURNING id",
+         creator, created_us, stats_json) VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10) RETURNING id",
     )
     .bind(v.sequence_id)
     .bind(v.kind.as_str())
@@ -262,7 +263,7 @@ pub async fn insert_label_version(
     .await?;
     for scan in scans {
         sqlx::query(
-            "INSERT INTO label_scans (label_version_id, frame_timestamp_us, ego_vx_mps, ego_vy_mps) VALUES (?, ?, ?, ?)",
+            "INSERT INTO label_scans (label_version_id, frame_timestamp_us, ego_vx_mps, ego_vy_mps) VALUES ($1, $2, $3, $4)",
         )
         .bind(id)
         .bind(scan.timestamp_us)
@@ -293,7 +294,7 @@ const IMPORT_BOX_CHUNK: usize = 512;
 /// once), the same columns and ordinals as [`insert_label_version`]. Call
 /// inside a transaction.
 pub async fn insert_imported_label_version(
-    conn: &mut SqliteConnection,
+    conn: &mut DbConn,
     v: &NewLabelVersion<'_>,
     mut scans: Vec<LabelScan>,
 ) -> Result<i64> {
@@ -304,7 +305,7 @@ pub async fn insert_imported_label_version(
         .map(|s| (s.timestamp_us, std::mem::take(&mut s.boxes)))
         .collect();
     let id = insert_label_version(conn, v, &scans).await?;
-    sqlx::query("UPDATE label_versions SET stats_json = ? WHERE id = ?")
+    sqlx::query("UPDATE label_versions SET stats_json = $1 WHERE id = $2")
         .bind(stats.to_string())
         .bind(id)
         .execute(&mut *conn)
@@ -318,43 +319,46 @@ pub async fn insert_imported_label_version(
         })
         .collect();
     for chunk in rows.chunks(IMPORT_BOX_CHUNK) {
-        let mut qb = sqlx::QueryBuilder::<sqlx::Sqlite>::new(
+        let sql = format!(
             "INSERT INTO label_boxes (label_version_id, frame_timestamp_us, ordinal, track_id, class, x, y, z, yaw, l, w, h, \
              vx, vy, score, t_us, doppler_v_long, doppler_pairs_used, doppler_pairs_total, source, doppler_v_long_std, \
-             box_id, keyframe) ",
+             box_id, keyframe) {}",
+            crate::values_placeholders(chunk.len(), 23)
         );
-        qb.push_values(chunk, |mut row, (frame_ts, ordinal, b)| {
-            row.push_bind(id)
-                .push_bind(*frame_ts)
-                .push_bind(*ordinal)
-                .push_bind(b.track_id.as_deref())
-                .push_bind(b.class.as_str())
-                .push_bind(b.x)
-                .push_bind(b.y)
-                .push_bind(b.z)
-                .push_bind(b.yaw)
-                .push_bind(b.l)
-                .push_bind(b.w)
-                .push_bind(b.h)
-                .push_bind(b.vx)
-                .push_bind(b.vy)
-                .push_bind(b.score)
-                .push_bind(b.t_us)
-                .push_bind(b.doppler.and_then(|d| d.v_long))
-                .push_bind(b.doppler.map(|d| d.pairs_used as i64))
-                .push_bind(b.doppler.map(|d| d.pairs_total as i64))
-                .push_bind(b.source.as_deref())
-                .push_bind(b.doppler.and_then(|d| d.v_long_std))
-                .push_bind(b.box_id.as_deref())
-                .push_bind(b.keyframe.map(i64::from));
-        });
-        qb.build().execute(&mut *conn).await?;
+        let mut q = sqlx::query(sqlx::AssertSqlSafe(sql));
+        for (frame_ts, ordinal, b) in chunk {
+            q = q
+                .bind(id)
+                .bind(*frame_ts)
+                .bind(*ordinal)
+                .bind(b.track_id.as_deref())
+                .bind(b.class.as_str())
+                .bind(b.x)
+                .bind(b.y)
+                .bind(b.z)
+                .bind(b.yaw)
+                .bind(b.l)
+                .bind(b.w)
+                .bind(b.h)
+                .bind(b.vx)
+                .bind(b.vy)
+                .bind(b.score)
+                .bind(b.t_us)
+                .bind(b.doppler.and_then(|d| d.v_long))
+                .bind(b.doppler.map(|d| d.pairs_used as i64))
+                .bind(b.doppler.map(|d| d.pairs_total as i64))
+                .bind(b.source.as_deref())
+                .bind(b.doppler.and_then(|d| d.v_long_std))
+                .bind(b.box_id.as_deref())
+                .bind(b.keyframe.map(i64::from));
+        }
+        q.execute(&mut *conn).await?;
     }
     Ok(id)
 }
 
 pub(crate) async fn insert_box(
-    conn: &mut SqliteConnection,
+    conn: &mut DbConn,
     version: i64,
     frame_ts: i64,
     ordinal: i64,
@@ -363,7 +367,7 @@ pub(crate) async fn insert_box(
     sqlx::query(
         "INSERT INTO label_boxes (label_version_id, frame_timestamp_us, ordinal, track_id, class, x, y, z, yaw, l, w, h, \
          vx, vy, score, t_us, doppler_v_long, doppler_pairs_used, doppler_pairs_total, source, doppler_v_long_std, \
-         box_id, keyframe) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+         box_id, keyframe) VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13, $14, $15, $16, $17, $18, $19, $20, $21, $22, $23)",
     )
     .bind(version)
     .bind(frame_ts)
@@ -397,9 +401,9 @@ pub(crate) async fn insert_box(
 const VERSION_COLS: &str = "SELECT id, kind, sequence_id, frame, parents_json, job_id, params_json, code_version, creator, \
                             created_us, stats_json, edit_state, published_us FROM label_versions WHERE state = 'ready'";
 
-pub async fn get_label_version(pool: &SqlitePool, id: i64) -> Result<LabelVersion> {
+pub async fn get_label_version(pool: &DbPool, id: i64) -> Result<LabelVersion> {
     let row: VersionDbRow =
-        sqlx::query_as(sqlx::AssertSqlSafe(format!("{VERSION_COLS} AND id = ?")))
+        sqlx::query_as(sqlx::AssertSqlSafe(format!("{VERSION_COLS} AND id = $1")))
             .bind(id)
             .fetch_optional(pool)
             .await?
@@ -410,9 +414,9 @@ pub async fn get_label_version(pool: &SqlitePool, id: i64) -> Result<LabelVersio
     row.try_into()
 }
 
-pub async fn list_label_versions(pool: &SqlitePool, sequence_id: i64) -> Result<Vec<LabelVersion>> {
+pub async fn list_label_versions(pool: &DbPool, sequence_id: i64) -> Result<Vec<LabelVersion>> {
     let rows: Vec<VersionDbRow> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
-        "{VERSION_COLS} AND sequence_id = ? ORDER BY id"
+        "{VERSION_COLS} AND sequence_id = $1 ORDER BY id"
     )))
     .bind(sequence_id)
     .fetch_all(pool)
@@ -487,12 +491,12 @@ pub(crate) const BOX_COLS: &str = "SELECT frame_timestamp_us, track_id, class, x
 
 /// The boxes of one scan / frame of a version, in their stored order.
 pub async fn boxes_for_frame(
-    pool: &SqlitePool,
+    pool: &DbPool,
     version: i64,
     frame_timestamp_us: i64,
 ) -> Result<Vec<LabelBox>> {
     let rows: Vec<BoxDbRow> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
-        "{BOX_COLS} WHERE label_version_id = ? AND frame_timestamp_us = ? ORDER BY ordinal"
+        "{BOX_COLS} WHERE label_version_id = $1 AND frame_timestamp_us = $2 ORDER BY ordinal"
     )))
     .bind(version)
     .bind(frame_timestamp_us)
@@ -503,19 +507,19 @@ pub async fn boxes_for_frame(
 
 /// A whole version as a radlab-json document.
 pub async fn load_document(
-    pool: &SqlitePool,
+    pool: &DbPool,
     version: i64,
     sequence_name: Option<&str>,
 ) -> Result<LabelDocument> {
     let info = get_label_version(pool, version).await?;
     let rows: Vec<BoxDbRow> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
-        "{BOX_COLS} WHERE label_version_id = ? ORDER BY frame_timestamp_us, ordinal"
+        "{BOX_COLS} WHERE label_version_id = $1 ORDER BY frame_timestamp_us, ordinal"
     )))
     .bind(version)
     .fetch_all(pool)
     .await?;
     let scan_rows: Vec<(i64, Option<f64>, Option<f64>)> = sqlx::query_as(
-        "SELECT frame_timestamp_us, ego_vx_mps, ego_vy_mps FROM label_scans WHERE label_version_id = ? \
+        "SELECT frame_timestamp_us, ego_vx_mps, ego_vy_mps FROM label_scans WHERE label_version_id = $1 \
          ORDER BY frame_timestamp_us",
     )
     .bind(version)
@@ -558,20 +562,16 @@ pub async fn load_document(
 }
 
 /// The scan / frame timestamp of `version` nearest to `t_us`, if any.
-pub async fn nearest_label_frame(
-    pool: &SqlitePool,
-    version: i64,
-    t_us: i64,
-) -> Result<Option<i64>> {
+pub async fn nearest_label_frame(pool: &DbPool, version: i64, t_us: i64) -> Result<Option<i64>> {
     let before: Option<i64> = sqlx::query_scalar(
-        "SELECT MAX(frame_timestamp_us) FROM label_scans WHERE label_version_id = ? AND frame_timestamp_us <= ?",
+        "SELECT MAX(frame_timestamp_us) FROM label_scans WHERE label_version_id = $1 AND frame_timestamp_us <= $2",
     )
     .bind(version)
     .bind(t_us)
     .fetch_one(pool)
     .await?;
     let after: Option<i64> = sqlx::query_scalar(
-        "SELECT MIN(frame_timestamp_us) FROM label_scans WHERE label_version_id = ? AND frame_timestamp_us >= ?",
+        "SELECT MIN(frame_timestamp_us) FROM label_scans WHERE label_version_id = $1 AND frame_timestamp_us >= $2",
     )
     .bind(version)
     .bind(t_us)
@@ -595,10 +595,10 @@ pub async fn nearest_label_frame(
 
 /// Start a `building` version; add scans with [`append_scans`] or
 /// [`copy_scans`], then publish it with [`publish_version`].
-pub async fn begin_version(conn: &mut SqliteConnection, v: &NewLabelVersion<'_>) -> Result<i64> {
+pub async fn begin_version(conn: &mut DbConn, v: &NewLabelVersion<'_>) -> Result<i64> {
     Ok(sqlx::query_scalar(
         "INSERT INTO label_versions (sequence_id, kind, frame, parents_json, job_id, params_json, code_version, \
-         creator, created_us, stats_json, state) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, '{}', 'building') RETURNING id",
+         creator, created_us, stats_json, state) VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, '{}', 'building') RETURNING id",
     )
     .bind(v.sequence_id)
     .bind(v.kind.as_str())
@@ -613,11 +613,12 @@ pub async fn begin_version(conn: &mut SqliteConnection, v: &NewLabelVersion<'_>)
     .await?)
 }
 
-async fn ensure_building(conn: &mut SqliteConnection, version: i64) -> Result<()> {
-    let state: Option<String> = sqlx::query_scalar("SELECT state FROM label_versions WHERE id = ?")
-        .bind(version)
-        .fetch_optional(&mut *conn)
-        .await?;
+async fn ensure_building(conn: &mut DbConn, version: i64) -> Result<()> {
+    let state: Option<String> =
+        sqlx::query_scalar("SELECT state FROM label_versions WHERE id = $1")
+            .bind(version)
+            .fetch_optional(&mut *conn)
+            .await?;
     match state.as_deref() {
         Some("building") => Ok(()),
         Some(_) => Err(Error::Conflict(format!(
@@ -631,15 +632,11 @@ async fn ensure_building(conn: &mut SqliteConnection, version: i64) -> Result<()
 }
 
 /// Add scans (with their boxes) to a `building` version.
-pub async fn append_scans(
-    conn: &mut SqliteConnection,
-    version: i64,
-    scans: &[LabelScan],
-) -> Result<()> {
+pub async fn append_scans(conn: &mut DbConn, version: i64, scans: &[LabelScan]) -> Result<()> {
     ensure_building(conn, version).await?;
     for scan in scans {
         sqlx::query(
-            "INSERT INTO label_scans (label_version_id, frame_timestamp_us, ego_vx_mps, ego_vy_mps) VALUES (?, ?, ?, ?)",
+            "INSERT INTO label_scans (label_version_id, frame_timestamp_us, ego_vx_mps, ego_vy_mps) VALUES ($1, $2, $3, $4)",
         )
         .bind(version)
         .bind(scan.timestamp_us)
@@ -658,7 +655,7 @@ pub async fn append_scans(
 /// their boxes, as they are) into the `building` version `to`. Returns the
 /// number of boxes copied.
 pub async fn copy_scans(
-    conn: &mut SqliteConnection,
+    conn: &mut DbConn,
     from: i64,
     to: i64,
     first_us: i64,
@@ -667,8 +664,8 @@ pub async fn copy_scans(
     ensure_building(conn, to).await?;
     sqlx::query(
         "INSERT INTO label_scans (label_version_id, frame_timestamp_us, ego_vx_mps, ego_vy_mps) \
-         SELECT ?1, frame_timestamp_us, ego_vx_mps, ego_vy_mps FROM label_scans \
-         WHERE label_version_id = ?2 AND frame_timestamp_us BETWEEN ?3 AND ?4",
+         SELECT $1, frame_timestamp_us, ego_vx_mps, ego_vy_mps FROM label_scans \
+         WHERE label_version_id = $2 AND frame_timestamp_us BETWEEN $3 AND $4",
     )
     .bind(to)
     .bind(from)
@@ -680,10 +677,10 @@ pub async fn copy_scans(
         "INSERT INTO label_boxes (label_version_id, frame_timestamp_us, ordinal, track_id, class, x, y, z, yaw, l, w, h, \
          vx, vy, score, t_us, doppler_v_long, doppler_pairs_used, doppler_pairs_total, source, num_points, \
          doppler_v_long_std, box_id, keyframe) \
-         SELECT ?1, frame_timestamp_us, ordinal, track_id, class, x, y, z, yaw, l, w, h, \
+         SELECT $1, frame_timestamp_us, ordinal, track_id, class, x, y, z, yaw, l, w, h, \
          vx, vy, score, t_us, doppler_v_long, doppler_pairs_used, doppler_pairs_total, source, num_points, \
          doppler_v_long_std, box_id, keyframe \
-         FROM label_boxes WHERE label_version_id = ?2 AND frame_timestamp_us BETWEEN ?3 AND ?4",
+         FROM label_boxes WHERE label_version_id = $2 AND frame_timestamp_us BETWEEN $3 AND $4",
     )
     .bind(to)
     .bind(from)
@@ -695,20 +692,20 @@ pub async fn copy_scans(
 }
 
 /// Summary statistics of a stored version, computed in the database.
-pub async fn stats_in_db(conn: &mut SqliteConnection, version: i64) -> Result<serde_json::Value> {
+pub async fn stats_in_db(conn: &mut DbConn, version: i64) -> Result<serde_json::Value> {
     let num_scans: i64 =
-        sqlx::query_scalar("SELECT COUNT(*) FROM label_scans WHERE label_version_id = ?")
+        sqlx::query_scalar("SELECT COUNT(*) FROM label_scans WHERE label_version_id = $1")
             .bind(version)
             .fetch_one(&mut *conn)
             .await?;
     let (num_boxes, num_tracks): (i64, i64) = sqlx::query_as(
-        "SELECT COUNT(*), COUNT(DISTINCT track_id) FROM label_boxes WHERE label_version_id = ?",
+        "SELECT COUNT(*), COUNT(DISTINCT track_id) FROM label_boxes WHERE label_version_id = $1",
     )
     .bind(version)
     .fetch_one(&mut *conn)
     .await?;
     let classes: Vec<(String, i64)> = sqlx::query_as(
-        "SELECT class, COUNT(*) FROM label_boxes WHERE label_version_id = ? GROUP BY class ORDER BY class",
+        "SELECT class, COUNT(*) FROM label_boxes WHERE label_version_id = $1 GROUP BY class ORDER BY class",
     )
     .bind(version)
     .fetch_all(&mut *conn)
@@ -724,10 +721,10 @@ pub async fn stats_in_db(conn: &mut SqliteConnection, version: i64) -> Result<se
 
 /// Make a `building` version `ready` (with its statistics); call in the
 /// transaction that records the job's success.
-pub async fn publish_version(conn: &mut SqliteConnection, version: i64) -> Result<()> {
+pub async fn publish_version(conn: &mut DbConn, version: i64) -> Result<()> {
     ensure_building(conn, version).await?;
     let stats = stats_in_db(conn, version).await?;
-    sqlx::query("UPDATE label_versions SET state = 'ready', stats_json = ? WHERE id = ? AND state = 'building'")
+    sqlx::query("UPDATE label_versions SET state = 'ready', stats_json = $1 WHERE id = $2 AND state = 'building'")
         .bind(stats.to_string())
         .bind(version)
         .execute(&mut *conn)
@@ -737,9 +734,9 @@ pub async fn publish_version(conn: &mut SqliteConnection, version: i64) -> Resul
 
 /// Delete the `building` versions of a job (a previous attempt's or a
 /// cancelled run's leftovers). Returns how many.
-pub async fn discard_building_versions(pool: &SqlitePool, job_id: i64) -> Result<u64> {
+pub async fn discard_building_versions(pool: &DbPool, job_id: i64) -> Result<u64> {
     Ok(
-        sqlx::query("DELETE FROM label_versions WHERE job_id = ? AND state = 'building'")
+        sqlx::query("DELETE FROM label_versions WHERE job_id = $1 AND state = 'building'")
             .bind(job_id)
             .execute(pool)
             .await?
@@ -748,7 +745,7 @@ pub async fn discard_building_versions(pool: &SqlitePool, job_id: i64) -> Result
 }
 
 /// The number of versions in the `building` state (all jobs).
-pub async fn count_building(pool: &SqlitePool) -> Result<i64> {
+pub async fn count_building(pool: &DbPool) -> Result<i64> {
     Ok(
         sqlx::query_scalar("SELECT COUNT(*) FROM label_versions WHERE state = 'building'")
             .fetch_one(pool)
@@ -763,7 +760,7 @@ pub async fn count_building(pool: &SqlitePool) -> Result<i64> {
 /// the whole version.
 #[derive(Debug)]
 pub struct ScanPager {
-    pool: SqlitePool,
+    pool: DbPool,
     version: i64,
     page_scans: i64,
     after_us: Option<i64>,
@@ -771,7 +768,7 @@ pub struct ScanPager {
 }
 
 impl ScanPager {
-    pub fn new(pool: SqlitePool, version: i64, page_scans: usize) -> Self {
+    pub fn new(pool: DbPool, version: i64, page_scans: usize) -> Self {
         ScanPager {
             pool,
             version,
@@ -787,8 +784,8 @@ impl ScanPager {
             return Ok(Vec::new());
         }
         let scan_rows: Vec<(i64, Option<f64>, Option<f64>)> = sqlx::query_as(
-            "SELECT frame_timestamp_us, ego_vx_mps, ego_vy_mps FROM label_scans WHERE label_version_id = ?1 \
-             AND (?2 IS NULL OR frame_timestamp_us > ?2) ORDER BY frame_timestamp_us LIMIT ?3",
+            "SELECT frame_timestamp_us, ego_vx_mps, ego_vy_mps FROM label_scans WHERE label_version_id = $1 \
+             AND ($2 IS NULL OR frame_timestamp_us > $2) ORDER BY frame_timestamp_us LIMIT $3",
         )
         .bind(self.version)
         .bind(self.after_us)
@@ -804,7 +801,7 @@ impl ScanPager {
         let (first_us, last_us) = (first.0, last.0);
         self.after_us = Some(last_us);
         let rows: Vec<BoxDbRow> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
-            "{BOX_COLS} WHERE label_version_id = ? AND frame_timestamp_us BETWEEN ? AND ? \
+            "{BOX_COLS} WHERE label_version_id = $1 AND frame_timestamp_us BETWEEN $2 AND $3 \
              ORDER BY frame_timestamp_us, ordinal"
         )))
         .bind(self.version)
@@ -861,7 +858,7 @@ pub struct ExportStream {
 impl ExportStream {
     /// Scans are read `page_scans` at a time.
     pub async fn open(
-        pool: &SqlitePool,
+        pool: &DbPool,
         version: i64,
         sequence_name: Option<&str>,
         page_scans: usize,
@@ -924,15 +921,15 @@ impl ExportStream {
 /// job is still running under `worker`'s lease (`None` when it is not, so a
 /// worker that lost its lease cannot start a version for the job).
 pub async fn begin_version_for_job(
-    conn: &mut SqliteConnection,
+    conn: &mut DbConn,
     v: &NewLabelVersion<'_>,
     worker: &str,
 ) -> Result<Option<i64>> {
     Ok(sqlx::query_scalar(
         "INSERT INTO label_versions (sequence_id, kind, frame, parents_json, job_id, params_json, code_version, \
          creator, created_us, stats_json, state) \
-         SELECT ?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, '{}', 'building' \
-         WHERE EXISTS (SELECT 1 FROM jobs WHERE id = ?5 AND status = 'running' AND lease_owner = ?10) RETURNING id",
+         SELECT $1, $2, $3, $4, $5, $6, $7, $8, $9, '{}', 'building' \
+         WHERE EXISTS (SELECT 1 FROM jobs WHERE id = $5 AND status = 'running' AND lease_owner = $10) RETURNING id",
     )
     .bind(v.sequence_id)
     .bind(v.kind.as_str())
@@ -950,9 +947,9 @@ pub async fn begin_version_for_job(
 
 /// Publish every `building` version of a job; call in the transaction that
 /// records the job's success. Returns their ids.
-pub async fn publish_job_versions(conn: &mut SqliteConnection, job_id: i64) -> Result<Vec<i64>> {
+pub async fn publish_job_versions(conn: &mut DbConn, job_id: i64) -> Result<Vec<i64>> {
     let ids: Vec<i64> = sqlx::query_scalar(
-        "SELECT id FROM label_versions WHERE job_id = ? AND state = 'building' ORDER BY id",
+        "SELECT id FROM label_versions WHERE job_id = $1 AND state = 'building' ORDER BY id",
     )
     .bind(job_id)
     .fetch_all(&mut *conn)
@@ -965,12 +962,8 @@ pub async fn publish_job_versions(conn: &mut SqliteConnection, job_id: i64) -> R
 
 /// Record the fingerprint of a stage's output version (see
 /// `migrations/sqlite/0030_fingerprints.sql`).
-pub async fn set_fingerprint(
-    conn: &mut SqliteConnection,
-    id: i64,
-    fingerprint: &str,
-) -> Result<()> {
-    sqlx::query("UPDATE label_versions SET fingerprint = ? WHERE id = ?")
+pub async fn set_fingerprint(conn: &mut DbConn, id: i64, fingerprint: &str) -> Result<()> {
+    sqlx::query("UPDATE label_versions SET fingerprint = $1 WHERE id = $2")
         .bind(fingerprint)
         .bind(id)
         .execute(&mut *conn)
@@ -980,12 +973,12 @@ pub async fn set_fingerprint(
 
 /// The oldest ready version of `sequence_id` with `fingerprint`, if any.
 pub async fn find_by_fingerprint(
-    conn: &mut SqliteConnection,
+    conn: &mut DbConn,
     sequence_id: i64,
     fingerprint: &str,
 ) -> Result<Option<i64>> {
     Ok(sqlx::query_scalar(
-        "SELECT id FROM label_versions WHERE sequence_id = ? AND fingerprint = ? AND state = 'ready' \
+        "SELECT id FROM label_versions WHERE sequence_id = $1 AND fingerprint = $2 AND state = 'ready' \
          ORDER BY id LIMIT 1",
     )
     .bind(sequence_id)
@@ -995,9 +988,9 @@ pub async fn find_by_fingerprint(
 }
 
 /// The scan (frame) timestamps of a version, in time order.
-pub async fn scan_timestamps(conn: &mut SqliteConnection, version_id: i64) -> Result<Vec<i64>> {
+pub async fn scan_timestamps(conn: &mut DbConn, version_id: i64) -> Result<Vec<i64>> {
     Ok(sqlx::query_scalar(
-        "SELECT frame_timestamp_us FROM label_scans WHERE label_version_id = ? ORDER BY frame_timestamp_us",
+        "SELECT frame_timestamp_us FROM label_scans WHERE label_version_id = $1 ORDER BY frame_timestamp_us",
     )
     .bind(version_id)
     .fetch_all(&mut *conn)

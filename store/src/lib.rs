@@ -1,8 +1,11 @@
-//! radlab-store: the database (sqlx on SQLite, STRICT tables, WAL) and the
+//! radlab-store: the database (sqlx on SQLite, STRICT tables, WAL; or on
+//! PostgreSQL) and the
 //! blob store (object_store, local filesystem by default).
 //!
-//! - [`Store`]: a pool plus a blob store; [`Store::open`] creates the file
-//!   and runs the embedded migrations from `migrations/sqlite`.
+//! - [`Store`]: a pool plus a blob store; [`Store::open`] connects to
+//!   SQLite (creating the file) or PostgreSQL through sqlx's `Any` driver
+//!   and runs the embedded migrations of that backend (`migrations/sqlite`
+//!   or `migrations/postgres`).
 //! - [`sequences`]: sequences, files, poses, radar scans, lidar frames,
 //!   detection sets.
 //! - [`ego`]: radar ego velocities estimated from Doppler, per scan.
@@ -14,7 +17,7 @@
 //!   and the author of writes.
 //! - [`files`]: reading a stored file back with its size and hash checked.
 //!
-//! Functions that write take a `&mut SqliteConnection`, so a caller can run
+//! Functions that write take a `&mut DbConn`, so a caller can run
 //! several of them in one transaction (ingest is all-or-nothing).
 
 pub mod bag;
@@ -25,83 +28,236 @@ pub mod evaluations;
 pub mod files;
 pub mod jobs;
 pub mod labels;
+pub mod migrate_db;
 pub mod queue;
 pub mod review;
 pub mod runs;
 pub mod schedules;
 pub mod sequences;
+pub mod testdb;
 pub mod users;
 
 use std::path::{Path, PathBuf};
-use std::str::FromStr;
-use std::sync::Arc;
+use std::sync::{Arc, Once};
 use std::time::Duration;
 
 use object_store::ObjectStore;
-use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous};
-pub use sqlx::{SqliteConnection, SqlitePool};
-/// A connection taken from the pool (derefs to [`SqliteConnection`]).
-pub type PoolConn = sqlx::pool::PoolConnection<sqlx::Sqlite>;
-/// A transaction of the pool (derefs to [`SqliteConnection`]).
-pub type Tx = sqlx::Transaction<'static, sqlx::Sqlite>;
+use sqlx::any::AnyPoolOptions;
+pub use sqlx::{AnyConnection as DbConn, AnyPool as DbPool};
+/// A connection taken from the pool (derefs to [`DbConn`]).
+pub type PoolConn = sqlx::pool::PoolConnection<sqlx::Any>;
+/// A transaction of the pool (derefs to [`DbConn`]).
+pub type Tx = sqlx::Transaction<'static, sqlx::Any>;
 
 pub use error::{Error, Result};
 
-/// The embedded migrations (SQLite dialect).
-pub static MIGRATOR: sqlx::migrate::Migrator = sqlx::migrate!("../migrations/sqlite");
+/// The embedded migrations, SQLite dialect.
+pub static MIGRATOR_SQLITE: sqlx::migrate::Migrator = sqlx::migrate!("../migrations/sqlite");
+/// The embedded migrations, PostgreSQL dialect: the same versions,
+/// describing the same schema (`tests/schema_backends.rs` compares them).
+pub static MIGRATOR_POSTGRES: sqlx::migrate::Migrator = sqlx::migrate!("../migrations/postgres");
 
 /// The version string recorded with every label version.
 pub const CODE_VERSION: &str = concat!("radlab ", env!("CARGO_PKG_VERSION"));
 
+/// Which database a URL, pool or connection talks to. Most SQL is
+/// portable (`$N` placeholders, `RETURNING`, `ON CONFLICT`); the few
+/// statements that are not branch on this.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Backend {
+    Sqlite,
+    Postgres,
+}
+
+impl Backend {
+    /// `sqlite:` / `sqlite://` or `postgres://` / `postgresql://`.
+    pub fn of_url(url: &str) -> Result<Backend> {
+        if url.starts_with("sqlite:") {
+            Ok(Backend::Sqlite)
+        } else if url.starts_with("postgres://") || url.starts_with("postgresql://") {
+            Ok(Backend::Postgres)
+        } else {
+            Err(Error::Config(format!(
+                "RADLAB_DB: the database URL must start with sqlite:// or postgres://, not {:?}",
+                url.split("://").next().unwrap_or(url)
+            )))
+        }
+    }
+
+    pub fn of_pool(pool: &DbPool) -> Backend {
+        match pool.connect_options().database_url.scheme() {
+            "postgres" | "postgresql" => Backend::Postgres,
+            _ => Backend::Sqlite,
+        }
+    }
+
+    pub fn of_conn(conn: &DbConn) -> Backend {
+        if conn.backend_name() == "PostgreSQL" {
+            Backend::Postgres
+        } else {
+            Backend::Sqlite
+        }
+    }
+
+    pub fn migrator(self) -> &'static sqlx::migrate::Migrator {
+        match self {
+            Backend::Sqlite => &MIGRATOR_SQLITE,
+            Backend::Postgres => &MIGRATOR_POSTGRES,
+        }
+    }
+
+    /// The statement that opens a write transaction: SQLite takes the
+    /// write lock at once (`BEGIN IMMEDIATE`, so a read-then-write cannot
+    /// deadlock on the upgrade); Postgres locks rows as it writes.
+    pub fn begin_write_sql(self) -> &'static str {
+        match self {
+            Backend::Sqlite => "BEGIN IMMEDIATE",
+            Backend::Postgres => "BEGIN",
+        }
+    }
+}
+
+/// Open a pool on `db_url` without migrating. SQLite files (and their
+/// folders) are created when missing and run in WAL mode with foreign keys
+/// and a 30 s busy timeout.
+pub async fn connect(db_url: &str, max_connections: u32) -> Result<DbPool> {
+    static DRIVERS: Once = Once::new();
+    DRIVERS.call_once(sqlx::any::install_default_drivers);
+    let backend = Backend::of_url(db_url)?;
+    let mut url = db_url.to_string();
+    if backend == Backend::Sqlite {
+        let path = db_url
+            .strip_prefix("sqlite://")
+            .or_else(|| db_url.strip_prefix("sqlite:"))
+            .unwrap_or(db_url);
+        let path = path.split('?').next().unwrap_or(path);
+        if let Some(parent) = Path::new(path).parent()
+            && !parent.as_os_str().is_empty()
+        {
+            std::fs::create_dir_all(parent)
+                .map_err(|e| Error::io(parent.display().to_string(), e))?;
+        }
+        if !url.contains("mode=") && !path.contains(":memory:") {
+            url.push_str(if url.contains('?') {
+                "&mode=rwc"
+            } else {
+                "?mode=rwc"
+            });
+        }
+    }
+    let pool = AnyPoolOptions::new()
+        .max_connections(max_connections)
+        .after_connect(move |conn, _meta| {
+            Box::pin(async move {
+                if backend == Backend::Sqlite {
+                    use sqlx::Executor;
+                    conn.execute(sqlx::AssertSqlSafe(format!(
+                        "PRAGMA journal_mode = WAL; PRAGMA synchronous = NORMAL; \
+                         PRAGMA foreign_keys = ON; PRAGMA busy_timeout = {}",
+                        BUSY_TIMEOUT.as_millis()
+                    )))
+                    .await?;
+                }
+                Ok(())
+            })
+        })
+        .connect(&url)
+        .await?;
+    Ok(pool)
+}
+
 /// The database pool and the blob store.
 #[derive(Clone, Debug)]
 pub struct Store {
-    pub pool: SqlitePool,
+    pub pool: DbPool,
+    pub backend: Backend,
     pub blobs: Arc<dyn ObjectStore>,
     pub data_dir: PathBuf,
 }
 
 impl Store {
     /// Open (creating if needed) the database at `db_url` (for example
-    /// `sqlite://radlab-data/radlab.db`) with the blob store under
-    /// `data_dir/blobs`, and bring the schema up to date.
+    /// `sqlite://radlab-data/radlab.db` or `postgres://127.0.0.1/radlab`)
+    /// with the blob store under `data_dir/blobs`, and bring the schema up
+    /// to date.
     pub async fn open(db_url: &str, data_dir: &Path) -> Result<Store> {
+        Store::open_with(db_url, data_dir, None).await
+    }
+
+    /// [`Store::open`] with the blobs in the object store `blobs_url`
+    /// (`s3://bucket/prefix`; see [`blob_store`]) instead of
+    /// `data_dir/blobs`.
+    pub async fn open_with(
+        db_url: &str,
+        data_dir: &Path,
+        blobs_url: Option<&str>,
+    ) -> Result<Store> {
         std::fs::create_dir_all(data_dir)
             .map_err(|e| Error::io(data_dir.display().to_string(), e))?;
-        if let Some(path) = db_url
-            .strip_prefix("sqlite://")
-            .or_else(|| db_url.strip_prefix("sqlite:"))
-        {
-            let path = path.split('?').next().unwrap_or(path);
-            if let Some(parent) = Path::new(path).parent()
-                && !parent.as_os_str().is_empty()
-            {
-                std::fs::create_dir_all(parent)
-                    .map_err(|e| Error::io(parent.display().to_string(), e))?;
-            }
-        }
-        let options = SqliteConnectOptions::from_str(db_url)?
-            .create_if_missing(true)
-            .journal_mode(SqliteJournalMode::Wal)
-            .synchronous(SqliteSynchronous::Normal)
-            .foreign_keys(true)
-            .busy_timeout(BUSY_TIMEOUT);
-        let pool = SqlitePoolOptions::new()
-            .max_connections(8)
-            .connect_with(options)
-            .await?;
-        MIGRATOR.run(&pool).await?;
-        let blob_dir = data_dir.join("blobs");
-        std::fs::create_dir_all(&blob_dir)
-            .map_err(|e| Error::io(blob_dir.display().to_string(), e))?;
-        let blobs: Arc<dyn ObjectStore> = Arc::new(
-            object_store::local::LocalFileSystem::new_with_prefix(&blob_dir)?,
-        );
+        let blobs = blob_store(data_dir, blobs_url)?;
+        let pool = connect(db_url, 8).await?;
+        let backend = Backend::of_pool(&pool);
+        backend.migrator().run(&pool).await?;
         Ok(Store {
             pool,
+            backend,
             blobs,
             data_dir: data_dir.to_path_buf(),
         })
+    }
+
+    /// A write transaction (see [`Backend::begin_write_sql`]).
+    pub async fn begin_write(&self) -> Result<Tx> {
+        Ok(self.pool.begin_with(self.backend.begin_write_sql()).await?)
+    }
+}
+
+/// The blob store: `data_dir/blobs` on the local filesystem (the default,
+/// or `file:///path` elsewhere), or with `blobs_url = s3://bucket/prefix`
+/// an S3-compatible object store (object
+/// store's AWS builder: region, endpoint and credentials from the usual
+/// `AWS_*` variables, e.g. `AWS_ENDPOINT`, `AWS_ACCESS_KEY_ID`,
+/// `AWS_SECRET_ACCESS_KEY`, `AWS_REGION`, `AWS_ALLOW_HTTP=true` for a
+/// plain-HTTP endpoint).
+pub fn blob_store(data_dir: &Path, blobs_url: Option<&str>) -> Result<Arc<dyn ObjectStore>> {
+    match blobs_url.filter(|u| !u.is_empty()) {
+        None => {
+            let blob_dir = data_dir.join("blobs");
+            std::fs::create_dir_all(&blob_dir)
+                .map_err(|e| Error::io(blob_dir.display().to_string(), e))?;
+            Ok(Arc::new(
+                object_store::local::LocalFileSystem::new_with_prefix(&blob_dir)?,
+            ))
+        }
+        Some(url) if url.starts_with("file://") => {
+            let dir = Path::new(&url["file://".len()..]);
+            std::fs::create_dir_all(dir).map_err(|e| Error::io(dir.display().to_string(), e))?;
+            Ok(Arc::new(
+                object_store::local::LocalFileSystem::new_with_prefix(dir)?,
+            ))
+        }
+        Some(url) => {
+            let Some(rest) = url.strip_prefix("s3://") else {
+                return Err(Error::Config(format!(
+                    "RADLAB_BLOBS: {url:?} is neither s3://bucket/prefix nor file:///path"
+                )));
+            };
+            let (bucket, prefix) = rest.split_once('/').unwrap_or((rest, ""));
+            if bucket.is_empty() {
+                return Err(Error::Config(format!(
+                    "RADLAB_BLOBS: {url:?} names no bucket"
+                )));
+            }
+            let s3 = object_store::aws::AmazonS3Builder::from_env()
+                .with_bucket_name(bucket)
+                .build()?;
+            let prefix = prefix.trim_matches('/');
+            Ok(if prefix.is_empty() {
+                Arc::new(s3)
+            } else {
+                Arc::new(object_store::prefix::PrefixStore::new(s3, prefix))
+            })
+        }
     }
 }
 
@@ -109,26 +265,40 @@ impl Store {
 pub const BUSY_TIMEOUT: Duration = Duration::from_secs(30);
 
 impl Store {
-    /// Whether the database takes a write now: the write lock (`BEGIN
-    /// IMMEDIATE`) is taken, waiting at most `wait` for another writer, and
-    /// released at once (nothing is written). `false` when the database is
+    /// Whether the database takes a write now, waiting at most `wait` for
+    /// another writer; nothing is written. SQLite: the write lock (`BEGIN
+    /// IMMEDIATE`) is taken and released. Postgres: the server is not a
+    /// read-only standby and the session is not read-only. `false` when
     /// read-only, or locked for longer than `wait`.
     pub async fn writable(&self, wait: Duration) -> Result<bool> {
         use sqlx::Connection;
         let mut conn = self.pool.acquire().await?;
-        let set_wait = |d: Duration| {
-            sqlx::query(sqlx::AssertSqlSafe(format!(
-                "PRAGMA busy_timeout = {}",
-                d.as_millis()
-            )))
-        };
-        set_wait(wait).execute(&mut *conn).await?;
-        let ok = match conn.begin_with("BEGIN IMMEDIATE").await {
-            Ok(tx) => tx.rollback().await.is_ok(),
-            Err(_) => false,
-        };
-        set_wait(BUSY_TIMEOUT).execute(&mut *conn).await?;
-        Ok(ok)
+        match self.backend {
+            Backend::Sqlite => {
+                let set_wait = |d: Duration| {
+                    sqlx::query(sqlx::AssertSqlSafe(format!(
+                        "PRAGMA busy_timeout = {}",
+                        d.as_millis()
+                    )))
+                };
+                set_wait(wait).execute(&mut *conn).await?;
+                let ok = match conn.begin_with("BEGIN IMMEDIATE").await {
+                    Ok(tx) => tx.rollback().await.is_ok(),
+                    Err(_) => false,
+                };
+                set_wait(BUSY_TIMEOUT).execute(&mut *conn).await?;
+                Ok(ok)
+            }
+            Backend::Postgres => {
+                let read_only: String = sqlx::query_scalar(
+                    "SELECT CASE WHEN pg_is_in_recovery() OR current_setting('transaction_read_only') = 'on' \
+                     THEN 'yes' ELSE 'no' END",
+                )
+                .fetch_one(&mut *conn)
+                .await?;
+                Ok(read_only == "no")
+            }
+        }
     }
 
     /// A round trip to the database.
@@ -136,6 +306,27 @@ impl Store {
         let _: i64 = sqlx::query_scalar("SELECT 1").fetch_one(&self.pool).await?;
         Ok(())
     }
+}
+
+/// `VALUES ($1, .., $width), ($width+1, ..), ..` for a multi-row INSERT of
+/// `rows` rows (sqlx's `QueryBuilder` writes `?`, which Postgres refuses).
+pub(crate) fn values_placeholders(rows: usize, width: usize) -> String {
+    let mut sql = String::with_capacity(rows * width * 5 + 8);
+    sql.push_str("VALUES ");
+    let mut k = 0;
+    for r in 0..rows {
+        sql.push_str(if r == 0 { "(" } else { ", (" });
+        for c in 0..width {
+            k += 1;
+            if c > 0 {
+                sql.push_str(", ");
+            }
+            sql.push('$');
+            sql.push_str(&k.to_string());
+        }
+        sql.push(')');
+    }
+    sql
 }
 
 /// Microseconds since the Unix epoch, now.

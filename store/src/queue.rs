@@ -2,9 +2,10 @@
 //! `review_queue_items`, written by the `review-queue` job): its items in
 //! rank order (highest score first), replaced whole on each computation.
 
+use crate::DbConn;
 use radlab_core::labels::LabelBox;
 use radlab_core::queue::{QueueItem, QueueKind};
-use sqlx::{FromRow, SqliteConnection};
+use sqlx::FromRow;
 
 use crate::{Error, Result};
 
@@ -29,19 +30,19 @@ pub struct QueueInfo {
 /// Replace the queue of `version` by `items` (ranked by the caller), in the
 /// caller's transaction.
 pub async fn replace_queue(
-    conn: &mut SqliteConnection,
+    conn: &mut DbConn,
     version: i64,
     job_id: Option<i64>,
     scans: usize,
     items: &[QueueItem],
     computed_us: i64,
 ) -> Result<()> {
-    sqlx::query("DELETE FROM review_queues WHERE label_version_id = ?")
+    sqlx::query("DELETE FROM review_queues WHERE label_version_id = $1")
         .bind(version)
         .execute(&mut *conn)
         .await?;
     sqlx::query(
-        "INSERT INTO review_queues (label_version_id, job_id, computed_us, scans, items) VALUES (?, ?, ?, ?, ?)",
+        "INSERT INTO review_queues (label_version_id, job_id, computed_us, scans, items) VALUES ($1, $2, $3, $4, $5)",
     )
     .bind(version)
     .bind(job_id)
@@ -59,7 +60,7 @@ pub async fn replace_queue(
         };
         sqlx::query(
             "INSERT INTO review_queue_items (label_version_id, rank, kind, timestamp_us, x, y, score, reason, box_id, box_json) \
-             VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+             VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10)",
         )
         .bind(version)
         .bind(rank as i64)
@@ -78,9 +79,9 @@ pub async fn replace_queue(
 }
 
 /// The queue's header, `None` before it was computed.
-pub async fn queue_info(conn: &mut SqliteConnection, version: i64) -> Result<Option<QueueInfo>> {
+pub async fn queue_info(conn: &mut DbConn, version: i64) -> Result<Option<QueueInfo>> {
     Ok(sqlx::query_as::<_, QueueInfo>(
-        "SELECT label_version_id, job_id, computed_us, scans, items FROM review_queues WHERE label_version_id = ?",
+        "SELECT label_version_id, job_id, computed_us, scans, items FROM review_queues WHERE label_version_id = $1",
     )
     .bind(version)
     .fetch_optional(&mut *conn)
@@ -102,7 +103,7 @@ struct ItemRow {
 /// A page of the queue in rank order (only `kind` when given) and the
 /// number of items of that selection.
 pub async fn list_queue(
-    conn: &mut SqliteConnection,
+    conn: &mut DbConn,
     version: i64,
     kind: Option<QueueKind>,
     offset: i64,
@@ -110,7 +111,7 @@ pub async fn list_queue(
 ) -> Result<(Vec<QueueItem>, i64)> {
     let kind_s = kind.map(QueueKind::as_str);
     let total: i64 = sqlx::query_scalar(
-        "SELECT COUNT(*) FROM review_queue_items WHERE label_version_id = ? AND (?2 IS NULL OR kind = ?2)",
+        "SELECT COUNT(*) FROM review_queue_items WHERE label_version_id = $1 AND ($2 IS NULL OR kind = $2)",
     )
     .bind(version)
     .bind(kind_s)
@@ -118,7 +119,7 @@ pub async fn list_queue(
     .await?;
     let rows: Vec<ItemRow> = sqlx::query_as(
         "SELECT kind, timestamp_us, x, y, score, reason, box_id, box_json FROM review_queue_items \
-         WHERE label_version_id = ?1 AND (?2 IS NULL OR kind = ?2) ORDER BY rank LIMIT ?3 OFFSET ?4",
+         WHERE label_version_id = $1 AND ($2 IS NULL OR kind = $2) ORDER BY rank LIMIT $3 OFFSET $4",
     )
     .bind(version)
     .bind(kind_s)

@@ -17,9 +17,10 @@
 
 use std::collections::{BTreeMap, HashMap, HashSet};
 
+use crate::{Backend, DbConn};
 use radlab_core::labels::{LabelBox, LabelFrame};
 use serde::{Deserialize, Serialize};
-use sqlx::{FromRow, SqliteConnection};
+use sqlx::FromRow;
 
 use crate::labels::{BOX_COLS, BoxDbRow, EditState, LabelVersion, frame_str};
 use crate::{Error, Result};
@@ -217,11 +218,11 @@ fn stored_box(r: OrdRow) -> (i64, i64, LabelBox) {
 
 /// The version row's editing facts: `(edit_state, parent, frame)`.
 async fn version_facts(
-    conn: &mut SqliteConnection,
+    conn: &mut DbConn,
     version: i64,
 ) -> Result<(EditState, Option<i64>, LabelFrame)> {
     let row: Option<(String, String, String)> = sqlx::query_as(
-        "SELECT edit_state, parents_json, frame FROM label_versions WHERE id = ? AND state = 'ready'",
+        "SELECT edit_state, parents_json, frame FROM label_versions WHERE id = $1 AND state = 'ready'",
     )
     .bind(version)
     .fetch_optional(&mut *conn)
@@ -249,14 +250,14 @@ async fn version_facts(
 }
 
 /// Whether `version` is a draft.
-pub async fn edit_state(conn: &mut SqliteConnection, version: i64) -> Result<EditState> {
+pub async fn edit_state(conn: &mut DbConn, version: i64) -> Result<EditState> {
     Ok(version_facts(conn, version).await?.0)
 }
 
 /// Creates a draft of the published version `parent`: same sequence, kind
 /// and frame, `parents = [parent]`, no boxes of its own yet.
 pub async fn create_draft(
-    conn: &mut SqliteConnection,
+    conn: &mut DbConn,
     parent: &LabelVersion,
     author: &Author<'_>,
     now_us: i64,
@@ -270,7 +271,7 @@ pub async fn create_draft(
     let id: i64 = sqlx::query_scalar(
         "INSERT INTO label_versions (sequence_id, kind, frame, parents_json, job_id, params_json, code_version, \
          creator, created_us, stats_json, created_by, edit_state) \
-         VALUES (?, ?, ?, ?, NULL, '{}', ?, ?, ?, ?, ?, 'draft') RETURNING id",
+         VALUES ($1, $2, $3, $4, NULL, '{}', $5, $6, $7, $8, $9, 'draft') RETURNING id",
     )
     .bind(parent.sequence_id)
     .bind(parent.kind.as_str())
@@ -286,9 +287,9 @@ pub async fn create_draft(
     Ok(id)
 }
 
-async fn revision_of(conn: &mut SqliteConnection, version: i64, ts: i64) -> Result<i64> {
+async fn revision_of(conn: &mut DbConn, version: i64, ts: i64) -> Result<i64> {
     Ok(sqlx::query_scalar(
-        "SELECT revision FROM draft_scan_revisions WHERE label_version_id = ? AND frame_timestamp_us = ?",
+        "SELECT revision FROM draft_scan_revisions WHERE label_version_id = $1 AND frame_timestamp_us = $2",
     )
     .bind(version)
     .bind(ts)
@@ -297,13 +298,9 @@ async fn revision_of(conn: &mut SqliteConnection, version: i64, ts: i64) -> Resu
     .unwrap_or(0))
 }
 
-async fn stored_scan(
-    conn: &mut SqliteConnection,
-    version: i64,
-    ts: i64,
-) -> Result<Vec<(i64, LabelBox)>> {
+async fn stored_scan(conn: &mut DbConn, version: i64, ts: i64) -> Result<Vec<(i64, LabelBox)>> {
     let rows: Vec<OrdRow> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
-        "{} WHERE label_version_id = ? AND frame_timestamp_us = ? ORDER BY ordinal",
+        "{} WHERE label_version_id = $1 AND frame_timestamp_us = $2 ORDER BY ordinal",
         with_ordinal()
     )))
     .bind(version)
@@ -336,16 +333,12 @@ fn parse_overlay_box(json: &str) -> Result<LabelBox> {
     })
 }
 
-async fn overlay_rows(
-    conn: &mut SqliteConnection,
-    version: i64,
-    ts: Option<i64>,
-) -> Result<Vec<OverlayRow>> {
+async fn overlay_rows(conn: &mut DbConn, version: i64, ts: Option<i64>) -> Result<Vec<OverlayRow>> {
     let rows =
         match ts {
             Some(ts) => sqlx::query_as(
                 "SELECT frame_timestamp_us, box_id, box_json, parent_ordinal, seq FROM draft_boxes \
-             WHERE label_version_id = ? AND frame_timestamp_us = ?",
+             WHERE label_version_id = $1 AND frame_timestamp_us = $2",
             )
             .bind(version)
             .bind(ts)
@@ -353,7 +346,7 @@ async fn overlay_rows(
             .await?,
             None => sqlx::query_as(
                 "SELECT frame_timestamp_us, box_id, box_json, parent_ordinal, seq FROM draft_boxes \
-             WHERE label_version_id = ?",
+             WHERE label_version_id = $1",
             )
             .bind(version)
             .fetch_all(&mut *conn)
@@ -397,7 +390,7 @@ fn resolve(parent: Vec<(i64, LabelBox)>, overlay: Vec<OverlayRow>) -> Result<Vec
 }
 
 async fn resolved_scan(
-    conn: &mut SqliteConnection,
+    conn: &mut DbConn,
     version: i64,
     ts: i64,
 ) -> Result<(EditState, Vec<Placed>)> {
@@ -427,7 +420,7 @@ async fn resolved_scan(
 }
 
 /// One scan of any version as an editor sees it (every box with its id).
-pub async fn scan_state(conn: &mut SqliteConnection, version: i64, ts: i64) -> Result<ScanState> {
+pub async fn scan_state(conn: &mut DbConn, version: i64, ts: i64) -> Result<ScanState> {
     let (_, placed) = resolved_scan(conn, version, ts).await?;
     let revision = revision_of(conn, version, ts).await?;
     Ok(ScanState {
@@ -481,7 +474,7 @@ struct Touched {
 /// the same transaction). `undoes` links an undo to the edit it reverts.
 #[allow(clippy::too_many_arguments)]
 pub async fn apply_edit(
-    conn: &mut SqliteConnection,
+    conn: &mut DbConn,
     version: i64,
     ts: i64,
     expected_revision: Option<i64>,
@@ -493,7 +486,7 @@ pub async fn apply_edit(
 ) -> Result<Applied, EditError> {
     // The first statement writes, taking the write lock before anything is read.
     let revision: i64 = sqlx::query_scalar(
-        "INSERT INTO draft_scan_revisions (label_version_id, frame_timestamp_us, revision) VALUES (?, ?, 1) \
+        "INSERT INTO draft_scan_revisions (label_version_id, frame_timestamp_us, revision) VALUES ($1, $2, 1) \
          ON CONFLICT (label_version_id, frame_timestamp_us) DO UPDATE SET revision = revision + 1 RETURNING revision",
     )
     .bind(version)
@@ -519,7 +512,7 @@ pub async fn apply_edit(
     }
     // Deleted slots of this scan keep their parent position.
     let deleted: Vec<(String, Option<i64>, i64)> = sqlx::query_as(
-        "SELECT box_id, parent_ordinal, seq FROM draft_boxes WHERE label_version_id = ? AND frame_timestamp_us = ? \
+        "SELECT box_id, parent_ordinal, seq FROM draft_boxes WHERE label_version_id = $1 AND frame_timestamp_us = $2 \
          AND box_json IS NULL",
     )
     .bind(version)
@@ -533,15 +526,30 @@ pub async fn apply_edit(
             seq,
         });
     }
+    // SQLite: the upsert above holds the database's write lock, so the
+    // draft's sequence counter and the next edit id below are read by one
+    // writer at a time. Postgres locks rows: lock the version's row (edits
+    // of one draft run one at a time, as on SQLite) and take the edit id
+    // from the table's identity sequence.
+    let backend = Backend::of_conn(conn);
+    if backend == Backend::Postgres {
+        sqlx::query("SELECT id FROM label_versions WHERE id = $1 FOR UPDATE")
+            .bind(version)
+            .fetch_optional(&mut *conn)
+            .await?;
+    }
     let mut seq: i64 = sqlx::query_scalar(
-        "SELECT COALESCE(MAX(seq), 0) FROM draft_boxes WHERE label_version_id = ?",
+        "SELECT COALESCE(MAX(seq), 0) FROM draft_boxes WHERE label_version_id = $1",
     )
     .bind(version)
     .fetch_one(&mut *conn)
     .await?;
-    let edit_id: i64 = sqlx::query_scalar("SELECT COALESCE(MAX(id), 0) + 1 FROM draft_edits")
-        .fetch_one(&mut *conn)
-        .await?;
+    let edit_id: i64 = sqlx::query_scalar(match backend {
+        Backend::Sqlite => "SELECT COALESCE(MAX(id), 0) + 1 FROM draft_edits",
+        Backend::Postgres => "SELECT nextval(pg_get_serial_sequence('draft_edits', 'id'))",
+    })
+    .fetch_one(&mut *conn)
+    .await?;
     let mut before: BTreeMap<String, Option<LabelBox>> = BTreeMap::new();
     for (index, op) in ops.iter().enumerate() {
         let bad = |field: &'static str, message: String| EditError::BadOp {
@@ -611,7 +619,7 @@ pub async fn apply_edit(
             .map(|b| serde_json::to_string(b).expect("boxes serialise"));
         sqlx::query(
             "INSERT INTO draft_boxes (label_version_id, frame_timestamp_us, box_id, track_id, box_json, parent_ordinal, seq) \
-             VALUES (?, ?, ?, ?, ?, ?, ?) ON CONFLICT (label_version_id, frame_timestamp_us, box_id) DO UPDATE SET \
+             VALUES ($1, $2, $3, $4, $5, $6, $7) ON CONFLICT (label_version_id, frame_timestamp_us, box_id) DO UPDATE SET \
              track_id = excluded.track_id, box_json = excluded.box_json",
         )
         .bind(version)
@@ -634,7 +642,7 @@ pub async fn apply_edit(
     }
     sqlx::query(
         "INSERT INTO draft_edits (id, label_version_id, frame_timestamp_us, user_id, user_name, created_us, action, \
-         ops_json, before_json, after_json, undoes) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+         ops_json, before_json, after_json, undoes) VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11)",
     )
     .bind(edit_id)
     .bind(version)
@@ -650,7 +658,7 @@ pub async fn apply_edit(
     .execute(&mut *conn)
     .await?;
     if let Some(u) = undoes {
-        sqlx::query("UPDATE draft_edits SET undone_by = ? WHERE id = ?")
+        sqlx::query("UPDATE draft_edits SET undone_by = $1 WHERE id = $2")
             .bind(edit_id)
             .bind(u)
             .execute(&mut *conn)
@@ -697,19 +705,19 @@ fn action_of(s: &str) -> EditAction {
 
 /// A draft's edits, newest first, and their total.
 pub async fn history(
-    conn: &mut SqliteConnection,
+    conn: &mut DbConn,
     version: i64,
     offset: i64,
     limit: i64,
 ) -> Result<(Vec<EditRecord>, i64)> {
     let total: i64 =
-        sqlx::query_scalar("SELECT COUNT(*) FROM draft_edits WHERE label_version_id = ?")
+        sqlx::query_scalar("SELECT COUNT(*) FROM draft_edits WHERE label_version_id = $1")
             .bind(version)
             .fetch_one(&mut *conn)
             .await?;
     let rows: Vec<EditRow> = sqlx::query_as(
         "SELECT id, frame_timestamp_us, user_name, created_us, action, ops_json, undoes, undone_by FROM draft_edits \
-         WHERE label_version_id = ? ORDER BY id DESC LIMIT ? OFFSET ?",
+         WHERE label_version_id = $1 ORDER BY id DESC LIMIT $2 OFFSET $3",
     )
     .bind(version)
     .bind(limit)
@@ -742,14 +750,14 @@ pub async fn history(
 /// touched, provided each is still as that edit left it. Undoing an undo
 /// redoes.
 pub async fn undo(
-    conn: &mut SqliteConnection,
+    conn: &mut DbConn,
     version: i64,
     edit_id: i64,
     author: &Author<'_>,
     now_us: i64,
 ) -> Result<Applied, EditError> {
     let row: Option<(i64, String, String, Option<i64>)> = sqlx::query_as(
-        "SELECT frame_timestamp_us, before_json, after_json, undone_by FROM draft_edits WHERE id = ? AND label_version_id = ?",
+        "SELECT frame_timestamp_us, before_json, after_json, undone_by FROM draft_edits WHERE id = $1 AND label_version_id = $2",
     )
     .bind(edit_id)
     .bind(version)
@@ -810,7 +818,7 @@ pub async fn undo(
 /// Every box of track `track_id` in `version` with its scan timestamp, in
 /// scan order.
 pub async fn track_boxes(
-    conn: &mut SqliteConnection,
+    conn: &mut DbConn,
     version: i64,
     track_id: &str,
 ) -> Result<Vec<(i64, LabelBox)>> {
@@ -820,7 +828,7 @@ pub async fn track_boxes(
         EditState::Draft => parent.unwrap_or(version),
     };
     let rows: Vec<OrdRow> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
-        "{} WHERE label_version_id = ? AND track_id = ? ORDER BY frame_timestamp_us, ordinal",
+        "{} WHERE label_version_id = $1 AND track_id = $2 ORDER BY frame_timestamp_us, ordinal",
         with_ordinal()
     )))
     .bind(base_version)
@@ -906,7 +914,7 @@ impl ReviewState {
 /// The scans of a version (for a draft: its parent's plus any it added
 /// boxes to) with box counts and review states, in time order.
 pub async fn version_scans(
-    conn: &mut SqliteConnection,
+    conn: &mut DbConn,
     version: i64,
     offset: i64,
     limit: i64,
@@ -918,7 +926,7 @@ pub async fn version_scans(
     };
     let mut counts: BTreeMap<i64, i64> = sqlx::query_as::<_, (i64, i64)>(
         "SELECT s.frame_timestamp_us, (SELECT COUNT(*) FROM label_boxes b WHERE b.label_version_id = s.label_version_id \
-         AND b.frame_timestamp_us = s.frame_timestamp_us) FROM label_scans s WHERE s.label_version_id = ?",
+         AND b.frame_timestamp_us = s.frame_timestamp_us) FROM label_scans s WHERE s.label_version_id = $1",
     )
     .bind(base)
     .fetch_all(&mut *conn)
@@ -936,7 +944,7 @@ pub async fn version_scans(
         }
     }
     let reviews: HashMap<i64, String> = sqlx::query_as::<_, (i64, String)>(
-        "SELECT frame_timestamp_us, state FROM scan_reviews WHERE label_version_id = ?",
+        "SELECT frame_timestamp_us, state FROM scan_reviews WHERE label_version_id = $1",
     )
     .bind(version)
     .fetch_all(&mut *conn)
@@ -963,7 +971,7 @@ pub async fn version_scans(
 /// Publishes the draft `version`: its resolved boxes and scans are written
 /// under its own id, its stats computed, and it becomes immutable.
 pub async fn publish(
-    conn: &mut SqliteConnection,
+    conn: &mut DbConn,
     version: i64,
     author: &Author<'_>,
     now_us: i64,
@@ -981,15 +989,16 @@ pub async fn publish(
     })?;
     sqlx::query(
         "INSERT INTO label_scans (label_version_id, frame_timestamp_us, ego_vx_mps, ego_vy_mps) \
-         SELECT ?1, frame_timestamp_us, ego_vx_mps, ego_vy_mps FROM label_scans WHERE label_version_id = ?2",
+         SELECT $1, frame_timestamp_us, ego_vx_mps, ego_vy_mps FROM label_scans WHERE label_version_id = $2",
     )
     .bind(version)
     .bind(parent)
     .execute(&mut *conn)
     .await?;
     sqlx::query(
-        "INSERT OR IGNORE INTO label_scans (label_version_id, frame_timestamp_us) \
-         SELECT DISTINCT ?1, frame_timestamp_us FROM draft_boxes WHERE label_version_id = ?1 AND box_json IS NOT NULL",
+        "INSERT INTO label_scans (label_version_id, frame_timestamp_us) \
+         SELECT DISTINCT $1, frame_timestamp_us FROM draft_boxes WHERE label_version_id = $1 AND box_json IS NOT NULL \
+         ON CONFLICT DO NOTHING",
     )
     .bind(version)
     .execute(&mut *conn)
@@ -999,11 +1008,11 @@ pub async fn publish(
         "INSERT INTO label_boxes (label_version_id, frame_timestamp_us, ordinal, track_id, class, x, y, z, yaw, l, w, h, \
          vx, vy, score, t_us, doppler_v_long, doppler_pairs_used, doppler_pairs_total, source, num_points, \
          doppler_v_long_std, box_id, keyframe) \
-         SELECT ?1, p.frame_timestamp_us, p.ordinal, p.track_id, p.class, p.x, p.y, p.z, p.yaw, p.l, p.w, p.h, \
+         SELECT $1, p.frame_timestamp_us, p.ordinal, p.track_id, p.class, p.x, p.y, p.z, p.yaw, p.l, p.w, p.h, \
          p.vx, p.vy, p.score, p.t_us, p.doppler_v_long, p.doppler_pairs_used, p.doppler_pairs_total, p.source, \
          p.num_points, p.doppler_v_long_std, COALESCE(p.box_id, p.frame_timestamp_us || '.' || p.ordinal), p.keyframe \
-         FROM label_boxes p WHERE p.label_version_id = ?2 AND NOT EXISTS (SELECT 1 FROM draft_boxes d \
-         WHERE d.label_version_id = ?1 AND d.frame_timestamp_us = p.frame_timestamp_us \
+         FROM label_boxes p WHERE p.label_version_id = $2 AND NOT EXISTS (SELECT 1 FROM draft_boxes d \
+         WHERE d.label_version_id = $1 AND d.frame_timestamp_us = p.frame_timestamp_us \
          AND d.box_id = COALESCE(p.box_id, p.frame_timestamp_us || '.' || p.ordinal))",
     )
     .bind(version)
@@ -1021,7 +1030,7 @@ pub async fn publish(
     }
     let stats = crate::labels::stats_in_db(conn, version).await?;
     sqlx::query(
-        "UPDATE label_versions SET edit_state = 'published', published_us = ?, published_by = ?, stats_json = ? WHERE id = ?",
+        "UPDATE label_versions SET edit_state = 'published', published_us = $1, published_by = $2, stats_json = $3 WHERE id = $4",
     )
     .bind(now_us)
     .bind(author.user_id)
@@ -1046,7 +1055,7 @@ pub struct Review {
 /// Sets (or, with `unreviewed`, clears) the review of scan `ts` or track
 /// `track_id` of `version`.
 pub async fn set_review(
-    conn: &mut SqliteConnection,
+    conn: &mut DbConn,
     version: i64,
     target: ReviewTarget<'_>,
     state: ReviewState,
@@ -1059,16 +1068,15 @@ pub async fn set_review(
         ReviewTarget::Scan(_) => ("scan_reviews", "frame_timestamp_us"),
         ReviewTarget::Track(_) => ("track_reviews", "track_id"),
     };
-    let bind_key = |q: sqlx::query::Query<'static, sqlx::Sqlite, sqlx::sqlite::SqliteArguments>| {
-        match target {
-            ReviewTarget::Scan(ts) => q.bind(ts),
-            ReviewTarget::Track(t) => q.bind(t.to_string()),
-        }
+    let bind_key = |q: sqlx::query::Query<'static, sqlx::Any, sqlx::any::AnyArguments>| match target
+    {
+        ReviewTarget::Scan(ts) => q.bind(ts),
+        ReviewTarget::Track(t) => q.bind(t.to_string()),
     };
     if state == ReviewState::Unreviewed {
         bind_key(
             sqlx::query(sqlx::AssertSqlSafe(format!(
-                "DELETE FROM {table} WHERE label_version_id = ? AND {key_col} = ?"
+                "DELETE FROM {table} WHERE label_version_id = $1 AND {key_col} = $2"
             )))
             .bind(version),
         )
@@ -1077,7 +1085,7 @@ pub async fn set_review(
     } else {
         bind_key(sqlx::query(sqlx::AssertSqlSafe(format!(
             "INSERT INTO {table} (label_version_id, {key_col}, state, user_id, user_name, updated_us, comment) \
-             VALUES (?, ?, ?, ?, ?, ?, ?) ON CONFLICT (label_version_id, {key_col}) DO UPDATE SET state = excluded.state, \
+             VALUES ($1, $2, $3, $4, $5, $6, $7) ON CONFLICT (label_version_id, {key_col}) DO UPDATE SET state = excluded.state, \
              user_id = excluded.user_id, user_name = excluded.user_name, updated_us = excluded.updated_us, \
              comment = excluded.comment"
         ))).bind(version))
@@ -1135,15 +1143,15 @@ struct ReviewRow {
 /// with the scan summary (`unreviewed` counts the version's scans with no
 /// review).
 pub async fn list_reviews(
-    conn: &mut SqliteConnection,
+    conn: &mut DbConn,
     version: i64,
     tracks: bool,
 ) -> Result<(Vec<Review>, ReviewSummary)> {
     let sql = if tracks {
-        "SELECT NULL AS ts, track_id, state, user_name, updated_us, comment FROM track_reviews WHERE label_version_id = ? ORDER BY track_id"
+        "SELECT NULL AS ts, track_id, state, user_name, updated_us, comment FROM track_reviews WHERE label_version_id = $1 ORDER BY track_id"
     } else {
         "SELECT frame_timestamp_us AS ts, NULL AS track_id, state, user_name, updated_us, comment FROM scan_reviews \
-         WHERE label_version_id = ? ORDER BY frame_timestamp_us"
+         WHERE label_version_id = $1 ORDER BY frame_timestamp_us"
     };
     let rows: Vec<ReviewRow> = sqlx::query_as(sql)
         .bind(version)
@@ -1163,13 +1171,15 @@ pub async fn list_reviews(
     let (_, scans) = version_scans(conn, version, 0, 0).await?;
     let mut summary = ReviewSummary::default();
     let scan_reviews: Vec<ReviewState> = if tracks {
-        sqlx::query_scalar::<_, String>("SELECT state FROM scan_reviews WHERE label_version_id = ?")
-            .bind(version)
-            .fetch_all(&mut *conn)
-            .await?
-            .iter()
-            .map(|s| ReviewState::parse(s))
-            .collect()
+        sqlx::query_scalar::<_, String>(
+            "SELECT state FROM scan_reviews WHERE label_version_id = $1",
+        )
+        .bind(version)
+        .fetch_all(&mut *conn)
+        .await?
+        .iter()
+        .map(|s| ReviewState::parse(s))
+        .collect()
     } else {
         items.iter().map(|r| r.state).collect()
     };
@@ -1201,7 +1211,7 @@ pub struct Comment {
 /// Adds a comment to scan `ts` of `version` at `(x, y)`.
 #[allow(clippy::too_many_arguments)]
 pub async fn add_comment(
-    conn: &mut SqliteConnection,
+    conn: &mut DbConn,
     version: i64,
     ts: i64,
     (x, y): (f64, f64),
@@ -1213,7 +1223,7 @@ pub async fn add_comment(
     version_facts(conn, version).await?;
     let id: i64 = sqlx::query_scalar(
         "INSERT INTO review_comments (label_version_id, frame_timestamp_us, x, y, box_id, text, user_id, user_name, created_us) \
-         VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?) RETURNING id",
+         VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9) RETURNING id",
     )
     .bind(version)
     .bind(ts)
@@ -1252,13 +1262,13 @@ struct CommentRow {
 
 /// Comments of `version` (of one scan when `ts` is given), oldest first.
 pub async fn list_comments(
-    conn: &mut SqliteConnection,
+    conn: &mut DbConn,
     version: i64,
     ts: Option<i64>,
 ) -> Result<Vec<Comment>> {
     let rows: Vec<CommentRow> = sqlx::query_as(
         "SELECT id, frame_timestamp_us, x, y, box_id, text, user_name, created_us FROM review_comments \
-         WHERE label_version_id = ?1 AND (?2 IS NULL OR frame_timestamp_us = ?2) ORDER BY id",
+         WHERE label_version_id = $1 AND ($2 IS NULL OR frame_timestamp_us = $2) ORDER BY id",
     )
     .bind(version)
     .bind(ts)

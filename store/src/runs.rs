@@ -1,8 +1,8 @@
 //! Label runs: one sequence's stage DAG, enqueued as jobs with
 //! dependencies in one transaction, deduplicated by an idempotency key.
 
+use crate::{DbConn, DbPool};
 use serde::Serialize;
-use sqlx::{SqliteConnection, SqlitePool};
 
 use crate::jobs::{self, Job, NewJob};
 use crate::{Error, Result, now_us};
@@ -42,7 +42,7 @@ pub struct Run {
 
 /// Enqueue a run; an idempotency key used before returns the first run
 /// (`false` = not newly created).
-pub async fn create_run(pool: &SqlitePool, run: &NewRun) -> Result<(Run, bool)> {
+pub async fn create_run(pool: &DbPool, run: &NewRun) -> Result<(Run, bool)> {
     if let Some(key) = &run.idempotency_key
         && let Some(id) = find_by_key(pool, key).await?
     {
@@ -69,10 +69,10 @@ pub async fn create_run(pool: &SqlitePool, run: &NewRun) -> Result<(Run, bool)> 
 }
 
 /// Insert a run and its jobs on `conn`, inside the caller's transaction.
-pub async fn create_run_in(conn: &mut SqliteConnection, run: &NewRun) -> Result<i64> {
+pub async fn create_run_in(conn: &mut DbConn, run: &NewRun) -> Result<i64> {
     let run_id: i64 = sqlx::query_scalar(
         "INSERT INTO label_runs (sequence_id, stages_json, params_json, idempotency_key, schedule_id, created_us) \
-         VALUES (?, ?, ?, ?, ?, ?) RETURNING id",
+         VALUES ($1, $2, $3, $4, $5, $6) RETURNING id",
     )
     .bind(run.sequence_id)
     .bind(serde_json::to_string(&run.stages).expect("strings serialise"))
@@ -113,9 +113,9 @@ pub async fn create_run_in(conn: &mut SqliteConnection, run: &NewRun) -> Result<
     Ok(run_id)
 }
 
-async fn find_by_key(pool: &SqlitePool, key: &str) -> Result<Option<i64>> {
+async fn find_by_key(pool: &DbPool, key: &str) -> Result<Option<i64>> {
     Ok(
-        sqlx::query_scalar("SELECT id FROM label_runs WHERE idempotency_key = ?")
+        sqlx::query_scalar("SELECT id FROM label_runs WHERE idempotency_key = $1")
             .bind(key)
             .fetch_optional(pool)
             .await?,
@@ -126,9 +126,9 @@ async fn find_by_key(pool: &SqlitePool, key: &str) -> Result<Option<i64>> {
 type RunRow = (i64, String, Option<String>, Option<i64>, i64);
 
 /// A run with its jobs in plan order.
-pub async fn get_run(pool: &SqlitePool, id: i64) -> Result<Run> {
+pub async fn get_run(pool: &DbPool, id: i64) -> Result<Run> {
     let row: Option<RunRow> = sqlx::query_as(
-        "SELECT sequence_id, stages_json, idempotency_key, schedule_id, created_us FROM label_runs WHERE id = ?",
+        "SELECT sequence_id, stages_json, idempotency_key, schedule_id, created_us FROM label_runs WHERE id = $1",
     )
     .bind(id)
     .fetch_optional(pool)
@@ -144,7 +144,7 @@ pub async fn get_run(pool: &SqlitePool, id: i64) -> Result<Run> {
         column: "stages_json",
         message: e.to_string(),
     })?;
-    let job_ids: Vec<i64> = sqlx::query_scalar("SELECT id FROM jobs WHERE run_id = ? ORDER BY id")
+    let job_ids: Vec<i64> = sqlx::query_scalar("SELECT id FROM jobs WHERE run_id = $1 ORDER BY id")
         .bind(id)
         .fetch_all(pool)
         .await?;

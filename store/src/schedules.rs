@@ -3,8 +3,9 @@
 //! (schedule, fire key): the worker that inserts it enqueues the runs in the
 //! same transaction, so two workers never fire one occurrence twice.
 
+use crate::{DbConn, DbPool};
 use serde::Serialize;
-use sqlx::{FromRow, SqliteConnection, SqlitePool};
+use sqlx::FromRow;
 
 use crate::{Error, Result, now_us};
 
@@ -82,7 +83,7 @@ pub struct NewSchedule {
     pub params: serde_json::Value,
 }
 
-pub async fn create_schedule(pool: &SqlitePool, s: &NewSchedule) -> Result<Schedule> {
+pub async fn create_schedule(pool: &DbPool, s: &NewSchedule) -> Result<Schedule> {
     let now = now_us();
     // New detections that arrived before the schedule existed are not its.
     let last_event: i64 = sqlx::query_scalar("SELECT COALESCE(MAX(id), 0) FROM detection_events")
@@ -90,7 +91,7 @@ pub async fn create_schedule(pool: &SqlitePool, s: &NewSchedule) -> Result<Sched
         .await?;
     let id: i64 = sqlx::query_scalar(
         "INSERT INTO schedules (cron, on_new_detections, sequences_json, stages_json, params_json, cursor_us, \
-         detections_cursor, created_us) VALUES (?, ?, ?, ?, ?, ?, ?, ?) RETURNING id",
+         detections_cursor, created_us) VALUES ($1, $2, $3, $4, $5, $6, $7, $8) RETURNING id",
     )
     .bind(&s.cron)
     .bind(s.on_new_detections as i64)
@@ -105,8 +106,8 @@ pub async fn create_schedule(pool: &SqlitePool, s: &NewSchedule) -> Result<Sched
     get_schedule(pool, id).await
 }
 
-pub async fn get_schedule(pool: &SqlitePool, id: i64) -> Result<Schedule> {
-    let row: Row = sqlx::query_as(sqlx::AssertSqlSafe(format!("{COLS} WHERE s.id = ?")))
+pub async fn get_schedule(pool: &DbPool, id: i64) -> Result<Schedule> {
+    let row: Row = sqlx::query_as(sqlx::AssertSqlSafe(format!("{COLS} WHERE s.id = $1")))
         .bind(id)
         .fetch_optional(pool)
         .await?
@@ -117,7 +118,7 @@ pub async fn get_schedule(pool: &SqlitePool, id: i64) -> Result<Schedule> {
     row.try_into()
 }
 
-pub async fn list_schedules(pool: &SqlitePool) -> Result<Vec<Schedule>> {
+pub async fn list_schedules(pool: &DbPool) -> Result<Vec<Schedule>> {
     let rows: Vec<Row> = sqlx::query_as(sqlx::AssertSqlSafe(format!("{COLS} ORDER BY s.id")))
         .fetch_all(pool)
         .await?;
@@ -125,8 +126,8 @@ pub async fn list_schedules(pool: &SqlitePool) -> Result<Vec<Schedule>> {
 }
 
 /// Delete a schedule (its fires go with it; the runs it enqueued stay).
-pub async fn delete_schedule(pool: &SqlitePool, id: i64) -> Result<()> {
-    let n = sqlx::query("DELETE FROM schedules WHERE id = ?")
+pub async fn delete_schedule(pool: &DbPool, id: i64) -> Result<()> {
+    let n = sqlx::query("DELETE FROM schedules WHERE id = $1")
         .bind(id)
         .execute(pool)
         .await?
@@ -144,15 +145,15 @@ pub async fn delete_schedule(pool: &SqlitePool, id: i64) -> Result<()> {
 /// `true` when this call inserted it, so the caller enqueues its runs and
 /// commits; `false` when another worker fired it already.
 pub async fn claim_fire(
-    conn: &mut SqliteConnection,
+    conn: &mut DbConn,
     schedule_id: i64,
     fire_key: &str,
     fire_us: i64,
     worker: &str,
 ) -> Result<bool> {
     let n = sqlx::query(
-        "INSERT OR IGNORE INTO schedule_fires (schedule_id, fire_key, fire_us, worker, created_us) \
-         SELECT ?1, ?2, ?3, ?4, ?5 WHERE EXISTS (SELECT 1 FROM schedules WHERE id = ?1)",
+        "INSERT INTO schedule_fires (schedule_id, fire_key, fire_us, worker, created_us) \
+         SELECT $1, $2, $3, $4, $5 WHERE EXISTS (SELECT 1 FROM schedules WHERE id = $1) ON CONFLICT DO NOTHING",
     )
     .bind(schedule_id)
     .bind(fire_key)
@@ -167,22 +168,24 @@ pub async fn claim_fire(
 
 /// Record the runs a fire enqueued and move the schedule's cursors forward.
 pub async fn finish_fire(
-    conn: &mut SqliteConnection,
+    conn: &mut DbConn,
     schedule_id: i64,
     fire_key: &str,
     runs: &[i64],
     cursor_us: Option<i64>,
     detections_cursor: Option<i64>,
 ) -> Result<()> {
-    sqlx::query("UPDATE schedule_fires SET runs_json = ? WHERE schedule_id = ? AND fire_key = ?")
-        .bind(serde_json::to_string(runs).expect("ids serialise"))
-        .bind(schedule_id)
-        .bind(fire_key)
-        .execute(&mut *conn)
-        .await?;
     sqlx::query(
-        "UPDATE schedules SET cursor_us = MAX(cursor_us, COALESCE(?1, cursor_us)), \
-         detections_cursor = MAX(detections_cursor, COALESCE(?2, detections_cursor)) WHERE id = ?3",
+        "UPDATE schedule_fires SET runs_json = $1 WHERE schedule_id = $2 AND fire_key = $3",
+    )
+    .bind(serde_json::to_string(runs).expect("ids serialise"))
+    .bind(schedule_id)
+    .bind(fire_key)
+    .execute(&mut *conn)
+    .await?;
+    sqlx::query(
+        "UPDATE schedules SET cursor_us = CASE WHEN $1 > cursor_us THEN $1 ELSE cursor_us END, \
+         detections_cursor = CASE WHEN $2 > detections_cursor THEN $2 ELSE detections_cursor END WHERE id = $3",
     )
     .bind(cursor_us)
     .bind(detections_cursor)
@@ -203,10 +206,10 @@ pub struct Fire {
     pub created_us: i64,
 }
 
-pub async fn list_fires(pool: &SqlitePool, schedule_id: i64) -> Result<Vec<Fire>> {
+pub async fn list_fires(pool: &DbPool, schedule_id: i64) -> Result<Vec<Fire>> {
     Ok(sqlx::query_as(
         "SELECT schedule_id, fire_key, fire_us, worker, runs_json, created_us FROM schedule_fires \
-         WHERE schedule_id = ? ORDER BY fire_us, fire_key",
+         WHERE schedule_id = $1 ORDER BY fire_us, fire_key",
     )
     .bind(schedule_id)
     .fetch_all(pool)
@@ -215,12 +218,9 @@ pub async fn list_fires(pool: &SqlitePool, schedule_id: i64) -> Result<Vec<Fire>
 
 /// New detection sets (events after `after_id`), oldest first:
 /// `(event id, sequence id, detection set id)`.
-pub async fn detection_events_after(
-    pool: &SqlitePool,
-    after_id: i64,
-) -> Result<Vec<(i64, i64, i64)>> {
+pub async fn detection_events_after(pool: &DbPool, after_id: i64) -> Result<Vec<(i64, i64, i64)>> {
     Ok(sqlx::query_as(
-        "SELECT id, sequence_id, detection_set_id FROM detection_events WHERE id > ? ORDER BY id LIMIT 100",
+        "SELECT id, sequence_id, detection_set_id FROM detection_events WHERE id > $1 ORDER BY id LIMIT 100",
     )
     .bind(after_id)
     .fetch_all(pool)
@@ -228,8 +228,8 @@ pub async fn detection_events_after(
 }
 
 /// Move a schedule's new-detections cursor forward to `event` (never back).
-pub async fn advance_detections_cursor(pool: &SqlitePool, id: i64, event: i64) -> Result<()> {
-    sqlx::query("UPDATE schedules SET detections_cursor = MAX(detections_cursor, ?) WHERE id = ?")
+pub async fn advance_detections_cursor(pool: &DbPool, id: i64, event: i64) -> Result<()> {
+    sqlx::query("UPDATE schedules SET detections_cursor = CASE WHEN $1 > detections_cursor THEN $1 ELSE detections_cursor END WHERE id = $2")
         .bind(event)
         .bind(id)
         .execute(pool)

@@ -1,11 +1,12 @@
 //! Sequences and their sensor data: files, poses, radar scans, lidar frames
 //! and detection sets.
 
+use crate::{DbConn, DbPool};
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
 use radlab_core::boreas::labels::BoreasLabel;
 use radlab_core::boreas::poses::PoseSample;
 use serde::{Deserialize, Serialize};
-use sqlx::{FromRow, SqliteConnection, SqlitePool};
+use sqlx::FromRow;
 
 use crate::{Error, Result};
 
@@ -54,13 +55,13 @@ pub fn isometry_to_rows(t: &Isometry3<f64>) -> [f64; 16] {
 
 /// Set a sequence's route and weather (`None` leaves a field unchanged).
 pub async fn set_sequence_meta(
-    conn: &mut SqliteConnection,
+    conn: &mut DbConn,
     id: i64,
     route: Option<&str>,
     weather: Option<&str>,
 ) -> Result<()> {
     let n = sqlx::query(
-        "UPDATE sequences SET route = COALESCE(?2, route), weather = COALESCE(?3, weather) WHERE id = ?1",
+        "UPDATE sequences SET route = COALESCE($2, route), weather = COALESCE($3, weather) WHERE id = $1",
     )
     .bind(id)
     .bind(route)
@@ -114,7 +115,7 @@ pub struct SequenceCounts {
 }
 
 pub async fn insert_sequence(
-    conn: &mut SqliteConnection,
+    conn: &mut DbConn,
     name: &str,
     root_path: &str,
     copied: bool,
@@ -124,7 +125,7 @@ pub async fn insert_sequence(
     let calib = serde_json::to_string(calibration).expect("calibration serialises");
     let id: i64 = sqlx::query_scalar(
         "INSERT INTO sequences (name, root_path, copied, calibration_json, created_us) \
-         VALUES (?, ?, ?, ?, ?) RETURNING id",
+         VALUES ($1, $2, $3, $4, $5) RETURNING id",
     )
     .bind(name)
     .bind(root_path)
@@ -143,12 +144,12 @@ pub async fn insert_sequence(
 }
 
 pub async fn set_sequence_span(
-    conn: &mut SqliteConnection,
+    conn: &mut DbConn,
     id: i64,
     start_us: i64,
     end_us: i64,
 ) -> Result<()> {
-    sqlx::query("UPDATE sequences SET start_us = ?, end_us = ? WHERE id = ?")
+    sqlx::query("UPDATE sequences SET start_us = $1, end_us = $2 WHERE id = $3")
         .bind(start_us)
         .bind(end_us)
         .bind(id)
@@ -160,12 +161,12 @@ pub async fn set_sequence_span(
 /// Replace a sequence's calibration (an MCAP ingest learns it from
 /// `/tf_static`, which may come anywhere in the bag).
 pub async fn set_sequence_calibration(
-    conn: &mut SqliteConnection,
+    conn: &mut DbConn,
     id: i64,
     calibration: &CalibrationRecord,
 ) -> Result<()> {
     let calib = serde_json::to_string(calibration).expect("calibration serialises");
-    sqlx::query("UPDATE sequences SET calibration_json = ? WHERE id = ?")
+    sqlx::query("UPDATE sequences SET calibration_json = $1 WHERE id = $2")
         .bind(calib)
         .bind(id)
         .execute(&mut *conn)
@@ -175,12 +176,8 @@ pub async fn set_sequence_calibration(
 
 /// Record a file's hash once it is known (an MCAP bag is hashed while its
 /// messages are ingested, in one pass).
-pub async fn set_file_hash(
-    conn: &mut SqliteConnection,
-    file_id: i64,
-    blake3_hex: &str,
-) -> Result<()> {
-    sqlx::query("UPDATE files SET blake3 = ? WHERE id = ?")
+pub async fn set_file_hash(conn: &mut DbConn, file_id: i64, blake3_hex: &str) -> Result<()> {
+    sqlx::query("UPDATE files SET blake3 = $1 WHERE id = $2")
         .bind(blake3_hex)
         .bind(file_id)
         .execute(&mut *conn)
@@ -190,20 +187,17 @@ pub async fn set_file_hash(
 
 const SEQ_COLS: &str = "SELECT id, name, root_path, copied, start_us, end_us, calibration_json, created_us, route, weather FROM sequences";
 
-pub async fn find_sequence_by_root(
-    pool: &SqlitePool,
-    root_path: &str,
-) -> Result<Option<SequenceRow>> {
+pub async fn find_sequence_by_root(pool: &DbPool, root_path: &str) -> Result<Option<SequenceRow>> {
     Ok(sqlx::query_as(sqlx::AssertSqlSafe(format!(
-        "{SEQ_COLS} WHERE root_path = ?"
+        "{SEQ_COLS} WHERE root_path = $1"
     )))
     .bind(root_path)
     .fetch_optional(pool)
     .await?)
 }
 
-pub async fn get_sequence(pool: &SqlitePool, id: i64) -> Result<SequenceRow> {
-    sqlx::query_as(sqlx::AssertSqlSafe(format!("{SEQ_COLS} WHERE id = ?")))
+pub async fn get_sequence(pool: &DbPool, id: i64) -> Result<SequenceRow> {
+    sqlx::query_as(sqlx::AssertSqlSafe(format!("{SEQ_COLS} WHERE id = $1")))
         .bind(id)
         .fetch_optional(pool)
         .await?
@@ -215,8 +209,8 @@ pub async fn get_sequence(pool: &SqlitePool, id: i64) -> Result<SequenceRow> {
 
 /// The sequence named exactly `name` (a name that looks like a number is
 /// still a name).
-pub async fn find_sequence_by_name(pool: &SqlitePool, name: &str) -> Result<SequenceRow> {
-    sqlx::query_as(sqlx::AssertSqlSafe(format!("{SEQ_COLS} WHERE name = ?")))
+pub async fn find_sequence_by_name(pool: &DbPool, name: &str) -> Result<SequenceRow> {
+    sqlx::query_as(sqlx::AssertSqlSafe(format!("{SEQ_COLS} WHERE name = $1")))
         .bind(name)
         .fetch_optional(pool)
         .await?
@@ -227,13 +221,13 @@ pub async fn find_sequence_by_name(pool: &SqlitePool, name: &str) -> Result<Sequ
 }
 
 /// Resolve a sequence given as an id or a name.
-pub async fn resolve_sequence(pool: &SqlitePool, id_or_name: &str) -> Result<SequenceRow> {
+pub async fn resolve_sequence(pool: &DbPool, id_or_name: &str) -> Result<SequenceRow> {
     if let Ok(id) = id_or_name.parse::<i64>()
         && let Ok(row) = get_sequence(pool, id).await
     {
         return Ok(row);
     }
-    sqlx::query_as(sqlx::AssertSqlSafe(format!("{SEQ_COLS} WHERE name = ?")))
+    sqlx::query_as(sqlx::AssertSqlSafe(format!("{SEQ_COLS} WHERE name = $1")))
         .bind(id_or_name)
         .fetch_optional(pool)
         .await?
@@ -244,12 +238,12 @@ pub async fn resolve_sequence(pool: &SqlitePool, id_or_name: &str) -> Result<Seq
 }
 
 pub async fn list_sequences(
-    pool: &SqlitePool,
+    pool: &DbPool,
     offset: i64,
     limit: i64,
 ) -> Result<(Vec<SequenceRow>, i64)> {
     let rows = sqlx::query_as(sqlx::AssertSqlSafe(format!(
-        "{SEQ_COLS} ORDER BY id LIMIT ? OFFSET ?"
+        "{SEQ_COLS} ORDER BY id LIMIT $1 OFFSET $2"
     )))
     .bind(limit)
     .bind(offset)
@@ -261,13 +255,13 @@ pub async fn list_sequences(
     Ok((rows, total))
 }
 
-pub async fn sequence_counts(pool: &SqlitePool, id: i64) -> Result<SequenceCounts> {
+pub async fn sequence_counts(pool: &DbPool, id: i64) -> Result<SequenceCounts> {
     let (radar_scans, lidar_frames, detection_sets, label_versions): (i64, i64, i64, i64) =
         sqlx::query_as(
-            "SELECT (SELECT COUNT(*) FROM radar_scans WHERE sequence_id = ?1), \
-                (SELECT COUNT(*) FROM lidar_frames WHERE sequence_id = ?1), \
-                (SELECT COUNT(*) FROM detection_sets WHERE sequence_id = ?1), \
-                (SELECT COUNT(*) FROM label_versions WHERE sequence_id = ?1 AND state = 'ready')",
+            "SELECT (SELECT COUNT(*) FROM radar_scans WHERE sequence_id = $1), \
+                (SELECT COUNT(*) FROM lidar_frames WHERE sequence_id = $1), \
+                (SELECT COUNT(*) FROM detection_sets WHERE sequence_id = $1), \
+                (SELECT COUNT(*) FROM label_versions WHERE sequence_id = $1 AND state = 'ready')",
         )
         .bind(id)
         .fetch_one(pool)
@@ -293,7 +287,7 @@ pub struct FileRow {
 }
 
 pub async fn insert_file(
-    conn: &mut SqliteConnection,
+    conn: &mut DbConn,
     sequence_id: i64,
     rel_path: &str,
     storage: &str,
@@ -303,7 +297,7 @@ pub async fn insert_file(
 ) -> Result<i64> {
     Ok(sqlx::query_scalar(
         "INSERT INTO files (sequence_id, rel_path, storage, location, size_bytes, blake3) \
-         VALUES (?, ?, ?, ?, ?, ?) RETURNING id",
+         VALUES ($1, $2, $3, $4, $5, $6) RETURNING id",
     )
     .bind(sequence_id)
     .bind(rel_path)
@@ -315,8 +309,8 @@ pub async fn insert_file(
     .await?)
 }
 
-pub async fn get_file(pool: &SqlitePool, id: i64) -> Result<FileRow> {
-    sqlx::query_as("SELECT id, sequence_id, rel_path, storage, location, size_bytes, blake3 FROM files WHERE id = ?")
+pub async fn get_file(pool: &DbPool, id: i64) -> Result<FileRow> {
+    sqlx::query_as("SELECT id, sequence_id, rel_path, storage, location, size_bytes, blake3 FROM files WHERE id = $1")
         .bind(id)
         .fetch_optional(pool)
         .await?
@@ -328,11 +322,11 @@ pub async fn get_file(pool: &SqlitePool, id: i64) -> Result<FileRow> {
 
 /// The files of a sequence as (rel_path, size_bytes, blake3), by path.
 pub async fn list_file_hashes(
-    pool: &SqlitePool,
+    pool: &DbPool,
     sequence_id: i64,
 ) -> Result<Vec<(String, i64, String)>> {
     Ok(sqlx::query_as(
-        "SELECT rel_path, size_bytes, blake3 FROM files WHERE sequence_id = ? ORDER BY rel_path",
+        "SELECT rel_path, size_bytes, blake3 FROM files WHERE sequence_id = $1 ORDER BY rel_path",
     )
     .bind(sequence_id)
     .fetch_all(pool)
@@ -341,7 +335,7 @@ pub async fn list_file_hashes(
 
 /// Store the pose samples of one sensor.
 pub async fn insert_poses(
-    conn: &mut SqliteConnection,
+    conn: &mut DbConn,
     sequence_id: i64,
     sensor: &str,
     poses: &[PoseSample],
@@ -352,7 +346,7 @@ pub async fn insert_poses(
         sqlx::query(
             "INSERT INTO poses (sequence_id, sensor, t_us, x_m, y_m, z_m, qw, qx, qy, qz, \
              vx_enu_mps, vy_enu_mps, vz_enu_mps, wx_radps, wy_radps, wz_radps) \
-             VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+             VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13, $14, $15, $16)",
         )
         .bind(sequence_id)
         .bind(sensor)
@@ -395,14 +389,10 @@ struct PoseDbRow {
 }
 
 /// All pose samples of one sensor, in time order.
-pub async fn load_poses(
-    pool: &SqlitePool,
-    sequence_id: i64,
-    sensor: &str,
-) -> Result<Vec<PoseSample>> {
+pub async fn load_poses(pool: &DbPool, sequence_id: i64, sensor: &str) -> Result<Vec<PoseSample>> {
     let rows: Vec<PoseDbRow> = sqlx::query_as(
         "SELECT t_us, x_m, y_m, z_m, qw, qx, qy, qz, vx_enu_mps, vy_enu_mps, vz_enu_mps, wx_radps, wy_radps, wz_radps \
-         FROM poses WHERE sequence_id = ? AND sensor = ? ORDER BY t_us",
+         FROM poses WHERE sequence_id = $1 AND sensor = $2 ORDER BY t_us",
     )
     .bind(sequence_id)
     .bind(sensor)
@@ -450,13 +440,13 @@ pub struct NewRadarScan {
 }
 
 pub async fn insert_radar_scan(
-    conn: &mut SqliteConnection,
+    conn: &mut DbConn,
     sequence_id: i64,
     s: &NewRadarScan,
 ) -> Result<i64> {
     Ok(sqlx::query_scalar(
         "INSERT INTO radar_scans (sequence_id, idx, timestamp_us, file_id, num_azimuths, num_bins, resolution_m, \
-         first_row_us, last_row_us) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?) RETURNING id",
+         first_row_us, last_row_us) VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9) RETURNING id",
     )
     .bind(sequence_id)
     .bind(s.idx)
@@ -478,7 +468,7 @@ const SCAN_COLS: &str = "SELECT id, sequence_id, idx, timestamp_us, file_id, num
 /// `SELECT ... FROM table`) from index `offset` on, and the table's total
 /// for the sequence.
 async fn page_by_idx<T>(
-    pool: &SqlitePool,
+    pool: &DbPool,
     cols: &str,
     table: &str,
     sequence_id: i64,
@@ -486,10 +476,10 @@ async fn page_by_idx<T>(
     limit: i64,
 ) -> Result<(Vec<T>, i64)>
 where
-    T: for<'r> FromRow<'r, sqlx::sqlite::SqliteRow> + Send + Unpin,
+    T: for<'r> FromRow<'r, sqlx::any::AnyRow> + Send + Unpin,
 {
     let rows = sqlx::query_as(sqlx::AssertSqlSafe(format!(
-        "{cols} WHERE sequence_id = ? AND idx >= ? ORDER BY idx LIMIT ?"
+        "{cols} WHERE sequence_id = $1 AND idx >= $2 ORDER BY idx LIMIT $3"
     )))
     .bind(sequence_id)
     .bind(offset)
@@ -497,7 +487,7 @@ where
     .fetch_all(pool)
     .await?;
     let total: i64 = sqlx::query_scalar(sqlx::AssertSqlSafe(format!(
-        "SELECT COUNT(*) FROM {table} WHERE sequence_id = ?"
+        "SELECT COUNT(*) FROM {table} WHERE sequence_id = $1"
     )))
     .bind(sequence_id)
     .fetch_one(pool)
@@ -506,7 +496,7 @@ where
 }
 
 pub async fn list_radar_scans(
-    pool: &SqlitePool,
+    pool: &DbPool,
     sequence_id: i64,
     offset: i64,
     limit: i64,
@@ -514,8 +504,8 @@ pub async fn list_radar_scans(
     page_by_idx(pool, SCAN_COLS, "radar_scans", sequence_id, offset, limit).await
 }
 
-pub async fn get_radar_scan(pool: &SqlitePool, id: i64) -> Result<RadarScanRow> {
-    sqlx::query_as(sqlx::AssertSqlSafe(format!("{SCAN_COLS} WHERE id = ?")))
+pub async fn get_radar_scan(pool: &DbPool, id: i64) -> Result<RadarScanRow> {
+    sqlx::query_as(sqlx::AssertSqlSafe(format!("{SCAN_COLS} WHERE id = $1")))
         .bind(id)
         .fetch_optional(pool)
         .await?
@@ -537,7 +527,7 @@ pub struct LidarFrameRow {
 }
 
 pub async fn insert_lidar_frame(
-    conn: &mut SqliteConnection,
+    conn: &mut DbConn,
     sequence_id: i64,
     idx: i64,
     timestamp_us: i64,
@@ -545,7 +535,7 @@ pub async fn insert_lidar_frame(
     num_points: i64,
 ) -> Result<i64> {
     Ok(sqlx::query_scalar(
-        "INSERT INTO lidar_frames (sequence_id, idx, timestamp_us, file_id, num_points) VALUES (?, ?, ?, ?, ?) RETURNING id",
+        "INSERT INTO lidar_frames (sequence_id, idx, timestamp_us, file_id, num_points) VALUES ($1, $2, $3, $4, $5) RETURNING id",
     )
     .bind(sequence_id)
     .bind(idx)
@@ -560,7 +550,7 @@ const FRAME_COLS: &str =
     "SELECT id, sequence_id, idx, timestamp_us, file_id, num_points FROM lidar_frames";
 
 pub async fn list_lidar_frames(
-    pool: &SqlitePool,
+    pool: &DbPool,
     sequence_id: i64,
     offset: i64,
     limit: i64,
@@ -568,8 +558,8 @@ pub async fn list_lidar_frames(
     page_by_idx(pool, FRAME_COLS, "lidar_frames", sequence_id, offset, limit).await
 }
 
-pub async fn get_lidar_frame(pool: &SqlitePool, id: i64) -> Result<LidarFrameRow> {
-    sqlx::query_as(sqlx::AssertSqlSafe(format!("{FRAME_COLS} WHERE id = ?")))
+pub async fn get_lidar_frame(pool: &DbPool, id: i64) -> Result<LidarFrameRow> {
+    sqlx::query_as(sqlx::AssertSqlSafe(format!("{FRAME_COLS} WHERE id = $1")))
         .bind(id)
         .fetch_optional(pool)
         .await?
@@ -580,12 +570,9 @@ pub async fn get_lidar_frame(pool: &SqlitePool, id: i64) -> Result<LidarFrameRow
 }
 
 /// Timestamps of all lidar frames of a sequence (for validating detections).
-pub async fn lidar_frame_timestamps(
-    conn: &mut SqliteConnection,
-    sequence_id: i64,
-) -> Result<Vec<i64>> {
+pub async fn lidar_frame_timestamps(conn: &mut DbConn, sequence_id: i64) -> Result<Vec<i64>> {
     Ok(sqlx::query_scalar(
-        "SELECT timestamp_us FROM lidar_frames WHERE sequence_id = ? ORDER BY timestamp_us",
+        "SELECT timestamp_us FROM lidar_frames WHERE sequence_id = $1 ORDER BY timestamp_us",
     )
     .bind(sequence_id)
     .fetch_all(&mut *conn)
@@ -593,12 +580,9 @@ pub async fn lidar_frame_timestamps(
 }
 
 /// Timestamps of all radar scans of a sequence (for validating imports).
-pub async fn radar_scan_timestamps(
-    conn: &mut SqliteConnection,
-    sequence_id: i64,
-) -> Result<Vec<i64>> {
+pub async fn radar_scan_timestamps(conn: &mut DbConn, sequence_id: i64) -> Result<Vec<i64>> {
     Ok(sqlx::query_scalar(
-        "SELECT timestamp_us FROM radar_scans WHERE sequence_id = ? ORDER BY timestamp_us",
+        "SELECT timestamp_us FROM radar_scans WHERE sequence_id = $1 ORDER BY timestamp_us",
     )
     .bind(sequence_id)
     .fetch_all(&mut *conn)
@@ -625,7 +609,7 @@ const DETECTION_INSERT_CHUNK: usize = 256;
 /// caller validates the boxes (ingest through the label-file parser, the
 /// API in `POST /sequences/{id}/detections`).
 pub async fn insert_detection_set(
-    conn: &mut SqliteConnection,
+    conn: &mut DbConn,
     sequence_id: i64,
     view: &str,
     frames: &[(i64, Vec<BoreasLabel>)],
@@ -633,7 +617,7 @@ pub async fn insert_detection_set(
 ) -> Result<i64> {
     let num_boxes: usize = frames.iter().map(|(_, b)| b.len()).sum();
     let id: i64 = sqlx::query_scalar(
-        "INSERT INTO detection_sets (sequence_id, view, num_boxes, created_us) VALUES (?, ?, ?, ?) RETURNING id",
+        "INSERT INTO detection_sets (sequence_id, view, num_boxes, created_us) VALUES ($1, $2, $3, $4) RETURNING id",
     )
     .bind(sequence_id)
     .bind(view)
@@ -655,32 +639,35 @@ pub async fn insert_detection_set(
         .flat_map(|(t_us, boxes)| boxes.iter().map(move |b| (*t_us, b)))
         .collect();
     for chunk in rows.chunks(DETECTION_INSERT_CHUNK) {
-        let mut qb = sqlx::QueryBuilder::<sqlx::Sqlite>::new(
-            "INSERT INTO detections (detection_set_id, frame_timestamp_us, class, x, y, z, l, w, h, yaw, score, num_points) ",
+        let sql = format!(
+            "INSERT INTO detections (detection_set_id, frame_timestamp_us, class, x, y, z, l, w, h, yaw, score, num_points) {}",
+            crate::values_placeholders(chunk.len(), 12)
         );
-        qb.push_values(chunk, |mut row, (t_us, b)| {
-            row.push_bind(id)
-                .push_bind(*t_us)
-                .push_bind(b.class.as_str())
-                .push_bind(b.x)
-                .push_bind(b.y)
-                .push_bind(b.z)
-                .push_bind(b.l)
-                .push_bind(b.w)
-                .push_bind(b.h)
-                .push_bind(b.rotation_z)
-                .push_bind(b.score.unwrap_or(1.0))
-                .push_bind(b.num_points.map(|n| n as i64));
-        });
-        qb.build().execute(&mut *conn).await?;
+        let mut q = sqlx::query(sqlx::AssertSqlSafe(sql));
+        for (t_us, b) in chunk {
+            q = q
+                .bind(id)
+                .bind(*t_us)
+                .bind(b.class.as_str())
+                .bind(b.x)
+                .bind(b.y)
+                .bind(b.z)
+                .bind(b.l)
+                .bind(b.w)
+                .bind(b.h)
+                .bind(b.rotation_z)
+                .bind(b.score.unwrap_or(1.0))
+                .bind(b.num_points.map(|n| n as i64));
+        }
+        q.execute(&mut *conn).await?;
     }
     Ok(id)
 }
 
 /// One detection set by id.
-pub async fn get_detection_set(pool: &SqlitePool, id: i64) -> Result<DetectionSetRow> {
+pub async fn get_detection_set(pool: &DbPool, id: i64) -> Result<DetectionSetRow> {
     sqlx::query_as(
-        "SELECT id, sequence_id, view, num_boxes, created_us FROM detection_sets WHERE id = ?",
+        "SELECT id, sequence_id, view, num_boxes, created_us FROM detection_sets WHERE id = $1",
     )
     .bind(id)
     .fetch_optional(pool)
@@ -691,12 +678,9 @@ pub async fn get_detection_set(pool: &SqlitePool, id: i64) -> Result<DetectionSe
     })
 }
 
-pub async fn list_detection_sets(
-    pool: &SqlitePool,
-    sequence_id: i64,
-) -> Result<Vec<DetectionSetRow>> {
+pub async fn list_detection_sets(pool: &DbPool, sequence_id: i64) -> Result<Vec<DetectionSetRow>> {
     Ok(sqlx::query_as(
-        "SELECT id, sequence_id, view, num_boxes, created_us FROM detection_sets WHERE sequence_id = ? ORDER BY view",
+        "SELECT id, sequence_id, view, num_boxes, created_us FROM detection_sets WHERE sequence_id = $1 ORDER BY view",
     )
     .bind(sequence_id)
     .fetch_all(pool)
@@ -720,11 +704,11 @@ pub struct DetectionRow {
 }
 
 /// Every detection of every view of a sequence, by view then frame.
-pub async fn load_detections(pool: &SqlitePool, sequence_id: i64) -> Result<Vec<DetectionRow>> {
+pub async fn load_detections(pool: &DbPool, sequence_id: i64) -> Result<Vec<DetectionRow>> {
     Ok(sqlx::query_as(
         "SELECT s.view, d.frame_timestamp_us, d.class, d.x, d.y, d.z, d.l, d.w, d.h, d.yaw, d.score \
          FROM detections d JOIN detection_sets s ON s.id = d.detection_set_id \
-         WHERE s.sequence_id = ? ORDER BY s.view, d.frame_timestamp_us",
+         WHERE s.sequence_id = $1 ORDER BY s.view, d.frame_timestamp_us",
     )
     .bind(sequence_id)
     .fetch_all(pool)
@@ -733,12 +717,12 @@ pub async fn load_detections(pool: &SqlitePool, sequence_id: i64) -> Result<Vec<
 
 /// The radar scan of `sequence_id` with file timestamp `timestamp_us`, if any.
 pub async fn radar_scan_at(
-    pool: &SqlitePool,
+    pool: &DbPool,
     sequence_id: i64,
     timestamp_us: i64,
 ) -> Result<Option<RadarScanRow>> {
     Ok(sqlx::query_as(sqlx::AssertSqlSafe(format!(
-        "{SCAN_COLS} WHERE sequence_id = ? AND timestamp_us = ?"
+        "{SCAN_COLS} WHERE sequence_id = $1 AND timestamp_us = $2"
     )))
     .bind(sequence_id)
     .bind(timestamp_us)
@@ -748,13 +732,13 @@ pub async fn radar_scan_at(
 
 /// The radar scans of `sequence_id` with timestamps in `[first_us, last_us]`, in time order.
 pub async fn radar_scans_between(
-    pool: &SqlitePool,
+    pool: &DbPool,
     sequence_id: i64,
     first_us: i64,
     last_us: i64,
 ) -> Result<Vec<RadarScanRow>> {
     Ok(sqlx::query_as(sqlx::AssertSqlSafe(format!(
-        "{SCAN_COLS} WHERE sequence_id = ? AND timestamp_us BETWEEN ? AND ? ORDER BY timestamp_us"
+        "{SCAN_COLS} WHERE sequence_id = $1 AND timestamp_us BETWEEN $2 AND $3 ORDER BY timestamp_us"
     )))
     .bind(sequence_id)
     .bind(first_us)
@@ -765,12 +749,12 @@ pub async fn radar_scans_between(
 
 /// Whether `sequence_id` has a lidar frame at `timestamp_us`.
 pub async fn has_lidar_frame_at(
-    pool: &SqlitePool,
+    pool: &DbPool,
     sequence_id: i64,
     timestamp_us: i64,
 ) -> Result<bool> {
     Ok(sqlx::query_scalar::<_, i64>(
-        "SELECT COUNT(*) FROM lidar_frames WHERE sequence_id = ? AND timestamp_us = ?",
+        "SELECT COUNT(*) FROM lidar_frames WHERE sequence_id = $1 AND timestamp_us = $2",
     )
     .bind(sequence_id)
     .bind(timestamp_us)

@@ -8,15 +8,16 @@
 //! denial-of-service vector), and the stored hash is compared in constant
 //! time. Tokens are shown once, when created.
 //!
-//! Functions take a connection (`&mut SqliteConnection`) or any executor,
+//! Functions take a connection (`&mut DbConn`) or any executor,
 //! so a caller can compose them into its own transaction.
 
 use std::fmt;
 use std::str::FromStr;
 
+use crate::DbConn;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest as _, Sha256};
-use sqlx::{FromRow, SqliteConnection, SqliteExecutor};
+use sqlx::{AnyExecutor, FromRow};
 use subtle::ConstantTimeEq as _;
 
 use crate::{Error, Result};
@@ -133,15 +134,10 @@ pub fn validate_name(name: &str) -> Result<()> {
 }
 
 /// Create a user; a name already taken is a conflict.
-pub async fn add_user(
-    conn: &mut SqliteConnection,
-    name: &str,
-    role: Role,
-    now_us: i64,
-) -> Result<User> {
+pub async fn add_user(conn: &mut DbConn, name: &str, role: Role, now_us: i64) -> Result<User> {
     validate_name(name)?;
     let row: std::result::Result<UserRow, sqlx::Error> = sqlx::query_as(
-        "INSERT INTO users (name, role, created_us) VALUES (?, ?, ?) RETURNING id, name, role, created_us",
+        "INSERT INTO users (name, role, created_us) VALUES ($1, $2, $3) RETURNING id, name, role, created_us",
     )
     .bind(name)
     .bind(role.as_str())
@@ -157,9 +153,9 @@ pub async fn add_user(
     }
 }
 
-pub async fn find_user(exec: impl SqliteExecutor<'_>, name: &str) -> Result<User> {
+pub async fn find_user(exec: impl AnyExecutor<'_>, name: &str) -> Result<User> {
     let row: Option<UserRow> =
-        sqlx::query_as("SELECT id, name, role, created_us FROM users WHERE name = ?")
+        sqlx::query_as("SELECT id, name, role, created_us FROM users WHERE name = $1")
             .bind(name)
             .fetch_optional(exec)
             .await?;
@@ -170,18 +166,18 @@ pub async fn find_user(exec: impl SqliteExecutor<'_>, name: &str) -> Result<User
     .try_into()
 }
 
-pub async fn count_users(exec: impl SqliteExecutor<'_>) -> Result<i64> {
+pub async fn count_users(exec: impl AnyExecutor<'_>) -> Result<i64> {
     Ok(sqlx::query_scalar("SELECT COUNT(*) FROM users")
         .fetch_one(exec)
         .await?)
 }
 
 /// Every user, by id, with its usable tokens counted at `now_us`.
-pub async fn list_users(exec: impl SqliteExecutor<'_>, now_us: i64) -> Result<Vec<UserSummary>> {
+pub async fn list_users(exec: impl AnyExecutor<'_>, now_us: i64) -> Result<Vec<UserSummary>> {
     let rows: Vec<(i64, String, String, i64, i64, Option<i64>)> = sqlx::query_as(
         "SELECT u.id, u.name, u.role, u.created_us, \
          (SELECT COUNT(*) FROM api_tokens t WHERE t.user_id = u.id AND t.revoked_us IS NULL \
-            AND (t.expires_us IS NULL OR t.expires_us > ?)), \
+            AND (t.expires_us IS NULL OR t.expires_us > $1)), \
          (SELECT MAX(last_used_us) FROM api_tokens t WHERE t.user_id = u.id) \
          FROM users u ORDER BY u.id",
     )
@@ -246,7 +242,7 @@ pub struct IssuedToken {
 
 /// Issue a token for `user_id`.
 pub async fn create_token(
-    conn: &mut SqliteConnection,
+    conn: &mut DbConn,
     user_id: i64,
     read_only: bool,
     expires_us: Option<i64>,
@@ -256,7 +252,7 @@ pub async fn create_token(
     let token = format!("rl_{public_id}_{}", random_hex(SECRET_HEX / 2)?);
     sqlx::query(
         "INSERT INTO api_tokens (public_id, user_id, sha256, read_only, created_us, expires_us) \
-         VALUES (?, ?, ?, ?, ?, ?)",
+         VALUES ($1, $2, $3, $4, $5, $6)",
     )
     .bind(&public_id)
     .bind(user_id)
@@ -277,13 +273,9 @@ pub async fn create_token(
 
 /// Revoke the token with public id `token_id` (revoking twice is a no-op
 /// that keeps the first instant).
-pub async fn revoke_token(
-    exec: impl SqliteExecutor<'_>,
-    token_id: &str,
-    now_us: i64,
-) -> Result<()> {
+pub async fn revoke_token(exec: impl AnyExecutor<'_>, token_id: &str, now_us: i64) -> Result<()> {
     let r = sqlx::query(
-        "UPDATE api_tokens SET revoked_us = COALESCE(revoked_us, ?) WHERE public_id = ?",
+        "UPDATE api_tokens SET revoked_us = COALESCE(revoked_us, $1) WHERE public_id = $2",
     )
     .bind(now_us)
     .bind(token_id)
@@ -364,7 +356,7 @@ struct TokenRow {
 /// Check `token` at `now_us`: one indexed lookup by the public id, then a
 /// constant-time comparison of the SHA-256 of the whole token.
 pub async fn authenticate(
-    exec: impl SqliteExecutor<'_>,
+    exec: impl AnyExecutor<'_>,
     token: &str,
     now_us: i64,
 ) -> Result<std::result::Result<Authenticated, Refused>> {
@@ -374,7 +366,7 @@ pub async fn authenticate(
     let row: Option<TokenRow> = sqlx::query_as(
         "SELECT t.id, t.sha256, t.read_only, t.expires_us, t.revoked_us, t.last_used_us, \
          u.id AS user_id, u.name, u.role \
-         FROM api_tokens t JOIN users u ON u.id = t.user_id WHERE t.public_id = ?",
+         FROM api_tokens t JOIN users u ON u.id = t.user_id WHERE t.public_id = $1",
     )
     .bind(public_id)
     .fetch_optional(exec)
@@ -425,10 +417,10 @@ pub fn needs_touch(last_used_us: Option<i64>, now_us: i64) -> bool {
 
 /// Record a use of a token (callers do it at most once a minute, see
 /// [`needs_touch`]; the WHERE clause keeps racing callers to one write).
-pub async fn touch_token(exec: impl SqliteExecutor<'_>, token_row: i64, now_us: i64) -> Result<()> {
+pub async fn touch_token(exec: impl AnyExecutor<'_>, token_row: i64, now_us: i64) -> Result<()> {
     sqlx::query(
-        "UPDATE api_tokens SET last_used_us = ? WHERE id = ? \
-         AND (last_used_us IS NULL OR last_used_us <= ?)",
+        "UPDATE api_tokens SET last_used_us = $1 WHERE id = $2 \
+         AND (last_used_us IS NULL OR last_used_us <= $3)",
     )
     .bind(now_us)
     .bind(token_row)
@@ -452,26 +444,26 @@ pub enum Authored {
 
 /// Record `user_id` as the author of `what` (only where none is recorded:
 /// an idempotent repeat by someone else does not take authorship).
-pub async fn set_author(exec: impl SqliteExecutor<'_>, what: Authored, user_id: i64) -> Result<()> {
+pub async fn set_author(exec: impl AnyExecutor<'_>, what: Authored, user_id: i64) -> Result<()> {
     let (sql, id) = match what {
         Authored::LabelVersion(id) => (
-            "UPDATE label_versions SET created_by = ? WHERE id = ? AND created_by IS NULL",
+            "UPDATE label_versions SET created_by = $1 WHERE id = $2 AND created_by IS NULL",
             id,
         ),
         Authored::Job(id) => (
-            "UPDATE jobs SET created_by = ? WHERE id = ? AND created_by IS NULL",
+            "UPDATE jobs SET created_by = $1 WHERE id = $2 AND created_by IS NULL",
             id,
         ),
         Authored::LabelRun(id) => (
-            "UPDATE label_runs SET created_by = ? WHERE id = ? AND created_by IS NULL",
+            "UPDATE label_runs SET created_by = $1 WHERE id = $2 AND created_by IS NULL",
             id,
         ),
         Authored::Schedule(id) => (
-            "UPDATE schedules SET created_by = ? WHERE id = ? AND created_by IS NULL",
+            "UPDATE schedules SET created_by = $1 WHERE id = $2 AND created_by IS NULL",
             id,
         ),
         Authored::DetectionSet(id) => (
-            "UPDATE detection_sets SET created_by = ? WHERE id = ? AND created_by IS NULL",
+            "UPDATE detection_sets SET created_by = $1 WHERE id = $2 AND created_by IS NULL",
             id,
         ),
     };

@@ -20,18 +20,86 @@ pub fn radlab_bin() -> &'static str {
     env!("CARGO_BIN_EXE_radlab")
 }
 
-/// A fresh working directory with its own database and data dir.
+/// A fresh working directory with its own database and data dir. The
+/// database is a new SQLite file, or, when `RADLAB_TEST_DB=postgres`, a new
+/// database on the test PostgreSQL server (`RADLAB_TEST_PG`), dropped with
+/// the `Env`.
 pub struct Env {
     pub dir: tempfile::TempDir,
     admin_token: OnceLock<String>,
+    /// The Postgres database of this test: (admin URL, database URL).
+    pg: Option<(String, String)>,
+}
+
+/// Whether this test run is on PostgreSQL (`RADLAB_TEST_DB=postgres`).
+pub fn on_postgres() -> bool {
+    std::env::var("RADLAB_TEST_DB").is_ok_and(|v| v == "postgres")
+}
+
+fn block_on<F: std::future::Future + Send + 'static>(f: F) -> F::Output
+where
+    F::Output: Send + 'static,
+{
+    // On its own thread, so it can be called inside a test's runtime.
+    std::thread::spawn(move || {
+        tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .expect("runtime")
+            .block_on(f)
+    })
+    .join()
+    .expect("database thread")
 }
 
 impl Env {
     pub fn new() -> Env {
+        Env::with_postgres(on_postgres())
+    }
+    /// A fresh `Env` on a new SQLite file (`false`) or a new Postgres
+    /// database (`true`), whatever `RADLAB_TEST_DB` says.
+    pub fn with_postgres(postgres: bool) -> Env {
+        let pg = postgres.then(|| {
+            let admin = radlab_store::testdb::postgres_admin_url();
+            let a = admin.clone();
+            let url = block_on(async move { radlab_store::testdb::create_postgres_db(&a).await })
+                .expect("create the test database");
+            (admin, url)
+        });
         Env {
             dir: tempfile::tempdir().expect("temp dir"),
             admin_token: OnceLock::new(),
+            pg,
         }
+    }
+    /// The database URL every command of this `Env` uses.
+    pub fn db_url(&self) -> String {
+        match &self.pg {
+            Some((_, url)) => url.clone(),
+            None => format!("sqlite://{}", self.db_path().display()),
+        }
+    }
+    /// Row counts of every table of this `Env`'s database.
+    pub fn db_counts(&self) -> BTreeMap<String, i64> {
+        match &self.pg {
+            Some(_) => db_counts_url(&self.db_url()),
+            None => db_counts(&self.db_path()),
+        }
+    }
+    /// One integer (NULL: -1) from a query on this `Env`'s database, over
+    /// the store's own connection (portable SQL: `$N`-free, or one dialect).
+    pub fn scalar(&self, sql: &str) -> i64 {
+        let url = self.db_url();
+        let sql = sql.to_string();
+        block_on(async move {
+            let pool = radlab_store::connect(&url, 1).await.expect("open db");
+            let v: Option<i64> = sqlx::query_scalar(sqlx::AssertSqlSafe(sql.clone()))
+                .fetch_one(&pool)
+                .await
+                .unwrap_or_else(|e| panic!("{sql}: {e}"));
+            pool.close().await;
+            v.unwrap_or(-1)
+        })
     }
     /// The token of this database's admin `admin`, created (through `radlab
     /// user add`) on first use.
@@ -62,10 +130,7 @@ impl Env {
     pub fn command(&self) -> Command {
         let mut c = Command::new(radlab_bin());
         c.current_dir(self.path())
-            .env(
-                "RADLAB_DB",
-                format!("sqlite://{}", self.db_path().display()),
-            )
+            .env("RADLAB_DB", self.db_url())
             .env("RADLAB_DATA_DIR", self.path().join("radlab-data"))
             .env_remove("RADLAB_INGEST_ROOTS")
             .stdin(Stdio::null());
@@ -108,6 +173,15 @@ impl Env {
             .unwrap_or_else(|p| p.into_inner())
             .push((url.clone(), token.clone()));
         Server { child, url, token }
+    }
+}
+
+impl Drop for Env {
+    fn drop(&mut self) {
+        if let Some((admin, url)) = self.pg.take() {
+            let _ =
+                block_on(async move { radlab_store::testdb::drop_postgres_db(&admin, &url).await });
+        }
     }
 }
 
@@ -219,12 +293,8 @@ pub fn db_counts(db: &Path) -> BTreeMap<String, i64> {
     if !db.exists() {
         return BTreeMap::new();
     }
-    let rt = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .expect("runtime");
-    rt.block_on(async {
-        let url = format!("sqlite://{}", db.display());
+    let url = format!("sqlite://{}", db.display());
+    block_on(async move {
         let pool = sqlx::SqlitePool::connect(&url).await.expect("open db");
         let tables: Vec<String> = sqlx::query_scalar("SELECT name FROM sqlite_master WHERE type = 'table' AND name NOT LIKE '_sqlx%' AND name NOT LIKE 'sqlite_%' ORDER BY name")
             .fetch_all(&pool)
@@ -232,10 +302,40 @@ pub fn db_counts(db: &Path) -> BTreeMap<String, i64> {
             .expect("tables");
         let mut out = BTreeMap::new();
         for t in tables {
-            let n: i64 = sqlx::query_scalar(sqlx::AssertSqlSafe(format!("SELECT COUNT(*) FROM \"{t}\"")))
-                .fetch_one(&pool)
-                .await
-                .expect("count");
+            let n: i64 =
+                sqlx::query_scalar(sqlx::AssertSqlSafe(format!("SELECT COUNT(*) FROM \"{t}\"")))
+                    .fetch_one(&pool)
+                    .await
+                    .expect("count");
+            out.insert(t, n);
+        }
+        pool.close().await;
+        out
+    })
+}
+
+/// Row counts of every table of the database at `url` (SQLite or Postgres).
+pub fn db_counts_url(url: &str) -> BTreeMap<String, i64> {
+    if let Some(path) = url.strip_prefix("sqlite://") {
+        return db_counts(Path::new(path));
+    }
+    let url = url.to_string();
+    block_on(async move {
+        let pool = radlab_store::connect(&url, 1).await.expect("open db");
+        let tables: Vec<String> = sqlx::query_scalar(
+            "SELECT table_name::text FROM information_schema.tables \
+             WHERE table_schema = 'public' AND table_name NOT LIKE '_sqlx%' ORDER BY table_name",
+        )
+        .fetch_all(&pool)
+        .await
+        .expect("tables");
+        let mut out = BTreeMap::new();
+        for t in tables {
+            let n: i64 =
+                sqlx::query_scalar(sqlx::AssertSqlSafe(format!("SELECT COUNT(*) FROM \"{t}\"")))
+                    .fetch_one(&pool)
+                    .await
+                    .expect("count");
             out.insert(t, n);
         }
         pool.close().await;

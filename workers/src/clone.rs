@@ -89,7 +89,7 @@ pub async fn run(ctx: &JobContext, job: &radlab_store::jobs::Job, p: CloneParams
             let (first, last) = (c[0], c[c.len() - 1]);
             let mut tx = ctx
                 .pool()
-                .begin_with("BEGIN IMMEDIATE")
+                .begin_with(radlab_store::Backend::of_pool(ctx.pool()).begin_write_sql())
                 .await
                 .map_err(radlab_store::Error::from)?;
             boxes += labels::copy_scans(&mut tx, source_id, new_id, first, last).await?;

@@ -14,7 +14,7 @@ use std::time::Instant;
 
 use radlab_core::labels::{LabelFrame, LabelScan};
 use radlab_store::labels::VersionKind;
-use radlab_store::{SqlitePool, Store, jobs, labels, now_us};
+use radlab_store::{DbPool, Store, jobs, labels, now_us};
 use serde_json::{Value, json};
 
 use crate::params::{JobSpec, StageName};
@@ -57,7 +57,7 @@ impl JobContext {
         }
     }
 
-    pub fn pool(&self) -> &SqlitePool {
+    pub fn pool(&self) -> &DbPool {
         &self.store.pool
     }
 

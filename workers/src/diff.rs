@@ -219,7 +219,7 @@ pub fn diff_scans(a: &[LabelScan], b: &[LabelScan], opt: &DiffOptions) -> Result
 /// Diff two stored versions, reading both a page of scans at a time; the
 /// matching runs on the blocking pool.
 pub async fn diff_versions(
-    pool: &radlab_store::SqlitePool,
+    pool: &radlab_store::DbPool,
     a: i64,
     b: i64,
     opt: DiffOptions,

@@ -11,13 +11,13 @@ use std::sync::Arc;
 
 use radlab_core::boreas::{PoseTrack, RadarDecodeOptions, RadarScan, decode_radar_png};
 use radlab_store::sequences::{self, RadarScanRow};
-use radlab_store::{SqlitePool, Store};
+use radlab_store::{DbPool, Store};
 
 use crate::pipeline::{self, FramePoses};
 use crate::{Error, Result};
 
 /// The pose track of `sensor` (`lidar`, `radar`) of sequence `seq`.
-pub async fn pose_track(pool: &SqlitePool, seq: i64, sensor: &str) -> Result<PoseTrack> {
+pub async fn pose_track(pool: &DbPool, seq: i64, sensor: &str) -> Result<PoseTrack> {
     let samples = sequences::load_poses(pool, seq, sensor).await?;
     if samples.is_empty() {
         return Err(Error::input(
@@ -32,7 +32,7 @@ pub async fn pose_track(pool: &SqlitePool, seq: i64, sensor: &str) -> Result<Pos
 }
 
 /// The lidar pose track and the lidar pose at every lidar frame.
-pub async fn lidar_poses(pool: &SqlitePool, seq: i64) -> Result<(PoseTrack, FramePoses)> {
+pub async fn lidar_poses(pool: &DbPool, seq: i64) -> Result<(PoseTrack, FramePoses)> {
     let track = pose_track(pool, seq, "lidar").await?;
     let mut conn = pool.acquire().await.map_err(radlab_store::Error::from)?;
     let times = sequences::lidar_frame_timestamps(&mut conn, seq).await?;
@@ -70,7 +70,7 @@ pub async fn seq_radar(store: &Store, seq: i64) -> Result<SeqRadar> {
 }
 
 /// The radar pose track of `seq`, shared.
-pub async fn radar_poses(pool: &SqlitePool, seq: i64) -> Result<Arc<PoseTrack>> {
+pub async fn radar_poses(pool: &DbPool, seq: i64) -> Result<Arc<PoseTrack>> {
     Ok(Arc::new(pose_track(pool, seq, "radar").await?))
 }
 

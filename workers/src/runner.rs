@@ -43,6 +43,13 @@ pub struct WorkerConfig {
     pub shutdown_grace: Duration,
     /// Run the schedule ticker in this worker, ticking this often.
     pub scheduler_tick: Option<Duration>,
+    /// The kinds this worker claims (a GPU or big-memory host takes its
+    /// own); empty: every kind.
+    pub kinds: Vec<stages::JobKind>,
+    /// While the queue stays empty the wait between claims doubles from
+    /// `poll_interval` up to this, and drops back at the next claim: idle
+    /// workers on many hosts cost the database little.
+    pub max_poll_interval: Duration,
 }
 
 impl WorkerConfig {
@@ -54,6 +61,8 @@ impl WorkerConfig {
             poll_interval: Duration::from_millis(200),
             shutdown_grace: Duration::from_secs(10),
             scheduler_tick: Some(Duration::from_secs(1)),
+            kinds: Vec::new(),
+            max_poll_interval: Duration::from_secs(1),
         }
     }
 }
@@ -81,6 +90,8 @@ pub async fn run_worker(
         ))
     });
     let mut last_reap = Instant::now();
+    let kinds: Vec<&str> = cfg.kinds.iter().map(|k| k.name()).collect();
+    let mut idle_wait = cfg.poll_interval;
     loop {
         if *shutdown.borrow() {
             break;
@@ -95,7 +106,7 @@ pub async fn run_worker(
                 tracing::warn!("reaping expired jobs failed: {e}");
             }
         }
-        let claimed = match jobs::claim(&store.pool, &cfg.worker_id, lease_us).await {
+        let claimed = match jobs::claim(&store.pool, &cfg.worker_id, lease_us, &kinds).await {
             Ok(j) => j,
             Err(e) => {
                 tracing::warn!("claim failed: {e}");
@@ -105,11 +116,13 @@ pub async fn run_worker(
         let Some(job) = claimed else {
             drop(permit);
             tokio::select! {
-                _ = tokio::time::sleep(cfg.poll_interval) => {}
+                _ = tokio::time::sleep(idle_wait) => {}
                 _ = shutdown.changed() => {}
             }
+            idle_wait = (idle_wait * 2).min(cfg.max_poll_interval.max(cfg.poll_interval));
             continue;
         };
+        idle_wait = cfg.poll_interval;
         let ctx = JobContext::new(store.clone(), job.id, cfg.worker_id.clone(), lease_us);
         in_hand
             .lock()

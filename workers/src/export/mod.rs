@@ -34,7 +34,7 @@ use std::path::{Path, PathBuf};
 use radlab_core::labels::LabelFrame;
 use radlab_store::labels::{self, EditState, LabelVersion};
 use radlab_store::sequences::{self, SequenceRow};
-use radlab_store::{SqlitePool, Store};
+use radlab_store::{DbPool, Store};
 use serde::{Deserialize, Serialize};
 
 use crate::{Error, Result};
@@ -266,7 +266,7 @@ pub struct VersionCtx {
 
 impl VersionCtx {
     /// The version, checked exportable: it exists and is not a draft.
-    pub async fn load(pool: &SqlitePool, version_id: i64) -> Result<VersionCtx> {
+    pub async fn load(pool: &DbPool, version_id: i64) -> Result<VersionCtx> {
         let version = labels::get_label_version(pool, version_id).await?;
         if version.edit_state == EditState::Draft {
             return Err(Error::params(
