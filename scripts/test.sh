@@ -27,4 +27,27 @@ export RADLAB_TEST_PYTHON="$PWD/.venv-test/bin/python"
 # Benchmarks are plain release harnesses: compile-check them here, run them
 # with `cargo bench` (see README.md).
 cargo check --workspace --benches --quiet
-cargo test --workspace --no-fail-fast "$@"
+
+# PostgreSQL (the second backend): the schema comparison, the scale-out
+# tests and the Postgres pass below make a fresh database per test on the
+# server RADLAB_TEST_PG names (default the local one, trust auth).
+: "${RADLAB_TEST_PG:=postgres://postgres@127.0.0.1:5432/postgres}"
+export RADLAB_TEST_PG
+if ! pg_isready -q -h 127.0.0.1 -p 5432 2>/dev/null; then
+  echo "starting the local PostgreSQL cluster" >&2
+  pg_ctlcluster 15 main start || true
+fi
+
+status=0
+cargo test --workspace --no-fail-fast "$@" || status=$?
+
+# The store, queue and end-to-end API tests again, every one of them on
+# its own new Postgres database (tests/common: RADLAB_TEST_DB=postgres).
+if [ $# -eq 0 ]; then
+  RADLAB_TEST_DB=postgres cargo test -p radlab-server --no-fail-fast \
+    --test api --test api_contract --test auth --test queue --test review \
+    --test review_queue --test exports --test ingest --test detections \
+    --test evaluation --test stage_configs --test doppler --test cli \
+    --test python_client || status=$?
+fi
+exit $status

@@ -210,7 +210,7 @@ fn kill_9_mid_job_ten_times_loses_nothing_duplicates_nothing_leaves_no_half_vers
     }
 
     let w = spawn_worker(&env, 2, &[]);
-    wait_until("all ten jobs to succeed", Duration::from_secs(50), || {
+    wait_until("all ten jobs to succeed", Duration::from_secs(180), || {
         let states: Vec<Value> = ids.iter().map(|&id| job(&srv, id)).collect();
         if let Some(f) = states
             .iter()

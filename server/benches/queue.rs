@@ -3,7 +3,10 @@
 //! processes would have), claim latency p50/p99, and radlab-json export
 //! throughput in boxes/s.
 //!
-//! `cargo bench -p radlab-server --bench queue`
+//! `cargo bench -p radlab-server --bench queue`; with `RADLAB_BENCH_DB=postgres`
+//! every figure is taken on a fresh database of the Postgres server
+//! `RADLAB_TEST_PG` names (default the local one), and the noop throughput
+//! also with 4 workers.
 
 use std::time::{Duration, Instant};
 
@@ -13,9 +16,34 @@ use radlab_store::{Store, labels, now_us};
 use radlab_workers::runner::{WorkerConfig, run_worker};
 use tokio::sync::watch;
 
+fn on_postgres() -> bool {
+    std::env::var("RADLAB_BENCH_DB").is_ok_and(|v| v == "postgres")
+}
+
+/// The database of one measurement: a file in `dir`, or a new Postgres
+/// database (made once per `dir`, remembered in `dir/pg-url`).
+async fn db_url(dir: &std::path::Path) -> String {
+    if !on_postgres() {
+        return format!("sqlite://{}", dir.join("bench.db").display());
+    }
+    let marker = dir.join("pg-url");
+    if let Ok(url) = std::fs::read_to_string(&marker) {
+        return url;
+    }
+    let admin = radlab_store::testdb::postgres_admin_url();
+    let url = radlab_store::testdb::create_postgres_db(&admin)
+        .await
+        .expect("create a bench database");
+    std::fs::write(&marker, &url).unwrap();
+    CREATED.lock().unwrap().push(url.clone());
+    url
+}
+
+/// The Postgres databases this run made, dropped at the end.
+static CREATED: std::sync::Mutex<Vec<String>> = std::sync::Mutex::new(Vec::new());
+
 async fn open(dir: &std::path::Path) -> Store {
-    let url = format!("sqlite://{}", dir.join("bench.db").display());
-    Store::open(&url, &dir.join("data"))
+    Store::open(&db_url(dir).await, &dir.join("data"))
         .await
         .expect("open store")
 }
@@ -174,9 +202,27 @@ fn main() {
         .build()
         .unwrap();
     rt.block_on(async {
+        println!(
+            "backend: {}",
+            if on_postgres() {
+                "PostgreSQL"
+            } else {
+                "SQLite"
+            }
+        );
         throughput(1, 2000).await;
         throughput(2, 2000).await;
+        if on_postgres() {
+            throughput(4, 2000).await;
+        }
         claim_latency(2000).await;
         export_throughput(2000, 100).await;
+        let admin = radlab_store::testdb::postgres_admin_url();
+        let created = std::mem::take(&mut *CREATED.lock().unwrap());
+        for url in created {
+            radlab_store::testdb::drop_postgres_db(&admin, &url)
+                .await
+                .ok();
+        }
     });
 }

@@ -21,6 +21,7 @@
 //! several of them in one transaction (ingest is all-or-nothing).
 
 pub mod bag;
+pub mod blobs;
 pub mod datasets;
 pub mod ego;
 pub mod error;
@@ -172,6 +173,9 @@ pub struct Store {
     pub pool: DbPool,
     pub backend: Backend,
     pub blobs: Arc<dyn ObjectStore>,
+    /// The blobs are in a shared object store (`RADLAB_BLOBS=s3://...`), not
+    /// only on this host: built dataset exports are put there too.
+    pub blobs_shared: bool,
     pub data_dir: PathBuf,
 }
 
@@ -202,6 +206,7 @@ impl Store {
             pool,
             backend,
             blobs,
+            blobs_shared: blobs_url.is_some_and(|u| u.starts_with("s3://")),
             data_dir: data_dir.to_path_buf(),
         })
     }

@@ -487,7 +487,7 @@ pub async fn apply_edit(
     // The first statement writes, taking the write lock before anything is read.
     let revision: i64 = sqlx::query_scalar(
         "INSERT INTO draft_scan_revisions (label_version_id, frame_timestamp_us, revision) VALUES ($1, $2, 1) \
-         ON CONFLICT (label_version_id, frame_timestamp_us) DO UPDATE SET revision = revision + 1 RETURNING revision",
+         ON CONFLICT (label_version_id, frame_timestamp_us) DO UPDATE SET revision = draft_scan_revisions.revision + 1 RETURNING revision",
     )
     .bind(version)
     .bind(ts)

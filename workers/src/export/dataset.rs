@@ -537,6 +537,10 @@ pub async fn dataset_export(
         if path.is_file() {
             return Ok((e, path));
         }
+        // Built on another host: fetch it from the shared blob store.
+        if store.blobs_shared && store.get_file(&e.rel_path, &path).await? {
+            return Ok((e, path));
+        }
     }
     let rel = format!("datasets/{dataset_id}/{}-{img}-f{fr}.tar", format.as_str());
     let path = store.data_dir.join(&rel);
@@ -555,6 +559,9 @@ pub async fn dataset_export(
     };
     let _ = std::fs::remove_dir_all(&work);
     let (size, hash) = result?;
+    if store.blobs_shared {
+        store.put_file(&rel, &path).await?;
+    }
     let e = DatasetExport {
         dataset_id,
         format: format.as_str().to_string(),
