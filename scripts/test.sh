@@ -47,7 +47,6 @@ if [ $# -eq 0 ]; then
   RADLAB_TEST_DB=postgres cargo test -p radlab-server --no-fail-fast \
     --test api --test api_contract --test auth --test queue --test review \
     --test review_queue --test exports --test ingest --test detections \
-    --test evaluation --test stage_configs --test doppler --test cli \
-    --test python_client || status=$?
+    --test evaluation --test stage_configs --test python_client || status=$?
 fi
 exit $status

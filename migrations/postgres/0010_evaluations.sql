@@ -6,8 +6,8 @@ CREATE TABLE evaluations (
     job_id              BIGINT NOT NULL UNIQUE REFERENCES jobs (id) ON DELETE CASCADE,
     reference_version   BIGINT NOT NULL REFERENCES label_versions (id) ON DELETE CASCADE,
     predictions_version BIGINT NOT NULL REFERENCES label_versions (id) ON DELETE CASCADE,
-    kind                TEXT    NOT NULL CHECK (kind IN ('detection', 'tracking', 'both')),
-    metrics_json        TEXT    NOT NULL,
+    kind                TEXT COLLATE "C"    NOT NULL CHECK (kind IN ('detection', 'tracking', 'both')),
+    metrics_json        TEXT COLLATE "C"    NOT NULL,
     created_us          BIGINT NOT NULL
 );
 CREATE INDEX evaluations_by_reference ON evaluations (reference_version);

@@ -10,7 +10,7 @@ CREATE TABLE radar_ego_velocities (
     vy_mps         DOUBLE PRECISION,
     inliers        BIGINT NOT NULL,
     measurements   BIGINT NOT NULL,
-    method         TEXT    NOT NULL,
+    method         TEXT COLLATE "C"    NOT NULL,
     job_id         BIGINT,
     created_us     BIGINT NOT NULL,
     CHECK ((vx_mps IS NULL) = (vy_mps IS NULL))

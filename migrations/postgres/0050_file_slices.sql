@@ -13,13 +13,13 @@ CREATE TABLE file_slices (
     chunk_offset       BIGINT,
     chunk_length       BIGINT,
     chunk_uncompressed BIGINT,
-    compression        TEXT    NOT NULL CHECK (compression IN ('', 'zstd', 'lz4')),
+    compression        TEXT COLLATE "C"    NOT NULL CHECK (compression IN ('', 'zstd', 'lz4')),
     -- The message's data: an offset into the decompressed chunk records, or
     -- into the bag itself when chunk_offset is NULL.
     data_offset        BIGINT NOT NULL,
     data_length        BIGINT NOT NULL,
     -- How the message's data becomes the payload.
-    payload            TEXT    NOT NULL CHECK (payload IN ('compressed-image-data', 'pointcloud2-boreas-bin')),
+    payload            TEXT COLLATE "C"    NOT NULL CHECK (payload IN ('compressed-image-data', 'pointcloud2-boreas-bin')),
     CHECK ((chunk_offset IS NULL) = (compression = ''))
 );
 CREATE INDEX file_slices_by_container ON file_slices (container_id);

@@ -7,14 +7,14 @@
 -- into `label_boxes` of the draft's own id (so every reader of published
 -- versions works unchanged) and makes the version immutable.
 
-ALTER TABLE label_versions ADD COLUMN edit_state TEXT NOT NULL DEFAULT 'published'
+ALTER TABLE label_versions ADD COLUMN edit_state TEXT COLLATE "C" NOT NULL DEFAULT 'published'
     CHECK (edit_state IN ('draft', 'published'));
 ALTER TABLE label_versions ADD COLUMN published_us BIGINT;
 ALTER TABLE label_versions ADD COLUMN published_by BIGINT REFERENCES users (id) ON DELETE SET NULL;
 
 -- A box's stable id within a version lineage (NULL: pipeline output, whose
 -- id is derived as '<frame_timestamp_us>.<ordinal>'), and the keyframe mark.
-ALTER TABLE label_boxes ADD COLUMN box_id TEXT;
+ALTER TABLE label_boxes ADD COLUMN box_id TEXT COLLATE "C";
 ALTER TABLE label_boxes ADD COLUMN keyframe BIGINT CHECK (keyframe IN (0, 1));
 
 -- One row per edit: a PATCH, an interpolation or split/merge per scan, an
@@ -25,12 +25,12 @@ CREATE TABLE draft_edits (
     label_version_id   BIGINT NOT NULL REFERENCES label_versions (id) ON DELETE CASCADE,
     frame_timestamp_us BIGINT NOT NULL,
     user_id            BIGINT REFERENCES users (id) ON DELETE SET NULL,
-    user_name          TEXT    NOT NULL,
+    user_name          TEXT COLLATE "C"    NOT NULL,
     created_us         BIGINT NOT NULL,
-    action             TEXT    NOT NULL CHECK (action IN ('patch', 'interpolate', 'split', 'merge', 'undo')),
-    ops_json           TEXT    NOT NULL,
-    before_json        TEXT    NOT NULL,
-    after_json         TEXT    NOT NULL,
+    action             TEXT COLLATE "C"    NOT NULL CHECK (action IN ('patch', 'interpolate', 'split', 'merge', 'undo')),
+    ops_json           TEXT COLLATE "C"    NOT NULL,
+    before_json        TEXT COLLATE "C"    NOT NULL,
+    after_json         TEXT COLLATE "C"    NOT NULL,
     undoes             BIGINT REFERENCES draft_edits (id),
     undone_by          BIGINT REFERENCES draft_edits (id)
 );
@@ -42,9 +42,9 @@ CREATE INDEX draft_edits_by_version ON draft_edits (label_version_id, id);
 CREATE TABLE draft_boxes (
     label_version_id   BIGINT NOT NULL REFERENCES label_versions (id) ON DELETE CASCADE,
     frame_timestamp_us BIGINT NOT NULL,
-    box_id             TEXT    NOT NULL,
-    track_id           TEXT,
-    box_json           TEXT,
+    box_id             TEXT COLLATE "C"    NOT NULL,
+    track_id           TEXT COLLATE "C",
+    box_json           TEXT COLLATE "C",
     parent_ordinal     BIGINT,
     seq                BIGINT NOT NULL,
     PRIMARY KEY (label_version_id, frame_timestamp_us, box_id)
@@ -64,22 +64,22 @@ CREATE TABLE draft_scan_revisions (
 CREATE TABLE scan_reviews (
     label_version_id   BIGINT NOT NULL REFERENCES label_versions (id) ON DELETE CASCADE,
     frame_timestamp_us BIGINT NOT NULL,
-    state              TEXT    NOT NULL CHECK (state IN ('accepted', 'rejected', 'needs_fix')),
+    state              TEXT COLLATE "C"    NOT NULL CHECK (state IN ('accepted', 'rejected', 'needs_fix')),
     user_id            BIGINT REFERENCES users (id) ON DELETE SET NULL,
-    user_name          TEXT    NOT NULL,
+    user_name          TEXT COLLATE "C"    NOT NULL,
     updated_us         BIGINT NOT NULL,
-    comment            TEXT,
+    comment            TEXT COLLATE "C",
     PRIMARY KEY (label_version_id, frame_timestamp_us)
 );
 
 CREATE TABLE track_reviews (
     label_version_id BIGINT NOT NULL REFERENCES label_versions (id) ON DELETE CASCADE,
-    track_id         TEXT    NOT NULL,
-    state            TEXT    NOT NULL CHECK (state IN ('accepted', 'rejected', 'needs_fix')),
+    track_id         TEXT COLLATE "C"    NOT NULL,
+    state            TEXT COLLATE "C"    NOT NULL CHECK (state IN ('accepted', 'rejected', 'needs_fix')),
     user_id          BIGINT REFERENCES users (id) ON DELETE SET NULL,
-    user_name        TEXT    NOT NULL,
+    user_name        TEXT COLLATE "C"    NOT NULL,
     updated_us       BIGINT NOT NULL,
-    comment          TEXT,
+    comment          TEXT COLLATE "C",
     PRIMARY KEY (label_version_id, track_id)
 );
 
@@ -91,10 +91,10 @@ CREATE TABLE review_comments (
     frame_timestamp_us BIGINT NOT NULL,
     x                  DOUBLE PRECISION    NOT NULL,
     y                  DOUBLE PRECISION    NOT NULL,
-    box_id             TEXT,
-    text               TEXT    NOT NULL CHECK (length(text) BETWEEN 1 AND 4000),
+    box_id             TEXT COLLATE "C",
+    text               TEXT COLLATE "C"    NOT NULL CHECK (length(text) BETWEEN 1 AND 4000),
     user_id            BIGINT REFERENCES users (id) ON DELETE SET NULL,
-    user_name          TEXT    NOT NULL,
+    user_name          TEXT COLLATE "C"    NOT NULL,
     created_us         BIGINT NOT NULL
 );
 CREATE INDEX review_comments_by_scan ON review_comments (label_version_id, frame_timestamp_us);

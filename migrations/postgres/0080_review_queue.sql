@@ -14,16 +14,16 @@ CREATE TABLE review_queue_items (
     label_version_id BIGINT NOT NULL REFERENCES review_queues(label_version_id) ON DELETE CASCADE,
     -- position in the ranking, 0 = most likely wrong
     rank BIGINT NOT NULL,
-    kind TEXT NOT NULL CHECK (kind IN ('radar_only', 'low_lidar_support', 'view_disagreement',
+    kind TEXT COLLATE "C" NOT NULL CHECK (kind IN ('radar_only', 'low_lidar_support', 'view_disagreement',
         'track_jump', 'doppler_conflict', 'prediction_conflict', 'lint')),
     timestamp_us BIGINT NOT NULL,
     x DOUBLE PRECISION NOT NULL,
     y DOUBLE PRECISION NOT NULL,
     score DOUBLE PRECISION NOT NULL CHECK (score >= 0.0 AND score <= 1.0),
-    reason TEXT NOT NULL,
-    box_id TEXT,
+    reason TEXT COLLATE "C" NOT NULL,
+    box_id TEXT COLLATE "C",
     -- the proposed box of a radar_only item (radlab-json box)
-    box_json TEXT,
+    box_json TEXT COLLATE "C",
     UNIQUE (label_version_id, rank)
 );
 CREATE INDEX review_queue_items_kind ON review_queue_items(label_version_id, kind, rank);

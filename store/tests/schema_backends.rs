@@ -49,12 +49,15 @@ fn pg_type(t: &str) -> String {
 }
 
 async fn sqlite_schema(pool: &sqlx::SqlitePool) -> Schema {
-    let mut s = Schema::default();
-    s.migrations =
-        sqlx::query_as("SELECT version, description FROM _sqlx_migrations ORDER BY version")
-            .fetch_all(pool)
-            .await
-            .unwrap();
+    let mut s = Schema {
+        migrations: sqlx::query_as(
+            "SELECT version, description FROM _sqlx_migrations ORDER BY version",
+        )
+        .fetch_all(pool)
+        .await
+        .unwrap(),
+        ..Schema::default()
+    };
     let tables: Vec<String> = sqlx::query_scalar(
         "SELECT name FROM sqlite_master WHERE type = 'table' AND name NOT LIKE 'sqlite_%' \
          AND name NOT LIKE '_sqlx%' ORDER BY name",
@@ -129,14 +132,18 @@ async fn sqlite_schema(pool: &sqlx::SqlitePool) -> Schema {
 }
 
 async fn pg_schema(pool: &sqlx::PgPool) -> Schema {
-    let mut s = Schema::default();
-    s.migrations =
-        sqlx::query_as("SELECT version, description FROM _sqlx_migrations ORDER BY version")
-            .fetch_all(pool)
-            .await
-            .unwrap();
+    let mut s = Schema {
+        migrations: sqlx::query_as(
+            "SELECT version, description FROM _sqlx_migrations ORDER BY version",
+        )
+        .fetch_all(pool)
+        .await
+        .unwrap(),
+        ..Schema::default()
+    };
     let cols = sqlx::query(
-        "SELECT table_name::text, column_name::text, data_type::text, is_nullable::text \
+        "SELECT table_name::text, column_name::text, data_type::text, is_nullable::text, \
+                COALESCE(collation_name::text, '') \
          FROM information_schema.columns WHERE table_schema = 'public' AND table_name NOT LIKE '_sqlx%'",
     )
     .fetch_all(pool)
@@ -147,6 +154,11 @@ async fn pg_schema(pool: &sqlx::PgPool) -> Schema {
         let name: String = c.get(1);
         let ty: String = c.get(2);
         let nullable: String = c.get(3);
+        let collation: String = c.get(4);
+        // Text sorts by bytes, as SQLite's default BINARY collation does.
+        if ty == "text" {
+            assert_eq!(collation, "C", "{t}.{name} has collation {collation:?}");
+        }
         s.columns
             .entry(t)
             .or_default()
