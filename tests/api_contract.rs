@@ -577,6 +577,33 @@ fn every_json_response_matches_its_schema() {
             .insert(("get".into(), "/api/v1/label-versions/{id}/export".into()));
         v
     };
+    // A file export asked for gzip (as schemathesis' client does): the
+    // whole file arrives. The file's body stream was not fused, the
+    // compression layer polled it after its end and the panic cut the
+    // download.
+    {
+        let r = c
+            .get(server.api(&format!("/label-versions/{vid}/export?format=ndjson")))
+            .header("accept-encoding", "gzip")
+            .send()
+            .unwrap();
+        assert_eq!(r.status().as_u16(), 200);
+        assert_eq!(r.headers()["content-encoding"], "gzip");
+        let gz = r.bytes().expect("the whole gzip ndjson export");
+        let mut text = String::new();
+        flate2::read::GzDecoder::new(&gz[..])
+            .read_to_string(&mut text)
+            .expect("a complete gzip stream");
+        let lines: Vec<Value> = text
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        assert_eq!(
+            lines.len(),
+            doc_export["scans"].as_array().unwrap().len(),
+            "ndjson export over gzip"
+        );
+    }
     let imported = call(
         "post",
         "/sequences/{id}/label-versions",

@@ -110,10 +110,15 @@ where
 
 /// The bytes of the file `path`, opened when first polled and read in
 /// 256 KiB pieces; `keep` (a [`TempDir`]) lives until the end.
+///
+/// Fused: the compression layer polls a body again after it ended, and a
+/// bare `unfold` panics then (found by schemathesis, which asks for gzip:
+/// every file export, ndjson and mcap, was cut off by the panic).
 pub fn file_stream<K: Send + 'static>(
     path: PathBuf,
     keep: K,
 ) -> impl futures::Stream<Item = std::io::Result<Bytes>> + Send + 'static {
+    use futures::StreamExt as _;
     use tokio::io::AsyncReadExt as _;
     enum St<K> {
         Closed(PathBuf, K),
@@ -137,6 +142,7 @@ pub fn file_stream<K: Send + 'static>(
             Err(e) => Some((Err(e), None)),
         }
     })
+    .fuse()
 }
 
 /// Content type and download name headers (and the length when known).
