@@ -55,6 +55,19 @@ fn assert_error_shape(what: &str, status: u16, headers: &reqwest::header::Header
     );
 }
 
+/// The operation documents `status` (schemathesis' status_code_conformance:
+/// it found 400 and 415 answers of 47 operations that did not).
+fn assert_documented(op: &Value, status: u16, what: &str) {
+    let documented: Vec<&String> = op["responses"]
+        .as_object()
+        .map(|r| r.keys().collect())
+        .unwrap_or_default();
+    assert!(
+        op["responses"].get(status.to_string()).is_some(),
+        "{what}: answered {status}, documented only {documented:?}"
+    );
+}
+
 /// Every documented `(method, path, operation)`.
 fn operations(doc: &Value) -> Vec<(String, String, Value)> {
     let mut out = Vec::new();
@@ -280,6 +293,7 @@ fn every_route_is_documented_and_answers_bad_input_in_the_error_shape() {
             let (status, headers, body) = send(&c, method, &url, None);
             assert_eq!(status, 400, "{what} with {name}=abc");
             assert_error_shape(&what, status, &headers, &body);
+            assert_documented(op, status, &format!("{what} with {name}=abc"));
             let v: Value = serde_json::from_slice(&body).unwrap();
             assert_eq!(v["error"]["field"], name, "{what}: {v}");
             checked.0 += 1;
@@ -304,6 +318,7 @@ fn every_route_is_documented_and_answers_bad_input_in_the_error_shape() {
                     String::from_utf8_lossy(&body)
                 );
                 assert_error_shape(&what, status, &headers, &body);
+                assert_documented(op, status, &format!("{what}?{name}={bad}"));
                 let v: Value = serde_json::from_slice(&body).unwrap();
                 assert_eq!(v["error"]["field"], name, "{what}?{name}={bad}: {v}");
                 checked.1 += 1;
@@ -334,6 +349,7 @@ fn every_route_is_documented_and_answers_bad_input_in_the_error_shape() {
                     String::from_utf8_lossy(&body)
                 );
                 assert_error_shape(&what, status, &headers, &resp);
+                assert_documented(op, status, &format!("{what} with a {ct} body"));
                 checked.2 += 1;
             }
         }

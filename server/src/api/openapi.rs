@@ -136,7 +136,90 @@ pub fn document() -> utoipa::openapi::OpenApi {
     doc.merge(super::queue::QueueDoc::openapi());
     doc.merge(super::datasets::DatasetsDoc::openapi());
     close_flattened(&mut doc);
+    shared_errors(&mut doc);
     doc
+}
+
+/// The error statuses that come from the extractors and layers every
+/// route shares rather than from a handler, added to each operation that
+/// can answer them (a handler's own description of the status is kept):
+///
+/// - 400: a path or query value that does not parse (an id past `i64`, a
+///   number that is text) or a body that is not the documented JSON, from
+///   `ApiPath`, `ApiQuery` and `ApiJson` (operations with parameters or a
+///   body);
+/// - 401: no token, or a bad, expired or revoked one (every route but the
+///   open ones); 403: a role too low (routes that need more than viewer);
+/// - 413 and 415: a body over the route's limit, a body that is not
+///   `application/json` (operations with a body).
+///
+/// Found by schemathesis (scripts/schemathesis.sh): 47 operations answered
+/// 400 or 415 without documenting it.
+fn shared_errors(doc: &mut utoipa::openapi::OpenApi) {
+    use crate::auth::{Access, required_access};
+    use axum::http::Method;
+    use radlab_store::users::Role;
+    use utoipa::openapi::path::Operation;
+    use utoipa::openapi::{RefOr, ResponseBuilder};
+    let error = |description: &str| {
+        RefOr::T(
+            ResponseBuilder::new()
+                .description(description)
+                .content(
+                    "application/json",
+                    utoipa::openapi::ContentBuilder::new()
+                        .schema(Some(utoipa::openapi::Ref::from_schema_name("ErrorBody")))
+                        .build(),
+                )
+                .build(),
+        )
+    };
+    let add = |op: &mut Operation, status: &str, description: &str| {
+        op.responses
+            .responses
+            .entry(status.to_string())
+            .or_insert_with(|| error(description));
+    };
+    for (path, item) in doc.paths.paths.iter_mut() {
+        let ops: [(Method, &mut Option<Operation>); 5] = [
+            (Method::GET, &mut item.get),
+            (Method::POST, &mut item.post),
+            (Method::PUT, &mut item.put),
+            (Method::PATCH, &mut item.patch),
+            (Method::DELETE, &mut item.delete),
+        ];
+        for (method, op) in ops {
+            let Some(op) = op.as_mut() else { continue };
+            let has_params = op.parameters.as_ref().is_some_and(|p| !p.is_empty());
+            let has_body = op.request_body.is_some();
+            if has_params || has_body {
+                add(
+                    op,
+                    "400",
+                    "a malformed path or query value or body (one that does not parse as its \
+                     documented type, an unknown query parameter or body field), the parameter \
+                     or field named",
+                );
+            }
+            match required_access(&method, path) {
+                Access::Open => {}
+                Access::Role(role) => {
+                    add(
+                        op,
+                        "401",
+                        "no bearer token, or a malformed, unknown, expired or revoked one",
+                    );
+                    if role != Role::Viewer {
+                        add(op, "403", &format!("the caller's role is below {role}"));
+                    }
+                }
+            }
+            if has_body {
+                add(op, "413", "the body is over the route's limit");
+                add(op, "415", "the body is not application/json");
+            }
+        }
+    }
 }
 
 /// A struct that `#[serde(flatten)]`s a closed (`deny_unknown_fields`)
