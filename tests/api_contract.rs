@@ -571,6 +571,17 @@ fn every_json_response_matches_its_schema() {
         Some(json!({"path": seq_path, "name": "again"})),
         202,
     );
+    // A path inside the ingest root that does not exist: 422, documented
+    // (schemathesis found it answered without being listed).
+    let missing = env.path().join("no-such-drive");
+    let refused = call(
+        "post",
+        "/sequences",
+        "/sequences",
+        Some(json!({"path": missing.to_str().unwrap()})),
+        422,
+    );
+    assert_eq!(refused["error"]["code"], "unprocessable", "{refused}");
     let job = call("post", "/jobs", "/jobs", Some(json!({"kind": "noop"})), 202);
     let job_id = job["id"].as_i64().unwrap();
     call(

@@ -20,7 +20,8 @@ use crate::error::{ApiError, ApiResult, ErrorBody};
 #[utoipa::path(post, path = "/api/v1/sequences", request_body = CreateSequence,
     responses((status = 202, description = "ingest job queued; sequence_id null until it succeeded", body = IngestAccepted),
               (status = 400, description = "a malformed body, the field named", body = ErrorBody),
-              (status = 403, description = "path outside the allowed ingest roots", body = ErrorBody)))]
+              (status = 403, description = "path outside the allowed ingest roots", body = ErrorBody),
+              (status = 422, description = "the path cannot be opened (no such file or directory) or is not a sequence directory or .mcap file", body = ErrorBody)))]
 pub async fn create(
     State(state): State<AppState>,
     caller: crate::auth::Caller,
