@@ -855,6 +855,33 @@ fn every_json_response_matches_its_schema() {
         None,
         200,
     );
+    // An edit of the published version: the 409 version_published body
+    // (no `current`) matches the documented 409 schema too.
+    {
+        let p = "/api/v1/label-versions/{id}/scans/{timestamp_us}";
+        let now = call(
+            "get",
+            "/label-versions/{id}/scans/{timestamp_us}",
+            &format!("/label-versions/{did}/scans/{scan_ts}"),
+            None,
+            200,
+        );
+        let r = c
+            .patch(server.api(&format!("/label-versions/{did}/scans/{scan_ts}")))
+            .header("if-match", now["etag"].as_str().unwrap())
+            .json(&json!({"ops": []}))
+            .send()
+            .unwrap();
+        assert_eq!(r.status().as_u16(), 409);
+        let v: Value = r.json().unwrap();
+        assert_eq!(v["error"]["code"], "version_published", "{v}");
+        validate(
+            &doc,
+            &json_schema_of(&op("patch", p), 409).unwrap(),
+            &v,
+            "PATCH of a published version",
+        );
+    }
 
     // Datasets: a route and weather, a dataset built on the command line,
     // and one posted (no worker runs here: it stays building).

@@ -147,8 +147,11 @@ pub fn new_request_id() -> String {
     format!("{:x}-{n:x}", start & 0xffff_ffff_ffff)
 }
 
-/// The body of every error response.
+/// The body of every error response (closed: nothing beside `error`, so
+/// that a body with more, such as an edit conflict's `current`, is told
+/// apart from it).
 #[derive(Debug, Serialize, utoipa::ToSchema)]
+#[serde(deny_unknown_fields)]
 pub struct ErrorBody {
     pub error: ErrorDetail,
 }

@@ -407,7 +407,7 @@ fn edit_error(e: EditError) -> ApiError {
     request_body = PatchBody,
     responses((status = 200, description = "the new scan state, its etag and the edit id", body = EditedScanDto),
               (status = 404, description = "no such label version or scan", body = ErrorBody),
-              (status = 409, description = "edit_conflict (stale etag; the body carries the current state) or version_published", body = EditConflictBody),
+              (status = 409, description = "edit_conflict (stale etag; the body carries the current state) or version_published (the error alone)", body = PatchConflictBody),
               (status = 422, description = "a bad op: ops[i] and the field named", body = ErrorBody),
               (status = 428, description = "no If-Match header", body = ErrorBody)))]
 pub async fn patch_scan(
@@ -1182,6 +1182,7 @@ pub async fn doppler_hint(
         ScanStateDto,
         EditedScanDto,
         EditConflictBody,
+        PatchConflictBody,
         BoxChangesDto,
         EditOpDto,
         PatchBody,

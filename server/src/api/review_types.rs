@@ -81,6 +81,18 @@ pub struct EditConflictBody {
     pub current: ScanStateDto,
 }
 
+/// A 409 of `PATCH /label-versions/{id}/scans/{timestamp_us}`: an
+/// `edit_conflict` carries the current scan state; the other 409s
+/// (`version_published`) are the plain error body. (Documented as one of
+/// the two: schemathesis found a `version_published` answer that the
+/// edit-conflict schema alone, requiring `current`, refused.)
+#[derive(Debug, Serialize, ToSchema)]
+#[serde(untagged)]
+pub enum PatchConflictBody {
+    EditConflict(EditConflictBody),
+    Other(crate::error::ErrorBody),
+}
+
 /// `None` when absent, `Some(None)` for an explicit null.
 fn double_option<'de, D: Deserializer<'de>, T: Deserialize<'de>>(
     d: D,
