@@ -1028,6 +1028,46 @@ fn every_json_response_matches_its_schema() {
             .borrow_mut()
             .insert(("get".into(), format!("/api/v1{p}")));
     }
+    // The events of the (cancelled, so ended) job: each event, as an SSE
+    // reader parses it, matches the documented schema (it was `string`).
+    {
+        let text = c
+            .get(server.api(&format!("/jobs/{job_id}/events")))
+            .send()
+            .unwrap()
+            .text()
+            .unwrap();
+        let schema = op("get", "/api/v1/jobs/{id}/events")["responses"]["200"]["content"]
+            ["text/event-stream"]["schema"]
+            .clone();
+        let mut events = 0;
+        for block in text.split("\n\n") {
+            let mut ev = serde_json::Map::new();
+            let mut data = Vec::new();
+            for line in block.lines() {
+                if let Some(v) = line.strip_prefix("event:") {
+                    ev.insert("event".into(), json!(v.trim()));
+                } else if let Some(v) = line.strip_prefix("data:") {
+                    data.push(v.strip_prefix(' ').unwrap_or(v).to_string());
+                }
+            }
+            if data.is_empty() {
+                continue; // a keep-alive comment
+            }
+            ev.insert("data".into(), json!(data.join("\n")));
+            let ev = Value::Object(ev);
+            validate(&doc, &schema, &ev, "job event");
+            let job: Value = serde_json::from_str(ev["data"].as_str().unwrap()).unwrap();
+            validate(
+                &doc,
+                &json!({"$ref": "#/components/schemas/JobDto"}),
+                &job,
+                "job event data",
+            );
+            events += 1;
+        }
+        assert!(events >= 1, "no event in {text:?}");
+    }
     let (status, _, _) = send(
         &c,
         "delete",

@@ -13,7 +13,7 @@ use serde_json::{Value, json};
 
 use super::AppState;
 use super::extract::{ApiJson, ApiPath, ApiQuery};
-use super::types::{CreateJob, JobDto, JobList, JobsQuery, Page, try_all};
+use super::types::{CreateJob, JobDto, JobEventDto, JobList, JobsQuery, Page, try_all};
 use crate::error::{ApiError, ApiResult, ErrorBody};
 
 #[utoipa::path(post, path = "/api/v1/jobs", request_body = CreateJob,
@@ -127,7 +127,7 @@ pub async fn cancel(
 }
 
 #[utoipa::path(get, path = "/api/v1/jobs/{id}/events", params(("id" = i64, Path, description = "job id")),
-    responses((status = 200, description = "server-sent events: a `job` event whose data is the job (schema JobDto) each time it changes, until it ends; an `error` event if it cannot be read", content_type = "text/event-stream", body = String),
+    responses((status = 200, description = "server-sent events: a `job` event whose data is the job (schema JobDto) each time it changes, until it ends; an `error` event if it cannot be read; the schema is that of each event", content_type = "text/event-stream", body = JobEventDto),
               (status = 404, description = "no such job", body = ErrorBody)))]
 pub async fn events(
     State(state): State<AppState>,

@@ -104,6 +104,8 @@ use crate::error::{ErrorBody, ErrorDetail};
         types::JobStatusDto,
         types::JobDto,
         types::JobList,
+        types::JobEventDto,
+        types::JobEventKind,
         types::CreateJob,
         types::CreateRun,
         types::RunDto,

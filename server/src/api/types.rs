@@ -144,6 +144,25 @@ pub fn try_all<A, B: TryFrom<A, Error = ApiError>>(v: Vec<A>) -> ApiResult<Vec<B
 
 list_type!(JobList, JobDto, "`GET /jobs`: newest first.");
 
+/// One server-sent event of `GET /jobs/{id}/events`, as an SSE reader
+/// parses it (the stream is made of these; comment lines keep it alive).
+#[derive(Debug, Serialize, ToSchema)]
+pub struct JobEventDto {
+    pub event: JobEventKind,
+    /// `job`: the job (schema JobDto) as JSON text; `error`: why the job
+    /// could not be read.
+    pub data: String,
+}
+
+/// `job`: the job changed (sent first, then on each change, until it
+/// ends); `error`: the job could not be read (the stream ends).
+#[derive(Debug, Clone, Copy, Serialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum JobEventKind {
+    Job,
+    Error,
+}
+
 /// Body of `POST /jobs`.
 #[derive(Debug, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
