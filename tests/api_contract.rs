@@ -55,6 +55,19 @@ fn assert_error_shape(what: &str, status: u16, headers: &reqwest::header::Header
     );
 }
 
+/// The operation documents `status` (schemathesis' status_code_conformance:
+/// it found 400 and 415 answers of 47 operations that did not).
+fn assert_documented(op: &Value, status: u16, what: &str) {
+    let documented: Vec<&String> = op["responses"]
+        .as_object()
+        .map(|r| r.keys().collect())
+        .unwrap_or_default();
+    assert!(
+        op["responses"].get(status.to_string()).is_some(),
+        "{what}: answered {status}, documented only {documented:?}"
+    );
+}
+
 /// Every documented `(method, path, operation)`.
 fn operations(doc: &Value) -> Vec<(String, String, Value)> {
     let mut out = Vec::new();
@@ -280,6 +293,7 @@ fn every_route_is_documented_and_answers_bad_input_in_the_error_shape() {
             let (status, headers, body) = send(&c, method, &url, None);
             assert_eq!(status, 400, "{what} with {name}=abc");
             assert_error_shape(&what, status, &headers, &body);
+            assert_documented(op, status, &format!("{what} with {name}=abc"));
             let v: Value = serde_json::from_slice(&body).unwrap();
             assert_eq!(v["error"]["field"], name, "{what}: {v}");
             checked.0 += 1;
@@ -304,6 +318,7 @@ fn every_route_is_documented_and_answers_bad_input_in_the_error_shape() {
                     String::from_utf8_lossy(&body)
                 );
                 assert_error_shape(&what, status, &headers, &body);
+                assert_documented(op, status, &format!("{what}?{name}={bad}"));
                 let v: Value = serde_json::from_slice(&body).unwrap();
                 assert_eq!(v["error"]["field"], name, "{what}?{name}={bad}: {v}");
                 checked.1 += 1;
@@ -334,6 +349,7 @@ fn every_route_is_documented_and_answers_bad_input_in_the_error_shape() {
                     String::from_utf8_lossy(&body)
                 );
                 assert_error_shape(&what, status, &headers, &resp);
+                assert_documented(op, status, &format!("{what} with a {ct} body"));
                 checked.2 += 1;
             }
         }
@@ -555,6 +571,17 @@ fn every_json_response_matches_its_schema() {
         Some(json!({"path": seq_path, "name": "again"})),
         202,
     );
+    // A path inside the ingest root that does not exist: 422, documented
+    // (schemathesis found it answered without being listed).
+    let missing = env.path().join("no-such-drive");
+    let refused = call(
+        "post",
+        "/sequences",
+        "/sequences",
+        Some(json!({"path": missing.to_str().unwrap()})),
+        422,
+    );
+    assert_eq!(refused["error"]["code"], "unprocessable", "{refused}");
     let job = call("post", "/jobs", "/jobs", Some(json!({"kind": "noop"})), 202);
     let job_id = job["id"].as_i64().unwrap();
     call(
@@ -577,6 +604,33 @@ fn every_json_response_matches_its_schema() {
             .insert(("get".into(), "/api/v1/label-versions/{id}/export".into()));
         v
     };
+    // A file export asked for gzip (as schemathesis' client does): the
+    // whole file arrives. The file's body stream was not fused, the
+    // compression layer polled it after its end and the panic cut the
+    // download.
+    {
+        let r = c
+            .get(server.api(&format!("/label-versions/{vid}/export?format=ndjson")))
+            .header("accept-encoding", "gzip")
+            .send()
+            .unwrap();
+        assert_eq!(r.status().as_u16(), 200);
+        assert_eq!(r.headers()["content-encoding"], "gzip");
+        let gz = r.bytes().expect("the whole gzip ndjson export");
+        let mut text = String::new();
+        flate2::read::GzDecoder::new(&gz[..])
+            .read_to_string(&mut text)
+            .expect("a complete gzip stream");
+        let lines: Vec<Value> = text
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        assert_eq!(
+            lines.len(),
+            doc_export["scans"].as_array().unwrap().len(),
+            "ndjson export over gzip"
+        );
+    }
     let imported = call(
         "post",
         "/sequences/{id}/label-versions",
@@ -801,6 +855,33 @@ fn every_json_response_matches_its_schema() {
         None,
         200,
     );
+    // An edit of the published version: the 409 version_published body
+    // (no `current`) matches the documented 409 schema too.
+    {
+        let p = "/api/v1/label-versions/{id}/scans/{timestamp_us}";
+        let now = call(
+            "get",
+            "/label-versions/{id}/scans/{timestamp_us}",
+            &format!("/label-versions/{did}/scans/{scan_ts}"),
+            None,
+            200,
+        );
+        let r = c
+            .patch(server.api(&format!("/label-versions/{did}/scans/{scan_ts}")))
+            .header("if-match", now["etag"].as_str().unwrap())
+            .json(&json!({"ops": []}))
+            .send()
+            .unwrap();
+        assert_eq!(r.status().as_u16(), 409);
+        let v: Value = r.json().unwrap();
+        assert_eq!(v["error"]["code"], "version_published", "{v}");
+        validate(
+            &doc,
+            &json_schema_of(&op("patch", p), 409).unwrap(),
+            &v,
+            "PATCH of a published version",
+        );
+    }
 
     // Datasets: a route and weather, a dataset built on the command line,
     // and one posted (no worker runs here: it stays building).
@@ -946,6 +1027,46 @@ fn every_json_response_matches_its_schema() {
         validated
             .borrow_mut()
             .insert(("get".into(), format!("/api/v1{p}")));
+    }
+    // The events of the (cancelled, so ended) job: each event, as an SSE
+    // reader parses it, matches the documented schema (it was `string`).
+    {
+        let text = c
+            .get(server.api(&format!("/jobs/{job_id}/events")))
+            .send()
+            .unwrap()
+            .text()
+            .unwrap();
+        let schema = op("get", "/api/v1/jobs/{id}/events")["responses"]["200"]["content"]
+            ["text/event-stream"]["schema"]
+            .clone();
+        let mut events = 0;
+        for block in text.split("\n\n") {
+            let mut ev = serde_json::Map::new();
+            let mut data = Vec::new();
+            for line in block.lines() {
+                if let Some(v) = line.strip_prefix("event:") {
+                    ev.insert("event".into(), json!(v.trim()));
+                } else if let Some(v) = line.strip_prefix("data:") {
+                    data.push(v.strip_prefix(' ').unwrap_or(v).to_string());
+                }
+            }
+            if data.is_empty() {
+                continue; // a keep-alive comment
+            }
+            ev.insert("data".into(), json!(data.join("\n")));
+            let ev = Value::Object(ev);
+            validate(&doc, &schema, &ev, "job event");
+            let job: Value = serde_json::from_str(ev["data"].as_str().unwrap()).unwrap();
+            validate(
+                &doc,
+                &json!({"$ref": "#/components/schemas/JobDto"}),
+                &job,
+                "job event data",
+            );
+            events += 1;
+        }
+        assert!(events >= 1, "no event in {text:?}");
     }
     let (status, _, _) = send(
         &c,
