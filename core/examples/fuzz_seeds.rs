@@ -302,7 +302,7 @@ fn main() -> Res {
     w.put(
         "navtech",
         "real_fft.cdr",
-        &[&[0u8][..], &fft.encode()].concat(),
+        &[&[0u8][..], &fft.encode().unwrap()].concat(),
     )?;
     w.put(
         "navtech",
@@ -318,7 +318,7 @@ fn main() -> Res {
         &[3u8][..],
         schema_text_fft().as_bytes(),
         &[0],
-        &fft.encode(),
+        &fft.encode().unwrap(),
     ]
     .concat();
     w.put("navtech", "schema_and_real_fft.bin", &custom)?;

@@ -371,7 +371,7 @@ pub fn write_folder_as_mcap_with(
                                 ntp_split_seconds: (tr.rem_euclid(1_000_000) * 1000) as u32,
                                 data: scan.row_power(row),
                             };
-                            put(&mut w, ch_fft, tr, &m.encode())?;
+                            put(&mut w, ch_fft, tr, &m.encode()?)?;
                         }
                     } else {
                         let m = CompressedImage {

@@ -274,8 +274,16 @@ impl<'a> FftAzimuth<'a> {
     }
 
     /// Encode in the network-order byte-array layout of the driver's
-    /// `messages` package ([`schema_text_fft`]).
-    pub fn encode(&self) -> Vec<u8> {
+    /// `messages` package ([`schema_text_fft`]). The layout ends with the
+    /// bin count as a u16: more than 65,535 bins is refused, not wrapped.
+    pub fn encode(&self) -> Result<Vec<u8>> {
+        let n = u16::try_from(self.data.len()).map_err(|_| crate::Error::Invalid {
+            field: "data".into(),
+            message: format!(
+                "{} range bins do not fit the message's u16 bin count (at most 65535)",
+                self.data.len()
+            ),
+        })?;
         let mut w = CdrWriter::with_capacity(self.data.len() + 96);
         self.header.write(&mut w);
         w.bytes(&self.angle_deg.to_bits().to_be_bytes());
@@ -284,8 +292,8 @@ impl<'a> FftAzimuth<'a> {
         w.bytes(&self.ntp_seconds.to_be_bytes());
         w.bytes(&self.ntp_split_seconds.to_be_bytes());
         w.bytes(self.data);
-        w.bytes(&(self.data.len() as u16).to_be_bytes());
-        w.finish()
+        w.bytes(&n.to_be_bytes());
+        Ok(w.finish())
     }
 }
 
@@ -383,7 +391,7 @@ mod tests {
             ntp_split_seconds: 859_565_000,
             data: &data,
         };
-        let bytes = m.encode();
+        let bytes = m.encode().unwrap();
         let got = FftAzimuth::decode(&layout, &mut CdrReader::new(&bytes, "m").unwrap()).unwrap();
         assert_eq!(got, m);
         let cl = MsgLayout::parse(&schema_text_config(), "s").unwrap();
@@ -434,7 +442,7 @@ mod tests {
             ntp_split_seconds: 0,
             data: &[1, 2, 3],
         };
-        let mut bytes = m.encode();
+        let mut bytes = m.encode().unwrap();
         // data_length is the last field: claim 4 bins.
         let n = bytes.len();
         bytes[n - 1] = 4;
@@ -449,5 +457,28 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("header"), "{e}");
+    }
+
+    /// The bin count is a u16 in the driver's layout: 65,535 bins encode,
+    /// 65,536 are refused (they used to wrap to a count of 0).
+    #[test]
+    fn more_bins_than_the_u16_count_holds_are_refused() {
+        let layout = MsgLayout::parse(&schema_text_fft(), "s").unwrap();
+        let data = vec![7u8; 65_536];
+        let mut m = FftAzimuth {
+            header: Header::default(),
+            azimuth: 1,
+            angle_deg: 0.0,
+            sweep_counter: 0,
+            ntp_seconds: 0,
+            ntp_split_seconds: 0,
+            data: &data[..65_535],
+        };
+        let bytes = m.encode().unwrap();
+        let got = FftAzimuth::decode(&layout, &mut CdrReader::new(&bytes, "m").unwrap()).unwrap();
+        assert_eq!(got.data.len(), 65_535);
+        m.data = &data;
+        let e = m.encode().unwrap_err().to_string();
+        assert!(e.contains("data") && e.contains("65536"), "{e}");
     }
 }
