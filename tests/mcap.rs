@@ -750,7 +750,7 @@ fn navtech_driver_bags_ingest_to_the_folders_scans() {
             .unwrap();
             let short = m.data[..100].to_vec();
             m.data = &short;
-            *data = m.encode();
+            *data = m.encode().unwrap();
         }
     });
     let before = env.db_counts();
