@@ -769,9 +769,15 @@ fn four_worker_processes_drain_10000_jobs_exactly_once_through_ten_kill_9s() {
     let mut killed_with_jobs_in_hand = 0;
     for k in 0..10 {
         std::thread::sleep(Duration::from_millis(600));
-        let running = scalar(&env, "SELECT COUNT(*) FROM jobs WHERE status = 'running'");
-        killed_with_jobs_in_hand += i64::from(running > 0);
         let victim = &mut workers[k % 4];
+        let holds = scalar(
+            &env,
+            &format!(
+                "SELECT COUNT(*) FROM jobs WHERE status = 'running' AND lease_owner LIKE 'worker-{}-%'",
+                victim.id()
+            ),
+        );
+        killed_with_jobs_in_hand += i64::from(holds > 0);
         victim.kill().expect("kill -9");
         victim.wait().expect("reap");
         *victim = spawn_worker(&env, 4, &cfg);

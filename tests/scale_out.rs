@@ -207,10 +207,12 @@ fn a_label_run_gives_identical_exports_on_sqlite_and_on_postgres_with_s3() {
     let keys = s3_keys(&s3, bucket, "deployment-a/");
     let files = pg.scalar("SELECT COUNT(*) FROM files WHERE storage = 'blob'");
     assert!(files > 10, "{files} blob files");
-    assert!(
-        keys.len() as i64 >= files.min(1),
-        "{} keys for {files} files",
-        keys.len()
+    // Blobs are content-addressed: one object per distinct stored content.
+    let objects = pg.scalar("SELECT COUNT(DISTINCT location) FROM files WHERE storage = 'blob'");
+    assert_eq!(
+        keys.len() as i64,
+        objects,
+        "objects in the bucket: {keys:?}"
     );
     let local = pg.path().join("radlab-data/blobs");
     let local_files = walk(&local);

@@ -171,7 +171,6 @@ pub async fn connect(db_url: &str, max_connections: u32) -> Result<DbPool> {
 #[derive(Clone, Debug)]
 pub struct Store {
     pub pool: DbPool,
-    pub backend: Backend,
     pub blobs: Arc<dyn ObjectStore>,
     /// The blobs are in a shared object store (`RADLAB_BLOBS=s3://...`), not
     /// only on this host: built dataset exports are put there too.
@@ -200,20 +199,13 @@ impl Store {
             .map_err(|e| Error::io(data_dir.display().to_string(), e))?;
         let blobs = blob_store(data_dir, blobs_url)?;
         let pool = connect(db_url, 8).await?;
-        let backend = Backend::of_pool(&pool);
-        backend.migrator().run(&pool).await?;
+        Backend::of_pool(&pool).migrator().run(&pool).await?;
         Ok(Store {
             pool,
-            backend,
             blobs,
             blobs_shared: blobs_url.is_some_and(|u| u.starts_with("s3://")),
             data_dir: data_dir.to_path_buf(),
         })
-    }
-
-    /// A write transaction (see [`Backend::begin_write_sql`]).
-    pub async fn begin_write(&self) -> Result<Tx> {
-        Ok(self.pool.begin_with(self.backend.begin_write_sql()).await?)
     }
 }
 
@@ -278,7 +270,7 @@ impl Store {
     pub async fn writable(&self, wait: Duration) -> Result<bool> {
         use sqlx::Connection;
         let mut conn = self.pool.acquire().await?;
-        match self.backend {
+        match Backend::of_pool(&self.pool) {
             Backend::Sqlite => {
                 let set_wait = |d: Duration| {
                     sqlx::query(sqlx::AssertSqlSafe(format!(

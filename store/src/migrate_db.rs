@@ -16,7 +16,7 @@
 use std::collections::BTreeMap;
 
 use futures::TryStreamExt;
-use sqlx::{Column, Row};
+use sqlx::Row;
 
 use crate::{Backend, DbConn, DbPool, Error, Result};
 
@@ -233,8 +233,7 @@ async fn copy_table(
     let mut n = 0i64;
     while let Some(row) = rows.try_next().await? {
         let mut values = Vec::with_capacity(cols.len());
-        for (i, (_, class)) in cols.iter().enumerate() {
-            let column = row.column(i).name().to_string();
+        for (i, (column, class)) in cols.iter().enumerate() {
             let decode = |e: sqlx::Error| Error::Conflict(format!("{table}.{column}: {e}"));
             values.push(match class {
                 ValueClass::Integer => Value::Integer(row.try_get(i).map_err(decode)?),

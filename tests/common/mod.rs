@@ -293,53 +293,20 @@ pub fn db_counts(db: &Path) -> BTreeMap<String, i64> {
     if !db.exists() {
         return BTreeMap::new();
     }
-    let url = format!("sqlite://{}", db.display());
-    block_on(async move {
-        let pool = sqlx::SqlitePool::connect(&url).await.expect("open db");
-        let tables: Vec<String> = sqlx::query_scalar("SELECT name FROM sqlite_master WHERE type = 'table' AND name NOT LIKE '_sqlx%' AND name NOT LIKE 'sqlite_%' ORDER BY name")
-            .fetch_all(&pool)
-            .await
-            .expect("tables");
-        let mut out = BTreeMap::new();
-        for t in tables {
-            let n: i64 =
-                sqlx::query_scalar(sqlx::AssertSqlSafe(format!("SELECT COUNT(*) FROM \"{t}\"")))
-                    .fetch_one(&pool)
-                    .await
-                    .expect("count");
-            out.insert(t, n);
-        }
-        pool.close().await;
-        out
-    })
+    db_counts_url(&format!("sqlite://{}", db.display()))
 }
 
-/// Row counts of every table of the database at `url` (SQLite or Postgres).
+/// Row counts of every table of the database at `url` (SQLite or Postgres),
+/// as `radlab migrate-db` counts them.
 pub fn db_counts_url(url: &str) -> BTreeMap<String, i64> {
-    if let Some(path) = url.strip_prefix("sqlite://") {
-        return db_counts(Path::new(path));
-    }
     let url = url.to_string();
     block_on(async move {
         let pool = radlab_store::connect(&url, 1).await.expect("open db");
-        let tables: Vec<String> = sqlx::query_scalar(
-            "SELECT table_name::text FROM information_schema.tables \
-             WHERE table_schema = 'public' AND table_name NOT LIKE '_sqlx%' ORDER BY table_name",
-        )
-        .fetch_all(&pool)
-        .await
-        .expect("tables");
-        let mut out = BTreeMap::new();
-        for t in tables {
-            let n: i64 =
-                sqlx::query_scalar(sqlx::AssertSqlSafe(format!("SELECT COUNT(*) FROM \"{t}\"")))
-                    .fetch_one(&pool)
-                    .await
-                    .expect("count");
-            out.insert(t, n);
-        }
+        let counts = radlab_store::migrate_db::row_counts(&pool)
+            .await
+            .expect("row counts");
         pool.close().await;
-        out
+        counts
     })
 }
 
