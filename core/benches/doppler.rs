@@ -196,4 +196,70 @@ fn main() {
         n as f64 / boxes.as_secs_f64(),
         n as f64 / (boxes + prep).as_secs_f64()
     );
+    // The doppler stage per scan, as it was (decode, ego, Doppler-only
+    // undistortion of the whole scan, filter of every row, boxes) and as it
+    // is (decode, ego, then only the boxes' sector rows corrected and
+    // filtered from the raw scan: `prepare_raw`).
+    let opts = RadarDecodeOptions::default();
+    let decode = time_it(budget, || {
+        black_box(decode_radar_png(black_box(png), name, &opts).unwrap());
+    });
+    let mut p = EgoParams::published(BETA_DEFAULT_S);
+    p.average_adjacent_pairs = true;
+    let mut ego = EgoVelocityEstimator::new(p, scan.num_bins, scan.resolution_m).unwrap();
+    let ego_t = time_it(budget, || {
+        black_box(ego.estimate(black_box(&scan), None).unwrap());
+    });
+    let mut und = Undistorter::default();
+    let mut corr2 = corr.clone();
+    // The whole-scan path: undistort, filter every row, then the boxes.
+    let mut whole_scan = |est: &mut VehicleDopplerEstimator| {
+        time_it(budget, || {
+            und.undistort_into(
+                &scan,
+                g.vx,
+                g.vy,
+                &UndistortOptions::doppler_only(BETA_DEFAULT_S),
+                &mut corr2,
+            )
+            .unwrap();
+            est.prepare(&corr2).unwrap();
+            for b in &truth.boxes {
+                black_box(est.estimate_box(&corr2, b).unwrap());
+            }
+        })
+    };
+    let recentred = || {
+        VehicleDopplerEstimator::new(
+            VehicleParams::recentred(BETA_DEFAULT_S),
+            scan.num_bins,
+            scan.resolution_m,
+        )
+        .unwrap()
+    };
+    let whole = whole_scan(&mut veh);
+    let whole_rc = whole_scan(&mut recentred());
+    let mut fast = recentred();
+    let lazy = time_it(budget, || {
+        fast.prepare_raw(&scan, g.vx, g.vy).unwrap();
+        for b in &truth.boxes {
+            black_box(fast.estimate_box(&scan, b).unwrap());
+        }
+    });
+    println!(
+        "per-vehicle per scan ({n} boxes): paper method whole-scan {} | recentred whole-scan {} vs raw-scan sector rows {}",
+        ms(whole),
+        ms(whole_rc),
+        ms(lazy)
+    );
+    let before = 2 * decode + ego_t + whole_rc;
+    let after = decode + ego_t + lazy;
+    println!(
+        "doppler stage per scan (recentred): two passes (decode, ego | decode, undistort, filter, boxes) {} = {:.2}x decode; one pass (decode, ego, sector rows) {} = {:.2}x decode (decode {})",
+        ms(before),
+        before.as_secs_f64() / decode.as_secs_f64(),
+        ms(after),
+        after.as_secs_f64() / decode.as_secs_f64(),
+        ms(decode)
+    );
 }

@@ -1,7 +1,8 @@
 //! Per-vehicle Doppler velocity, the paper's sector against radlab's
 //! re-centred sector (issue 18), on simulated drives: share estimated,
 //! share within 2 m/s of the true longitudinal speed, median signed error,
-//! by scenario, speed bin and aspect; then estimates per second.
+//! by scenario, speed bin and aspect; then estimates per second, of the
+//! whole-scan reference path and of the raw-scan fast path (asserted equal).
 //!
 //! `cargo bench -p radlab-core --bench vehicle_doppler` (release) or, for the
 //! accuracy tables only, `cargo bench --profile dev ...`. Environment:
@@ -71,6 +72,7 @@ fn main() {
         .unwrap_or_else(|| vec![201, 202, 203]);
     let methods = SectorMethod::ALL;
     let mut timing = vec![(0usize, 0f64); methods.len()];
+    let mut timing_fast = vec![0f64; methods.len()];
     let mut all_total = vec![Acc::default(); methods.len()];
     for scenario in [Scenario::Highway, Scenario::Urban, Scenario::Mixed] {
         // [method] -> (total, per speed bin, per aspect)
@@ -101,6 +103,8 @@ fn main() {
             let mut ego: Option<EgoVelocityEstimator> = None;
             let mut ests: Vec<Option<VehicleDopplerEstimator>> =
                 methods.iter().map(|_| None).collect();
+            let mut fast: Vec<Option<VehicleDopplerEstimator>> =
+                methods.iter().map(|_| None).collect();
             let mut prior = None;
             let mut ep = EgoParams::published(BETA_DEFAULT_S);
             ep.average_adjacent_pairs = true;
@@ -116,6 +120,7 @@ fn main() {
                 if est.accepted {
                     prior = est.velocity_mps();
                 }
+                let t_und = Instant::now();
                 let corr = doppler::undistort(
                     &scan,
                     est.vx_mps,
@@ -123,6 +128,7 @@ fn main() {
                     &UndistortOptions::doppler_only(BETA_DEFAULT_S),
                 )
                 .unwrap();
+                let und_s = t_und.elapsed().as_secs_f64();
                 for (mi, &method) in methods.iter().enumerate() {
                     let v = ests[mi].get_or_insert_with(|| {
                         VehicleDopplerEstimator::new(
@@ -134,8 +140,26 @@ fn main() {
                     });
                     let t0 = Instant::now();
                     let res = v.estimate_scan(&corr, &t.boxes).unwrap();
-                    timing[mi].1 += t0.elapsed().as_secs_f64();
+                    timing[mi].1 += und_s + t0.elapsed().as_secs_f64();
                     timing[mi].0 += t.boxes.len();
+                    // The fast path: raw scan, sector rows only.
+                    let f = fast[mi].get_or_insert_with(|| {
+                        VehicleDopplerEstimator::new(
+                            VehicleParams::of_method(method, BETA_DEFAULT_S),
+                            scan.num_bins,
+                            scan.resolution_m,
+                        )
+                        .unwrap()
+                    });
+                    let t1 = Instant::now();
+                    f.prepare_raw(&scan, est.vx_mps, est.vy_mps).unwrap();
+                    let res_fast: Vec<_> = t
+                        .boxes
+                        .iter()
+                        .map(|b| f.estimate_box(&scan, b).unwrap())
+                        .collect();
+                    timing_fast[mi] += t1.elapsed().as_secs_f64();
+                    assert_eq!(res_fast, res, "fast path differs from the reference");
                     for (b, r) in t.boxes.iter().zip(&res) {
                         let v_true = b.vx.unwrap() * b.yaw.cos() + b.vy.unwrap() * b.yaw.sin();
                         let sb = (0..5)
@@ -195,11 +219,15 @@ fn main() {
     }
     for (mi, m) in methods.iter().enumerate() {
         let (n, s) = timing[mi];
+        let f = timing_fast[mi];
         println!(
-            "per-vehicle [{}]: {n} boxes in {:.3} s = {:.0} estimates/s (one core, scan filtering included)",
+            "per-vehicle [{}]: {n} boxes; whole-scan path (undistort + filter every row + boxes) {:.3} s = {:.0} estimates/s; \
+             raw-scan fast path (sector rows only, identical estimates) {:.3} s = {:.0} estimates/s (one core)",
             m.as_str(),
             s,
-            n as f64 / s.max(1e-9)
+            n as f64 / s.max(1e-9),
+            f,
+            n as f64 / f.max(1e-9)
         );
     }
     println!("drives: {seconds} s, seeds {seeds:?} (not tuned on)");

@@ -1044,3 +1044,124 @@ fn recentred_sector_removes_the_highway_bias() {
         }
     }
 }
+
+/// The per-vehicle fast path ([`VehicleDopplerEstimator::prepare_raw`]:
+/// the raw scan, rows corrected and filtered only inside the boxes'
+/// sectors; the sparse correlation) gives exactly the estimates of the
+/// reference path ([`VehicleDopplerEstimator::prepare`] on the whole
+/// ego-Doppler-corrected scan, the direct correlation), for both sector
+/// methods, on a highway and an urban drive, with
+/// the estimated ego velocity and with zero (where rows need no shift).
+#[test]
+fn lazy_raw_rows_equal_the_corrected_scan_path() {
+    use radlab_core::doppler::SectorMethod;
+    let mut compared = 0usize;
+    let mut estimated = 0usize;
+    for (scenario, seed) in [(Scenario::Highway, 21u64), (Scenario::Urban, 22)] {
+        let d = drive(scenario, 3.0, seed);
+        let s0 = &d.scans[0];
+        let mut ep = EgoParams::published(BETA_DEFAULT_S);
+        ep.average_adjacent_pairs = true;
+        let mut ego = EgoVelocityEstimator::new(ep, s0.num_bins, s0.resolution_m).unwrap();
+        for method in SectorMethod::ALL {
+            let vp = VehicleParams::of_method(method, BETA_DEFAULT_S);
+            let mut reference =
+                VehicleDopplerEstimator::new(vp, s0.num_bins, s0.resolution_m).unwrap();
+            reference.set_direct_xcorr(true);
+            let mut fast = VehicleDopplerEstimator::new(vp, s0.num_bins, s0.resolution_m).unwrap();
+            let mut prior = None;
+            for (scan, t) in d.scans.iter().zip(&d.truth.scans) {
+                let e = ego.estimate(scan, prior).unwrap();
+                if e.accepted {
+                    prior = e.velocity_mps();
+                }
+                for (vx, vy) in [(e.vx_mps, e.vy_mps), (0.0, 0.0)] {
+                    let corr = doppler::undistort(
+                        scan,
+                        vx,
+                        vy,
+                        &UndistortOptions::doppler_only(BETA_DEFAULT_S),
+                    )
+                    .unwrap();
+                    let want = reference.estimate_scan(&corr, &t.boxes).unwrap();
+                    fast.prepare_raw(scan, vx, vy).unwrap();
+                    for (b, w) in t.boxes.iter().zip(&want) {
+                        let got = fast.estimate_box(scan, b).unwrap();
+                        assert_eq!(&got, w, "{scenario} {method} scan {}", scan.timestamp_us());
+                        compared += 1;
+                        estimated += usize::from(got.v_long_mps.is_some());
+                    }
+                }
+            }
+        }
+    }
+    eprintln!("{compared} box estimates compared, {estimated} with a speed");
+    assert!(
+        compared > 200 && estimated > compared / 3,
+        "{compared} / {estimated}"
+    );
+    // An unprepared scan and a non-finite velocity are errors.
+    let d = drive(Scenario::Highway, 0.5, 23);
+    let s = &d.scans[0];
+    let mut est = VehicleDopplerEstimator::new(
+        VehicleParams::recentred(BETA_DEFAULT_S),
+        s.num_bins,
+        s.resolution_m,
+    )
+    .unwrap();
+    assert!(est.prepare_raw(s, f64::NAN, 0.0).is_err());
+    if let Some(b) = d.truth.scans[0].boxes.first() {
+        assert!(est.estimate_box(s, b).is_err());
+    }
+}
+
+/// The sparse blocked correlation equals the direct one bit for bit (up to
+/// the sign of a zero) on random rows: every length from 1 to 300 around
+/// the pads used (5, 100), densities from empty to full, non-negative
+/// (filtered rows) and signed values.
+#[test]
+fn sparse_correlation_equals_the_direct_one() {
+    use radlab_core::doppler::correlate::{SparseXcorr, normalized_xcorr_sparse};
+    let mut rng = ChaCha8Rng::seed_from_u64(18);
+    let mut scratch = SparseXcorr::default();
+    let (mut want, mut got) = (Vec::new(), Vec::new());
+    let mut cases = 0;
+    for n in (1..300).step_by(7).chain([100, 101, 201, 202]) {
+        for pad in [5usize, 100] {
+            for density in [0.0, 0.05, 0.3, 1.0] {
+                for signed in [false, true] {
+                    let mut row = |_: usize| -> Vec<f32> {
+                        (0..n)
+                            .map(|_| {
+                                if rng.random::<f64>() < density {
+                                    let v: f32 = rng.random_range(0.01..50.0);
+                                    if signed && rng.random::<bool>() {
+                                        -v
+                                    } else {
+                                        v
+                                    }
+                                } else {
+                                    0.0
+                                }
+                            })
+                            .collect()
+                    };
+                    let (a, b) = (row(0), row(1));
+                    normalized_xcorr_direct(&a, &b, pad, &mut want);
+                    normalized_xcorr_sparse(&a, &b, pad, &mut scratch, &mut got);
+                    assert_eq!(want.len(), 2 * pad + 1);
+                    assert_eq!(got.len(), want.len(), "n {n} pad {pad}");
+                    for (i, (w, g)) in want.iter().zip(&got).enumerate() {
+                        assert!(
+                            w == g && (*w == 0.0 || w.to_bits() == g.to_bits()),
+                            "n {n} pad {pad} density {density} signed {signed} lag {}: {w} vs {g}",
+                            i as i64 - pad as i64
+                        );
+                    }
+                    cases += 1;
+                }
+            }
+        }
+    }
+    assert!(cases > 300, "{cases}");
+}

@@ -700,6 +700,20 @@ impl RowCorrelator {
     }
 }
 
+/// `c / sqrt(e_a · e_b(d))`, the correlation sum `c` at lag `d` normalised
+/// by the template energy `e_a` and the energy of the overlapping part of
+/// `b` (from its prefix sums of squares over `n` samples); 0 where the
+/// denominator vanishes. Shared by the direct and the sparse forms.
+fn normalise(c: f64, e_a: f64, prefix: &[f64], n: usize, d: i64) -> f32 {
+    let e_b = if d >= 0 {
+        prefix[n] - prefix[(d as usize).min(n)]
+    } else {
+        prefix[(n as i64 + d).max(0) as usize]
+    };
+    let denom = (e_a * e_b).sqrt();
+    if denom > 0.0 { (c / denom) as f32 } else { 0.0 }
+}
+
 /// Direct (O(N·pad)) normalised cross-correlation of template `a` against
 /// `b` zero-padded by `pad` on both sides: `out[d + pad]` for d in
 /// −pad..=pad is `Σ_k a[k] b[k+d] / sqrt(Σ a² · Σ_k b[k+d]²)` (OpenCV
@@ -723,13 +737,81 @@ pub fn normalized_xcorr_direct(a: &[f32], b: &[f32], pad: usize, out: &mut Vec<f
         for k in k0..k1.max(k0) {
             c += f64::from(a[k]) * f64::from(b[(k as i64 + d) as usize]);
         }
-        let e_b = if d >= 0 {
-            prefix[n] - prefix[(d as usize).min(n)]
-        } else {
-            prefix[(n as i64 + d).max(0) as usize]
-        };
-        let denom = (e_a * e_b).sqrt();
-        out.push(if denom > 0.0 { (c / denom) as f32 } else { 0.0 });
+        out.push(normalise(c, e_a, &prefix, n, d));
+    }
+}
+
+/// Scratch of [`normalized_xcorr_sparse`] (reused across calls).
+#[derive(Debug, Clone, Default)]
+pub struct SparseXcorr {
+    /// `b` as f64, `pad` zeros on both sides plus one block of slack.
+    b_pad: Vec<f64>,
+    /// Non-zero samples of `a`: (index, value).
+    nz: Vec<(usize, f64)>,
+    prefix: Vec<f64>,
+}
+
+/// Lags computed together by [`normalized_xcorr_sparse`]: independent
+/// accumulators (the sums of different lags do not wait on each other).
+const XCORR_BLOCK: usize = 8;
+
+/// [`normalized_xcorr_direct`], fast: the same sums over the non-zero
+/// samples of `a` only (the filtered rows are mostly zero), for
+/// [`XCORR_BLOCK`] lags at a time, with `b` zero-padded instead of a
+/// bounds check per lag.
+///
+/// Equal to the direct form bit for bit up to the sign of a zero: every
+/// lag's correlation sum adds the same products in the same order (k
+/// increasing, f64, no fused multiply-add); the skipped and the padded
+/// terms are products with a zero, and adding ±0 leaves a sum unchanged
+/// (`tests/doppler.rs` compares the two on random inputs).
+pub fn normalized_xcorr_sparse(
+    a: &[f32],
+    b: &[f32],
+    pad: usize,
+    scratch: &mut SparseXcorr,
+    out: &mut Vec<f32>,
+) {
+    let n = a.len().min(b.len());
+    out.clear();
+    let e_a: f64 = a[..n].iter().map(|&x| f64::from(x) * f64::from(x)).sum();
+    let prefix = &mut scratch.prefix;
+    prefix.clear();
+    prefix.push(0.0);
+    for k in 0..n {
+        let last = prefix[k];
+        prefix.push(last + f64::from(b[k]) * f64::from(b[k]));
+    }
+    scratch.nz.clear();
+    scratch.nz.extend(
+        a[..n]
+            .iter()
+            .enumerate()
+            .filter(|(_, x)| **x != 0.0)
+            .map(|(k, &x)| (k, f64::from(x))),
+    );
+    let b_pad = &mut scratch.b_pad;
+    b_pad.clear();
+    b_pad.resize(n + 2 * pad + XCORR_BLOCK, 0.0);
+    for k in 0..n {
+        b_pad[pad + k] = f64::from(b[k]);
+    }
+    let lags = 2 * pad + 1;
+    let mut first = 0usize;
+    while first < lags {
+        // Lags d = first - pad + j; b[k + d] is b_pad[k + first + j].
+        let mut acc = [0f64; XCORR_BLOCK];
+        for &(k, x) in &scratch.nz {
+            let w = &b_pad[k + first..k + first + XCORR_BLOCK];
+            for j in 0..XCORR_BLOCK {
+                acc[j] += x * w[j];
+            }
+        }
+        for (j, &c) in acc.iter().enumerate().take(lags - first) {
+            let d = (first + j) as i64 - pad as i64;
+            out.push(normalise(c, e_a, prefix, n, d));
+        }
+        first += XCORR_BLOCK;
     }
 }
 

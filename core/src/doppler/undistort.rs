@@ -111,6 +111,41 @@ fn shift_row(src: &[u8], dst: &mut [u8], db: f64) {
     }
 }
 
+/// The ego-Doppler range shift of row `j` of `scan`, bins: the row measured
+/// a static return at range `r − shift · res` (`s_j β u_j / res`, module
+/// docs).
+#[inline]
+fn doppler_shift_bins(scan: &RadarScan, j: usize, vx_mps: f64, vy_mps: f64, beta_s: f64) -> f64 {
+    let a = scan.azimuth_rad(j);
+    let u = vx_mps * a.cos() + vy_mps * a.sin();
+    let s = if scan.chirp(j) == Chirp::Up {
+        1.0
+    } else {
+        -1.0
+    };
+    s * beta_s * u / scan.resolution_m
+}
+
+/// Row `j` of the ego-Doppler-corrected scan ([`UndistortOptions::doppler_only`])
+/// into `dst` (`scan.num_bins` bytes): the same bytes as row `j` of
+/// [`undistort`]'s output, computed for one row (the per-vehicle estimator
+/// corrects only the rows of its boxes' sectors). The caller checks the
+/// velocity and β (as [`Undistorter::undistort_into`] does).
+pub fn doppler_correct_row(
+    scan: &RadarScan,
+    j: usize,
+    vx_mps: f64,
+    vy_mps: f64,
+    beta_s: f64,
+    dst: &mut [u8],
+) {
+    shift_row(
+        scan.row_power(j),
+        dst,
+        -doppler_shift_bins(scan, j, vx_mps, vy_mps, beta_s),
+    );
+}
+
 /// Returns the corrected copy of `scan` for radar ego velocity
 /// `(vx_mps, vy_mps)` (estimated or ground truth).
 pub fn undistort(
@@ -282,16 +317,8 @@ impl Undistorter {
         out.power.resize(m * nb, 0);
         // Doppler range shift of each row in bins: r_meas = r − shift.
         self.shift_bins.clear();
-        self.shift_bins.extend((0..m).map(|j| {
-            let a = scan.azimuth_rad(j);
-            let u = vx_mps * a.cos() + vy_mps * a.sin();
-            let s = if scan.chirp(j) == Chirp::Up {
-                1.0
-            } else {
-                -1.0
-            };
-            s * beta * u / res
-        }));
+        self.shift_bins
+            .extend((0..m).map(|j| doppler_shift_bins(scan, j, vx_mps, vy_mps, beta)));
         if !opts.motion {
             for j in 0..m {
                 let dst = &mut out.power[j * nb..(j + 1) * nb];

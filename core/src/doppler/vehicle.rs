@@ -62,6 +62,18 @@
 //! in their crops whatever the speed. When the crop is centred the lag is
 //! unbiased, so the true velocity is the fixed point the passes move toward.
 //!
+//! # Fast path
+//!
+//! [`VehicleDopplerEstimator::prepare_raw`] takes the raw scan and the ego
+//! velocity and corrects and filters a row only when a box's sector first
+//! needs it (about a tenth of the rows of a scan with ten vehicles); the
+//! whole-scan form, [`VehicleDopplerEstimator::prepare`] on the output of
+//! [`super::undistort()`], is kept as its reference and gives identical
+//! estimates (`tests/doppler.rs`). Each pair is correlated by
+//! [`normalized_xcorr_sparse`] (the direct sums over the non-zero samples
+//! only, eight lags at a time); [`normalized_xcorr_direct`] stays as its
+//! reference ([`VehicleDopplerEstimator::set_direct_xcorr`]).
+//!
 //! # Uncertainty (`v_long_std`)
 //!
 //! From the spread of the pair solutions around equation 3: with residuals
@@ -72,7 +84,10 @@
 //! pair noise estimated from the pairs themselves, floored by the lag
 //! quantisation (a perfect fit of integer lags is not a zero error).
 
-use super::correlate::{FilteredScan, PreprocessParams, RowCorrelator, normalized_xcorr_direct};
+use super::correlate::{
+    FilteredScan, PreprocessParams, RowCorrelator, SparseXcorr, normalized_xcorr_direct,
+    normalized_xcorr_sparse,
+};
 use super::pair_velocity_mps;
 use crate::boreas::radar::{Chirp, RadarScan};
 use crate::labels::{DopplerEstimate, LabelBox};
@@ -310,16 +325,42 @@ pub fn top_peaks(corr: &[f32], pad: usize, k: usize, out: &mut Vec<(i32, f32)>) 
     out.truncate(k);
 }
 
-/// Per-vehicle Doppler estimator: filters a corrected scan once
-/// ([`Self::prepare`]) and then estimates any number of boxes.
+/// Where the filtered rows come from.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum RowSource {
+    /// Every row filtered from an ego-Doppler-corrected scan
+    /// ([`VehicleDopplerEstimator::prepare`]).
+    Corrected,
+    /// Rows corrected and filtered on first use from the raw scan and
+    /// this ego velocity (m/s) ([`VehicleDopplerEstimator::prepare_raw`]).
+    Raw { vx_mps: f64, vy_mps: f64 },
+}
+
+/// Per-vehicle Doppler estimator: prepares a scan once ([`Self::prepare`]
+/// or [`Self::prepare_raw`]) and then estimates any number of boxes.
 #[derive(Debug)]
 pub struct VehicleDopplerEstimator {
     params: VehicleParams,
     correlator: RowCorrelator,
     filtered: FilteredScan,
+    /// Whether row i of `filtered` holds its filtered row.
+    ready: Vec<bool>,
+    source: RowSource,
+    /// One corrected row (the raw source).
+    row_buf: Vec<u8>,
     prepared_timestamp_us: Option<i64>,
     corr: Vec<f32>,
+    xcorr: SparseXcorr,
+    /// Use [`normalized_xcorr_direct`] (the reference) instead of
+    /// [`normalized_xcorr_sparse`].
+    direct_xcorr: bool,
     peaks: Vec<(i32, f32)>,
+}
+
+/// Whether row `row` of `scan` lies in the azimuth extent of `sec`.
+fn row_in_sector(scan: &RadarScan, sec: &Sector, row: usize) -> bool {
+    let rel = wrap_pi(scan.azimuth_rad(row) - sec.az_center_rad);
+    rel >= sec.az_lo_rad && rel <= sec.az_hi_rad
 }
 
 impl VehicleDopplerEstimator {
@@ -335,17 +376,99 @@ impl VehicleDopplerEstimator {
             params,
             correlator: RowCorrelator::new(params.preprocess, num_bins, resolution_m)?,
             filtered: FilteredScan::default(),
+            ready: Vec::new(),
+            source: RowSource::Corrected,
+            row_buf: Vec::new(),
             prepared_timestamp_us: None,
             corr: Vec::new(),
+            xcorr: SparseXcorr::default(),
+            direct_xcorr: false,
             peaks: Vec::new(),
         })
     }
 
-    /// Filters the rows of the ego-Doppler-corrected `scan`.
+    /// Correlate every pair with [`normalized_xcorr_direct`] (`true`, the
+    /// reference) or [`normalized_xcorr_sparse`] (`false`, the default; the
+    /// same values up to the sign of a zero).
+    pub fn set_direct_xcorr(&mut self, direct: bool) {
+        self.direct_xcorr = direct;
+    }
+
+    /// Filters every row of the ego-Doppler-corrected `scan` (the
+    /// reference form of [`Self::prepare_raw`]).
     pub fn prepare(&mut self, scan: &RadarScan) -> Result<()> {
         self.correlator.filter_scan(scan, &mut self.filtered)?;
+        self.ready.clear();
+        self.ready.resize(scan.num_azimuths(), true);
+        self.source = RowSource::Corrected;
         self.prepared_timestamp_us = Some(scan.timestamp_us());
         Ok(())
+    }
+
+    /// Prepares the **raw** `scan` with radar ego velocity `(vx_mps,
+    /// vy_mps)`: a row is ego-Doppler corrected
+    /// ([`super::undistort::doppler_correct_row`]) and filtered only when a
+    /// box's sector first needs it, so a scan costs its boxes' rows, not
+    /// the whole scan's undistortion and filter. Then pass the raw scan to
+    /// [`Self::estimate_box`]: the estimates equal those of
+    /// [`Self::prepare`] on `undistort(scan, vx, vy, doppler_only(β))`
+    /// (the same row arithmetic; tested in `tests/doppler.rs`).
+    pub fn prepare_raw(&mut self, scan: &RadarScan, vx_mps: f64, vy_mps: f64) -> Result<()> {
+        if !(vx_mps.is_finite() && vy_mps.is_finite()) {
+            return Err(Error::invalid(
+                "ego velocity",
+                format!("must be finite, got ({vx_mps}, {vy_mps}) m/s"),
+            ));
+        }
+        let (m, nb) = (scan.num_azimuths(), scan.num_bins);
+        if nb != self.correlator.num_bins() || scan.power.len() != m * nb {
+            return Err(Error::invalid(
+                "radar scan",
+                format!(
+                    "{m} rows x {nb} bins ({} power bytes); the Doppler correlator was built for {} bins",
+                    scan.power.len(),
+                    self.correlator.num_bins()
+                ),
+            ));
+        }
+        let n = self.correlator.window_len();
+        self.filtered.first_bin = self.correlator.first_bin();
+        self.filtered.len = n;
+        self.filtered.rows.resize(m * n, 0.0);
+        self.filtered.nonzero.clear();
+        self.filtered.nonzero.resize(m, false);
+        self.ready.clear();
+        self.ready.resize(m, false);
+        self.row_buf.resize(nb, 0);
+        self.source = RowSource::Raw { vx_mps, vy_mps };
+        self.prepared_timestamp_us = Some(scan.timestamp_us());
+        Ok(())
+    }
+
+    /// Makes every row of sector `sec` ready (raw source: corrects and
+    /// filters the ones not yet done).
+    fn ensure_sector_rows(&mut self, scan: &RadarScan, sec: &Sector) {
+        let RowSource::Raw { vx_mps, vy_mps } = self.source else {
+            return;
+        };
+        let n = self.filtered.len;
+        for i in 0..scan.num_azimuths() {
+            if self.ready[i] || !row_in_sector(scan, sec, i) {
+                continue;
+            }
+            super::undistort::doppler_correct_row(
+                scan,
+                i,
+                vx_mps,
+                vy_mps,
+                self.params.beta_s,
+                &mut self.row_buf,
+            );
+            let row = &mut self.filtered.rows[i * n..(i + 1) * n];
+            self.correlator.filter_row(&self.row_buf, row);
+            self.filtered.nonzero[i] = row.iter().any(|&x| x != 0.0);
+            self.ready[i] = true;
+        }
     }
 
     /// [`Self::prepare`] then [`Self::estimate_box`] for every box.
@@ -358,7 +481,8 @@ impl VehicleDopplerEstimator {
         boxes.iter().map(|b| self.estimate_box(scan, b)).collect()
     }
 
-    /// Estimates box `b` in the prepared scan `scan`.
+    /// Estimates box `b` in the prepared scan `scan` (the scan given to
+    /// [`Self::prepare`] or [`Self::prepare_raw`]).
     pub fn estimate_box(&mut self, scan: &RadarScan, b: &LabelBox) -> Result<VehicleDopplerResult> {
         if self.prepared_timestamp_us != Some(scan.timestamp_us())
             || self.filtered.num_rows() != scan.num_azimuths()
@@ -401,6 +525,7 @@ impl VehicleDopplerEstimator {
             ));
         }
         let (c0, c1) = (k0 - w0, k1 - w0);
+        self.ensure_sector_rows(scan, &sec);
         let first = self.pass(scan, b, &sec, c0, c1, None);
         if p.method == SectorMethod::Paper {
             return Ok(first);
@@ -457,10 +582,7 @@ impl VehicleDopplerEstimator {
     ) -> VehicleDopplerResult {
         let p = self.params;
         let len = self.filtered.len as i64;
-        let in_sector = |row: usize| {
-            let rel = wrap_pi(scan.azimuth_rad(row) - sec.az_center_rad);
-            rel >= sec.az_lo_rad && rel <= sec.az_hi_rad
-        };
+        let in_sector = |row: usize| row_in_sector(scan, sec, row);
         // Crop offset of a row, bins: +β v̂ c on up-chirps, −β v̂ c on
         // down-chirps, kept inside the filtered window.
         let offset = |row: usize| -> i64 {
@@ -489,7 +611,11 @@ impl VehicleDopplerEstimator {
             if a.iter().all(|&x| x == 0.0) || bb.iter().all(|&x| x == 0.0) {
                 continue;
             }
-            normalized_xcorr_direct(a, bb, pad, &mut self.corr);
+            if self.direct_xcorr {
+                normalized_xcorr_direct(a, bb, pad, &mut self.corr);
+            } else {
+                normalized_xcorr_sparse(a, bb, pad, &mut self.xcorr, &mut self.corr);
+            }
             top_peaks(&self.corr, pad, p.max_peaks, &mut self.peaks);
             if self.peaks.is_empty() {
                 continue;
