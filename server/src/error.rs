@@ -92,10 +92,14 @@ pub enum ApiError {
     Unprocessable(UnprocessableKind, String),
     /// 500: `cause` is logged with the request id, never answered.
     Internal { cause: String },
+    /// 503 with `Retry-After`: the database or disk cannot take the write
+    /// now (locked past the busy timeout, read-only, full); nothing was
+    /// written, and the same request can succeed later.
+    Unavailable(radlab_store::Unavailable, String),
 }
 
 /// Every `(status, code)` an error response can carry.
-pub const CODES: [(u16, &str); 28] = [
+pub const CODES: [(u16, &str); 31] = [
     (400, "bad_request"),
     (401, "unauthenticated"),
     (403, "forbidden"),
@@ -124,6 +128,9 @@ pub const CODES: [(u16, &str); 28] = [
     (422, "invalid_detections"),
     (428, "precondition_required"),
     (500, "internal"),
+    (503, "database_busy"),
+    (503, "database_read_only"),
+    (503, "storage_full"),
 ];
 
 tokio::task_local! {
@@ -215,6 +222,14 @@ impl ApiError {
                 },
             ),
             ApiError::Internal { .. } => (StatusCode::INTERNAL_SERVER_ERROR, "internal"),
+            ApiError::Unavailable(kind, _) => (
+                StatusCode::SERVICE_UNAVAILABLE,
+                match kind {
+                    radlab_store::Unavailable::Busy => "database_busy",
+                    radlab_store::Unavailable::ReadOnly => "database_read_only",
+                    radlab_store::Unavailable::Full => "storage_full",
+                },
+            ),
         }
     }
 
@@ -242,10 +257,20 @@ impl ApiError {
             | ApiError::PayloadTooLarge(message)
             | ApiError::UnsupportedMediaType(message)
             | ApiError::PreconditionRequired(message)
-            | ApiError::Unprocessable(_, message) => message.clone(),
+            | ApiError::Unprocessable(_, message)
+            | ApiError::Unavailable(_, message) => message.clone(),
             ApiError::Internal { .. } => "internal server error; the cause is in the server log \
                                           under this request id"
                 .to_string(),
+        }
+    }
+
+    /// Seconds a client should wait before retrying (503 only).
+    pub fn retry_after_s(&self) -> Option<u64> {
+        match self {
+            ApiError::Unavailable(radlab_store::Unavailable::Busy, _) => Some(1),
+            ApiError::Unavailable(_, _) => Some(30),
+            _ => None,
         }
     }
 
@@ -317,8 +342,15 @@ impl IntoResponse for ApiError {
         if let ApiError::Internal { cause } = &self {
             tracing::error!(request_id = %request_id, cause = %cause, "internal error");
         }
+        if let ApiError::Unavailable(kind, message) = &self {
+            tracing::warn!(request_id = %request_id, ?kind, %message, "write refused: storage unavailable");
+        }
         let body = self.body(&request_id);
         let mut r = (self.status(), Json(body)).into_response();
+        if let Some(s) = self.retry_after_s() {
+            r.headers_mut()
+                .insert(axum::http::header::RETRY_AFTER, HeaderValue::from(s));
+        }
         if let Ok(h) = HeaderValue::from_str(&request_id) {
             r.headers_mut().insert("x-request-id", h);
         }
@@ -340,6 +372,21 @@ impl From<radlab_core::Error> for ApiError {
 impl From<radlab_store::Error> for ApiError {
     fn from(e: radlab_store::Error) -> Self {
         use radlab_store::Error as E;
+        if let Some(kind) = e.unavailable() {
+            tracing::warn!(cause = %e, "storage unavailable");
+            let message = match kind {
+                radlab_store::Unavailable::Busy => {
+                    "the database is locked by another writer past the busy timeout; nothing was written; retry"
+                }
+                radlab_store::Unavailable::ReadOnly => {
+                    "the database takes no writes now (read-only); nothing was written"
+                }
+                radlab_store::Unavailable::Full => {
+                    "the server's storage is full; nothing was written"
+                }
+            };
+            return ApiError::Unavailable(kind, message.to_string());
+        }
         match &e {
             E::NotFound { .. } => ApiError::NotFound(e.to_string()),
             E::Conflict(_) => ApiError::Conflict(ConflictKind::Exists, e.to_string()),
@@ -445,6 +492,9 @@ mod tests {
             ApiError::Unprocessable(U::InvalidDetections, "m".into()),
             ApiError::PreconditionRequired("m".into()),
             ApiError::internal("m"),
+            ApiError::Unavailable(radlab_store::Unavailable::Busy, "m".into()),
+            ApiError::Unavailable(radlab_store::Unavailable::ReadOnly, "m".into()),
+            ApiError::Unavailable(radlab_store::Unavailable::Full, "m".into()),
         ];
         let got: Vec<(u16, &str)> = all
             .iter()

@@ -41,7 +41,68 @@ pub enum Error {
 /// Result alias of radlab-store.
 pub type Result<T, E = Error> = std::result::Result<T, E>;
 
+/// Why the database or the disk cannot take a write now (a fault, not a bad
+/// request: the same request can succeed later).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Unavailable {
+    /// Another writer holds the lock past the busy timeout (SQLite
+    /// `SQLITE_BUSY` / `SQLITE_LOCKED`, Postgres `55P03` / `40P01`), or no
+    /// pool connection came free in time.
+    Busy,
+    /// The database takes no writes (SQLite `SQLITE_READONLY`, Postgres
+    /// `25006`: a read-only transaction or a standby).
+    ReadOnly,
+    /// The disk is full (SQLite `SQLITE_FULL`, Postgres `53100`, `ENOSPC`
+    /// writing a blob).
+    Full,
+}
+
+/// [`Unavailable`] of a database error, by SQLite result code (primary code
+/// = the low byte of the extended code) or Postgres SQLSTATE.
+fn unavailable_of_db(e: &sqlx::Error) -> Option<Unavailable> {
+    match e {
+        sqlx::Error::PoolTimedOut => return Some(Unavailable::Busy),
+        sqlx::Error::Database(d) => {
+            let code = d.code()?;
+            // A SQLSTATE can be all digits (25006), so the backend decides
+            // how the code reads, not its spelling.
+            if d.try_downcast_ref::<sqlx::postgres::PgDatabaseError>()
+                .is_some()
+            {
+                return match code.as_ref() {
+                    "55P03" | "40P01" | "40001" => Some(Unavailable::Busy),
+                    "25006" => Some(Unavailable::ReadOnly),
+                    "53100" => Some(Unavailable::Full),
+                    _ => None,
+                };
+            }
+            if let Ok(n) = code.parse::<i64>() {
+                return match n & 0xff {
+                    5 | 6 => Some(Unavailable::Busy),
+                    8 => Some(Unavailable::ReadOnly),
+                    13 => Some(Unavailable::Full),
+                    _ => None,
+                };
+            }
+        }
+        _ => {}
+    }
+    None
+}
+
 impl Error {
+    /// Whether this error means the database or disk cannot take the write
+    /// now (answered as 503 with `Retry-After`, not as an internal error).
+    pub fn unavailable(&self) -> Option<Unavailable> {
+        match self {
+            Error::Db(e) => unavailable_of_db(e),
+            Error::Io { source, .. } if source.kind() == std::io::ErrorKind::StorageFull => {
+                Some(Unavailable::Full)
+            }
+            _ => None,
+        }
+    }
+
     pub(crate) fn io(path: impl Into<String>, source: std::io::Error) -> Self {
         Error::Io {
             path: path.into(),

@@ -318,12 +318,13 @@ pub async fn insert_imported_label_version(
                 .map(move |(ordinal, b)| (*t_us, ordinal as i64, b))
         })
         .collect();
+    let backend = crate::Backend::of_conn(conn);
     for chunk in rows.chunks(IMPORT_BOX_CHUNK) {
         let sql = format!(
             "INSERT INTO label_boxes (label_version_id, frame_timestamp_us, ordinal, track_id, class, x, y, z, yaw, l, w, h, \
              vx, vy, score, t_us, doppler_v_long, doppler_pairs_used, doppler_pairs_total, source, doppler_v_long_std, \
              box_id, keyframe) {}",
-            crate::values_placeholders(chunk.len(), 23)
+            crate::values_placeholders(backend, chunk.len(), 23)
         );
         let mut q = sqlx::query(sqlx::AssertSqlSafe(sql));
         for (frame_ts, ordinal, b) in chunk {

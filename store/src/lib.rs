@@ -50,7 +50,7 @@ pub type PoolConn = sqlx::pool::PoolConnection<sqlx::Any>;
 /// A transaction of the pool (derefs to [`DbConn`]).
 pub type Tx = sqlx::Transaction<'static, sqlx::Any>;
 
-pub use error::{Error, Result};
+pub use error::{Error, Result, Unavailable};
 
 /// The embedded migrations, SQLite dialect.
 pub static MIGRATOR_SQLITE: sqlx::migrate::Migrator = sqlx::migrate!("../migrations/sqlite");
@@ -155,7 +155,7 @@ pub async fn connect(db_url: &str, max_connections: u32) -> Result<DbPool> {
                     conn.execute(sqlx::AssertSqlSafe(format!(
                         "PRAGMA journal_mode = WAL; PRAGMA synchronous = NORMAL; \
                          PRAGMA foreign_keys = ON; PRAGMA busy_timeout = {}",
-                        BUSY_TIMEOUT.as_millis()
+                        busy_timeout().as_millis()
                     )))
                     .await?;
                 }
@@ -261,6 +261,16 @@ pub fn blob_store(data_dir: &Path, blobs_url: Option<&str>) -> Result<Arc<dyn Ob
 /// How long a connection waits for another writer's lock.
 pub const BUSY_TIMEOUT: Duration = Duration::from_secs(30);
 
+/// The SQLite busy timeout in use: `RADLAB_BUSY_TIMEOUT_MS` when set (a
+/// whole number of milliseconds), else [`BUSY_TIMEOUT`]. A write that waits
+/// longer for another writer fails as [`error::Unavailable::Busy`].
+pub fn busy_timeout() -> Duration {
+    std::env::var("RADLAB_BUSY_TIMEOUT_MS")
+        .ok()
+        .and_then(|v| v.trim().parse::<u64>().ok())
+        .map_or(BUSY_TIMEOUT, Duration::from_millis)
+}
+
 impl Store {
     /// Whether the database takes a write now, waiting at most `wait` for
     /// another writer; nothing is written. SQLite: the write lock (`BEGIN
@@ -283,7 +293,7 @@ impl Store {
                     Ok(tx) => tx.rollback().await.is_ok(),
                     Err(_) => false,
                 };
-                set_wait(BUSY_TIMEOUT).execute(&mut *conn).await?;
+                set_wait(busy_timeout()).execute(&mut *conn).await?;
                 Ok(ok)
             }
             Backend::Postgres => {
@@ -305,9 +315,14 @@ impl Store {
     }
 }
 
-/// `VALUES ($1, .., $width), ($width+1, ..), ..` for a multi-row INSERT of
-/// `rows` rows (sqlx's `QueryBuilder` writes `?`, which Postgres refuses).
-pub(crate) fn values_placeholders(rows: usize, width: usize) -> String {
+/// `VALUES (.., ..), (.., ..), ..` for a multi-row INSERT of `rows` rows of
+/// `width` columns. Postgres: `$1, .., $width, $width+1, ..` (sqlx's
+/// `QueryBuilder` writes `?`, which Postgres refuses). SQLite: anonymous
+/// `?`, bound by position: sqlx finds each numbered `$N` of a statement
+/// through `sqlite3_bind_parameter_name`, a linear search, so a statement
+/// of thousands of `$N` binds in quadratic time (a 345,000-box label import
+/// over HTTP hit the 120 s request timeout; with `?` it takes 5.4 s).
+pub(crate) fn values_placeholders(backend: Backend, rows: usize, width: usize) -> String {
     let mut sql = String::with_capacity(rows * width * 5 + 8);
     sql.push_str("VALUES ");
     let mut k = 0;
@@ -318,8 +333,13 @@ pub(crate) fn values_placeholders(rows: usize, width: usize) -> String {
             if c > 0 {
                 sql.push_str(", ");
             }
-            sql.push('$');
-            sql.push_str(&k.to_string());
+            match backend {
+                Backend::Postgres => {
+                    sql.push('$');
+                    sql.push_str(&k.to_string());
+                }
+                Backend::Sqlite => sql.push('?'),
+            }
         }
         sql.push(')');
     }
@@ -332,4 +352,23 @@ pub fn now_us() -> i64 {
         .duration_since(std::time::UNIX_EPOCH)
         .unwrap_or_default();
     d.as_micros() as i64
+}
+
+#[cfg(test)]
+mod placeholder_tests {
+    use super::{Backend, values_placeholders};
+
+    #[test]
+    fn multi_row_placeholders_are_positional_on_sqlite_and_numbered_on_postgres() {
+        assert_eq!(
+            values_placeholders(Backend::Sqlite, 2, 3),
+            "VALUES (?, ?, ?), (?, ?, ?)"
+        );
+        assert_eq!(
+            values_placeholders(Backend::Postgres, 2, 3),
+            "VALUES ($1, $2, $3), ($4, $5, $6)"
+        );
+        // A full import chunk on SQLite names no parameter.
+        assert!(!values_placeholders(Backend::Sqlite, 512, 23).contains('$'));
+    }
 }

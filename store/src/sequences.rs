@@ -638,10 +638,11 @@ pub async fn insert_detection_set(
         .iter()
         .flat_map(|(t_us, boxes)| boxes.iter().map(move |b| (*t_us, b)))
         .collect();
+    let backend = crate::Backend::of_conn(conn);
     for chunk in rows.chunks(DETECTION_INSERT_CHUNK) {
         let sql = format!(
             "INSERT INTO detections (detection_set_id, frame_timestamp_us, class, x, y, z, l, w, h, yaw, score, num_points) {}",
-            crate::values_placeholders(chunk.len(), 12)
+            crate::values_placeholders(backend, chunk.len(), 12)
         );
         let mut q = sqlx::query(sqlx::AssertSqlSafe(sql));
         for (t_us, b) in chunk {
