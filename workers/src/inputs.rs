@@ -100,23 +100,18 @@ pub async fn read_chunk<X>(store: &Store, rows: Vec<(RadarScanRow, X)>) -> Resul
     Ok(out)
 }
 
-/// Decode every item and run `f` on it, item k on thread k mod
-/// `states.len()`, each thread with its own state; results in item order.
-pub fn process_chunk<S, X, T, F>(
-    items: Vec<Item<X>>,
-    offset_m: f64,
-    states: &mut [S],
-    f: &F,
-) -> Result<Vec<T>>
+/// Run `f` on every item, item k on thread k mod `states.len()`, each
+/// thread with its own state; results in item order.
+pub fn parallel_map<S, I, T, F>(items: Vec<I>, states: &mut [S], f: &F) -> Result<Vec<T>>
 where
     S: Send,
-    X: Send,
+    I: Send,
     T: Send,
-    F: Fn(&mut S, &RadarScanRow, RadarScan, X) -> Result<T> + Sync,
+    F: Fn(&mut S, I) -> Result<T> + Sync,
 {
     let n = items.len();
     let threads = states.len().max(1);
-    let mut buckets: Vec<Vec<(usize, Item<X>)>> = (0..threads).map(|_| Vec::new()).collect();
+    let mut buckets: Vec<Vec<(usize, I)>> = (0..threads).map(|_| Vec::new()).collect();
     for (k, it) in items.into_iter().enumerate() {
         buckets[k % threads].push((k, it));
     }
@@ -128,13 +123,7 @@ where
                 sc.spawn(move || -> Result<Vec<(usize, T)>> {
                     let mut out = Vec::with_capacity(bucket.len());
                     for (k, it) in bucket {
-                        let opts = RadarDecodeOptions {
-                            resolution_m: Some(it.row.resolution_m),
-                            range_offset_m: offset_m,
-                        };
-                        let scan = decode_radar_png(&it.bytes, &it.rel_path, &opts)?;
-                        drop(it.bytes);
-                        out.push((k, f(st, &it.row, scan, it.extra)?));
+                        out.push((k, f(st, it)?));
                     }
                     Ok(out)
                 })
@@ -155,6 +144,31 @@ where
         .into_iter()
         .map(|t| t.expect("every item processed"))
         .collect())
+}
+
+/// Decode every item and run `f` on it ([`parallel_map`]: item k on
+/// thread k mod `states.len()`); results in item order.
+pub fn process_chunk<S, X, T, F>(
+    items: Vec<Item<X>>,
+    offset_m: f64,
+    states: &mut [S],
+    f: &F,
+) -> Result<Vec<T>>
+where
+    S: Send,
+    X: Send,
+    T: Send,
+    F: Fn(&mut S, &RadarScanRow, RadarScan, X) -> Result<T> + Sync,
+{
+    parallel_map(items, states, &|st: &mut S, it: Item<X>| {
+        let opts = RadarDecodeOptions {
+            resolution_m: Some(it.row.resolution_m),
+            range_offset_m: offset_m,
+        };
+        let scan = decode_radar_png(&it.bytes, &it.rel_path, &opts)?;
+        drop(it.bytes);
+        f(st, &it.row, scan, it.extra)
+    })
 }
 
 // --- files of a sequence directory -------------------------------------------

@@ -5,8 +5,10 @@
 //!
 //! Written by [`super::simulate`] as `radar_detections/<view>/<us>.json`,
 //! one radlab-json document per radar scan (`frame: "radar"`, `kind:
-//! "radar-detections"`, one scan with the scan's `timestamp_us`), so the
-//! files import as prediction versions and the radar tracker and the
+//! "radar-detections"`, one scan with the scan's `timestamp_us`), so a
+//! view's folder imports as one prediction version (`radlab import-labels
+//! SEQ --file radar_detections/<view> --kind predictions`) and the radar
+//! tracker and the
 //! evaluation run on them as on the truth boxes. Detection boxes carry
 //! `class`, `x`, `y`, `yaw`, `l`, `w`, `score` and `t_us` (the truth box's
 //! t* for a detected vehicle; the time of the azimuth row nearest a false

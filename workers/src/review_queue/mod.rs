@@ -20,7 +20,7 @@ use std::time::Instant;
 
 use radlab_core::annotate::POSE_EXTRAPOLATION_US;
 use radlab_core::boreas::RadarScan;
-use radlab_core::doppler::{UndistortOptions, VehicleDopplerEstimator, VehicleParams, undistort};
+use radlab_core::doppler::{VehicleDopplerEstimator, VehicleParams};
 use radlab_core::labels::DopplerEstimate;
 use radlab_core::labels::{LabelBox, LabelFrame};
 use radlab_core::queue::proposals::{Candidate, Proposal, ProposalFinder, ScanInput, persist};
@@ -306,20 +306,23 @@ async fn with_doppler(
              -> Result<
                 Vec<(usize, DopplerEstimate)>,
             > {
-                let corrected = undistort(&scan, vx, vy, &UndistortOptions::doppler_only(beta_s))?;
+                // The raw scan with the ego velocity: only the proposals'
+                // sector rows are corrected and filtered (the same
+                // estimates as on the whole corrected scan).
                 if est.is_none() {
                     *est = Some(VehicleDopplerEstimator::new(
                         vparams,
-                        corrected.num_bins,
-                        corrected.resolution_m,
+                        scan.num_bins,
+                        scan.resolution_m,
                     )?);
                 }
                 let e = est.as_mut().expect("set above");
-                let out = e.estimate_scan(&corrected, &boxes)?;
-                Ok(idx
-                    .into_iter()
-                    .zip(out.iter().map(|r| r.to_label()))
-                    .collect())
+                e.prepare_raw(&scan, vx, vy)?;
+                let mut out = Vec::with_capacity(idx.len());
+                for (i, b) in idx.into_iter().zip(&boxes) {
+                    out.push((i, e.estimate_box(&scan, b)?.to_label()));
+                }
+                Ok(out)
             })?;
             Ok((st, r))
         })
