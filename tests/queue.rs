@@ -87,11 +87,13 @@ fn import_big(env: &Env, seq: i64, scans: usize, per_scan: usize) -> i64 {
     });
     let file = env.path().join(format!("big-{scans}x{per_scan}.json"));
     std::fs::write(&file, serde_json::to_vec(&doc).unwrap()).unwrap();
+    // Synthetic timestamps, not the drive's frames: unchecked.
     let out = env.run(&[
         "import-labels",
         &seq.to_string(),
         "--file",
         file.to_str().unwrap(),
+        "--unchecked",
     ]);
     assert!(out.status.success(), "{}", stderr_of(&out));
     stdout_json(&out)["label_version_id"].as_i64().unwrap()

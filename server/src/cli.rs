@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
-use radlab_core::labels::LabelDocument;
+use radlab_core::labels::{LabelDocument, LabelFrame};
 use radlab_core::metrics::{EvalKind, evaluate, frames_from_documents};
 use radlab_core::sim::{Scenario, SimConfig, SimSink, Weather, simulate};
 use radlab_store::{Store, jobs, labels, now_us, sequences};
@@ -262,13 +262,20 @@ pub enum Command {
         #[command(subcommand)]
         action: SequenceCommand,
     },
-    /// Create a label version from a radlab-json file.
+    /// Create a label version from a radlab-json file, or from a folder of
+    /// them (one document per scan, such as the simulator's
+    /// `radar_detections/<view>/`), checked as strictly as an API import.
     ImportLabels {
         seq: String,
+        /// A radlab-json file, or a folder whose `*.json` files are merged.
         #[arg(long)]
         file: PathBuf,
         #[arg(long)]
         kind: Option<String>,
+        /// Skip the checks against the sequence (scan timestamps, box
+        /// values): for synthetic documents such as benchmark fixtures.
+        #[arg(long)]
+        unchecked: bool,
     },
 }
 
@@ -1105,10 +1112,15 @@ pub async fn run(cli: Cli) -> Result<()> {
             );
             Ok(())
         }
-        Command::ImportLabels { seq, file, kind } => {
+        Command::ImportLabels {
+            seq,
+            file,
+            kind,
+            unchecked,
+        } => {
             let store = Store::open_with(&cli.db, &cli.data_dir, cli.blobs.as_deref()).await?;
             let s = sequences::resolve_sequence(&store.pool, &seq).await?;
-            let id = import_file(&store, s.id, &file, kind, "cli").await?;
+            let id = import_file(&store, s.id, &file, kind, "cli", !unchecked).await?;
             stdout_json(&serde_json::json!({"label_version_id": id}));
             Ok(())
         }
@@ -1123,9 +1135,72 @@ async fn import_file(
     file: &Path,
     kind: Option<String>,
     creator: &str,
+    checked: bool,
 ) -> Result<i64> {
-    let bytes = std::fs::read(file).with_context(|| format!("cannot read {}", file.display()))?;
-    let doc = LabelDocument::from_json_slice(&bytes, &file.display().to_string())?;
+    let (radar_us, lidar_us) = {
+        let mut conn = store.pool.acquire().await?;
+        (
+            sequences::radar_scan_timestamps(&mut conn, sequence_id).await?,
+            sequences::lidar_frame_timestamps(&mut conn, sequence_id).await?,
+        )
+    };
+    let read = |path: &Path| -> Result<LabelDocument> {
+        let name = path.display().to_string();
+        let bytes = std::fs::read(path).with_context(|| format!("cannot read {name}"))?;
+        let doc = LabelDocument::from_json_slice(&bytes, &name)?;
+        let stamps = match doc.frame {
+            LabelFrame::Radar => &radar_us,
+            LabelFrame::Lidar => &lidar_us,
+        };
+        if checked {
+            crate::api::labels::validate_import(&doc, stamps, sequence_id, &name)
+                .map_err(|e| anyhow::anyhow!(e.message()))?;
+        }
+        Ok(doc)
+    };
+    let doc = if file.is_dir() {
+        let mut paths: Vec<PathBuf> = std::fs::read_dir(file)
+            .with_context(|| format!("cannot list {}", file.display()))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.extension().is_some_and(|x| x == "json") && p.is_file())
+            .collect();
+        paths.sort();
+        let mut merged: Option<LabelDocument> = None;
+        let mut seen: std::collections::HashMap<i64, PathBuf> = std::collections::HashMap::new();
+        for p in &paths {
+            let d = read(p)?;
+            for s in &d.scans {
+                if let Some(first) = seen.insert(s.timestamp_us, p.clone()) {
+                    anyhow::bail!(
+                        "{}: scan timestamp_us {} is also in {}; give each scan once",
+                        p.display(),
+                        s.timestamp_us,
+                        first.display()
+                    );
+                }
+            }
+            match &mut merged {
+                None => merged = Some(d),
+                Some(m) => {
+                    if m.frame != d.frame {
+                        anyhow::bail!(
+                            "{}: a {:?}-frame document among {:?}-frame ones",
+                            p.display(),
+                            d.frame,
+                            m.frame
+                        );
+                    }
+                    m.scans.extend(d.scans);
+                }
+            }
+        }
+        let mut m =
+            merged.ok_or_else(|| anyhow::anyhow!("{}: no *.json documents", file.display()))?;
+        m.scans.sort_by_key(|s| s.timestamp_us);
+        m
+    } else {
+        read(file)?
+    };
     let kind_name = kind
         .or(doc.kind.clone())
         .unwrap_or_else(|| "predictions".into());
@@ -1303,6 +1378,7 @@ async fn demo(
             &gt.join("radar_boxes.json"),
             Some("radar".into()),
             "simulator",
+            true,
         )
         .await?;
         let baseline = import_file(
@@ -1311,6 +1387,7 @@ async fn demo(
             &gt.join("radar_boxes_nearest_lidar.json"),
             Some("predictions".into()),
             "simulator",
+            true,
         )
         .await?;
         let mut ids = Vec::new();

@@ -174,7 +174,7 @@ pub async fn import(
             LabelFrame::Radar => &radar_us,
             LabelFrame::Lidar => &lidar_us,
         };
-        validate_import(&doc, stamps, id)?;
+        validate_import(&doc, stamps, id, "request body")?;
         Ok(doc)
     })
     .await??;
@@ -228,8 +228,13 @@ fn invalid_import(message: String) -> ApiError {
 /// radar-frame document, its lidar frame timestamps for a lidar-frame one),
 /// each scan appears once, every box has a known class, a plausible size and
 /// position, and a Doppler estimate has `pairs_used <= pairs_total`. The
-/// first problem is a 422 naming `scans[i].boxes[j].field`.
-pub fn validate_import(doc: &LabelDocument, stamps_us: &[i64], sequence_id: i64) -> ApiResult<()> {
+/// first problem is a 422 naming `source` and `scans[i].boxes[j].field`.
+pub fn validate_import(
+    doc: &LabelDocument,
+    stamps_us: &[i64],
+    sequence_id: i64,
+    source: &str,
+) -> ApiResult<()> {
     let what = match doc.frame {
         LabelFrame::Radar => "radar scan",
         LabelFrame::Lidar => "lidar frame",
@@ -241,7 +246,7 @@ pub fn validate_import(doc: &LabelDocument, stamps_us: &[i64], sequence_id: i64)
             Ok(())
         } else {
             Err(invalid_import(format!(
-                "request body: {at} = {v} {unit} is out of range (|value| <= {max})"
+                "{source}: {at} = {v} {unit} is out of range (|value| <= {max})"
             )))
         }
     };
@@ -249,7 +254,7 @@ pub fn validate_import(doc: &LabelDocument, stamps_us: &[i64], sequence_id: i64)
         let t_us = scan.timestamp_us;
         if stamps_us.binary_search(&t_us).is_err() {
             return Err(invalid_import(format!(
-                "request body: scans[{i}].timestamp_us = {t_us}: no {what} of sequence {sequence_id} has this timestamp (a {} document labels the sequence's {what}s)",
+                "{source}: scans[{i}].timestamp_us = {t_us}: no {what} of sequence {sequence_id} has this timestamp (a {} document labels the sequence's {what}s)",
                 match doc.frame {
                     LabelFrame::Radar => "radar-frame",
                     LabelFrame::Lidar => "lidar-frame",
@@ -258,7 +263,7 @@ pub fn validate_import(doc: &LabelDocument, stamps_us: &[i64], sequence_id: i64)
         }
         if let Some(first) = seen.insert(t_us, i) {
             return Err(invalid_import(format!(
-                "request body: scans[{i}].timestamp_us = {t_us}: the same {what} as scans[{first}]; give each scan once"
+                "{source}: scans[{i}].timestamp_us = {t_us}: the same {what} as scans[{first}]; give each scan once"
             )));
         }
         if let Some(e) = scan.ego {
@@ -279,7 +284,7 @@ pub fn validate_import(doc: &LabelDocument, stamps_us: &[i64], sequence_id: i64)
             let at = |field: &str| format!("scans[{i}].boxes[{j}].{field}");
             if BoxClass::parse(&b.class).is_none() {
                 return Err(invalid_import(format!(
-                    "request body: {}: unknown class {:?}; expected one of {:?}",
+                    "{source}: {}: unknown class {:?}; expected one of {:?}",
                     at("class"),
                     b.class,
                     BoxClass::ALL.map(|c| c.as_str())
@@ -290,7 +295,7 @@ pub fn validate_import(doc: &LabelDocument, stamps_us: &[i64], sequence_id: i64)
                     && !(v.is_finite() && v > 0.0 && v <= MAX_IMPORT_BOX_SIZE_M)
                 {
                     return Err(invalid_import(format!(
-                        "request body: {} = {v} m: a size must be in (0, {MAX_IMPORT_BOX_SIZE_M}] m",
+                        "{source}: {} = {v} m: a size must be in (0, {MAX_IMPORT_BOX_SIZE_M}] m",
                         at(field)
                     )));
                 }
@@ -302,7 +307,7 @@ pub fn validate_import(doc: &LabelDocument, stamps_us: &[i64], sequence_id: i64)
             }
             if !b.yaw.is_finite() {
                 return Err(invalid_import(format!(
-                    "request body: {} = {} is not a finite angle",
+                    "{source}: {} = {} is not a finite angle",
                     at("yaw"),
                     b.yaw
                 )));
@@ -316,14 +321,14 @@ pub fn validate_import(doc: &LabelDocument, stamps_us: &[i64], sequence_id: i64)
                 && !(0.0..=1.0).contains(&s)
             {
                 return Err(invalid_import(format!(
-                    "request body: {} = {s}: a score must be in [0, 1]",
+                    "{source}: {} = {s}: a score must be in [0, 1]",
                     at("score")
                 )));
             }
             if let Some(d) = &b.doppler {
                 if d.pairs_used > d.pairs_total {
                     return Err(invalid_import(format!(
-                        "request body: {}: pairs_used {} > pairs_total {}",
+                        "{source}: {}: pairs_used {} > pairs_total {}",
                         at("doppler.pairs_used"),
                         d.pairs_used,
                         d.pairs_total
@@ -336,7 +341,7 @@ pub fn validate_import(doc: &LabelDocument, stamps_us: &[i64], sequence_id: i64)
                     && !(v.is_finite() && v >= 0.0)
                 {
                     return Err(invalid_import(format!(
-                        "request body: {} = {v}: must be a finite number >= 0",
+                        "{source}: {} = {v}: must be a finite number >= 0",
                         at("doppler.v_long_std")
                     )));
                 }

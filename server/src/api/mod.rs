@@ -8,7 +8,7 @@ mod evaluations;
 pub mod extract;
 pub mod images;
 mod jobs;
-mod labels;
+pub(crate) mod labels;
 pub mod middleware;
 mod openapi;
 mod overlays;
