@@ -11,7 +11,7 @@ use std::collections::HashMap;
 use common::{Env, stderr_of, stdout_json};
 use radlab_core::boreas::{RadarDecodeOptions, decode_radar_png};
 use radlab_core::labels::LabelDocument;
-use serde_json::Value;
+use serde_json::{Value, json};
 
 fn median(mut v: Vec<f64>) -> f64 {
     assert!(!v.is_empty());
@@ -385,4 +385,127 @@ fn track_radar_with_three_priors() {
     assert!(mota["groundtruth"].0 >= 0.95, "{mota:?}");
     assert!(mota["groundtruth"].1 < mota["doppler"].1, "{mota:?}");
     assert!(mota["doppler"].1 < mota["zero"].1, "{mota:?}");
+}
+
+/// The doppler stage on a sequence without stored ego velocities estimates
+/// them in its own pass over the scans (each scan decoded once); the
+/// result is the same as an `ego-velocity` job first and the stage after
+/// it: the same ego velocity on every scan and the same `doppler` on every
+/// box, and the same stored ego rows.
+#[test]
+fn one_pass_doppler_equals_ego_job_then_doppler() {
+    let mut docs = Vec::new();
+    for ego_first in [false, true] {
+        let env = Env::new();
+        let (seq, sid) = env.ingest_sim();
+        let truth_v = env.import_truth(&seq, sid);
+        if ego_first {
+            let out = env.run(&["ego-velocity", &sid.to_string()]);
+            assert!(out.status.success(), "{}", stderr_of(&out));
+        }
+        let out = env.run(&["doppler", &truth_v.to_string(), "--wait"]);
+        assert!(out.status.success(), "{}", stderr_of(&out));
+        let res = stdout_json(&out);
+        assert_eq!(
+            res["result"]["ego_estimated_in_pass"],
+            json!(!ego_first),
+            "{res}"
+        );
+        let timing = &res["result"]["timing_s"];
+        assert!(timing["compute"].as_f64().unwrap() > 0.0, "{res}");
+        let v = res["label_version_id"].as_i64().unwrap();
+        let export = env.path().join("doppler.json");
+        let out = env.run(&["export", &v.to_string(), "--out", export.to_str().unwrap()]);
+        assert!(out.status.success(), "{}", stderr_of(&out));
+        let doc = LabelDocument::from_json_slice(&std::fs::read(&export).unwrap(), "doppler.json")
+            .unwrap();
+        let rows = env.scalar(
+            "SELECT COUNT(*) FROM radar_ego_velocities WHERE vx_mps IS NOT NULL AND vy_mps IS NOT NULL",
+        );
+        docs.push((doc, rows));
+    }
+    let ((a, rows_a), (b, rows_b)) = (&docs[0], &docs[1]);
+    assert!(*rows_a > 0);
+    assert_eq!(rows_a, rows_b, "accepted stored ego rows");
+    assert_eq!(a.scans.len(), b.scans.len());
+    let mut estimated = 0;
+    for (sa, sb) in a.scans.iter().zip(&b.scans) {
+        assert_eq!(sa.timestamp_us, sb.timestamp_us);
+        assert_eq!(sa.ego, sb.ego, "scan {}", sa.timestamp_us);
+        assert!(sa.ego.is_some());
+        assert_eq!(sa.boxes.len(), sb.boxes.len());
+        for (ba, bb) in sa.boxes.iter().zip(&sb.boxes) {
+            assert_eq!(ba.doppler, bb.doppler, "scan {}", sa.timestamp_us);
+            estimated += usize::from(ba.doppler.as_ref().is_some_and(|d| d.v_long.is_some()));
+        }
+    }
+    assert!(estimated > 10, "{estimated} estimates");
+}
+
+/// A radar detector view of the simulator (`radar_detections/<view>/`, one
+/// radlab-json document per scan) imports as one predictions version with
+/// `radlab import-labels --file <folder>`, checked as an API import: a file
+/// with an unknown class is refused, naming the file and the box, and
+/// nothing is stored.
+#[test]
+fn a_radar_detector_view_folder_imports_as_one_version() {
+    let env = Env::new();
+    let (seq, sid) = env.ingest_sim();
+    let dir = seq.join("radar_detections/rafd");
+    let mut boxes = 0usize;
+    let mut files = 0usize;
+    for e in std::fs::read_dir(&dir).unwrap() {
+        let p = e.unwrap().path();
+        let d = LabelDocument::from_json_slice(&std::fs::read(&p).unwrap(), "f").unwrap();
+        boxes += d.scans.iter().map(|s| s.boxes.len()).sum::<usize>();
+        files += 1;
+    }
+    assert!(files > 5 && boxes > 0, "{files} files, {boxes} boxes");
+    let v = env.run_json(&[
+        "import-labels",
+        &sid.to_string(),
+        "--file",
+        dir.to_str().unwrap(),
+        "--kind",
+        "predictions",
+    ]);
+    let id = v["label_version_id"].as_i64().unwrap();
+    let n = env.scalar(&format!(
+        "SELECT COUNT(*) FROM label_boxes WHERE label_version_id = {id}"
+    ));
+    assert_eq!(n as usize, boxes);
+    // One bad file: refused, named, nothing stored.
+    let bad_dir = env.path().join("bad_view");
+    common::copy_dir(&dir, &bad_dir);
+    let mut names: Vec<_> = std::fs::read_dir(&bad_dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    names.sort();
+    let victim = names
+        .iter()
+        .find(|p| {
+            let d = LabelDocument::from_json_slice(&std::fs::read(p).unwrap(), "f").unwrap();
+            d.scans.iter().any(|s| !s.boxes.is_empty())
+        })
+        .unwrap()
+        .clone();
+    let text = std::fs::read_to_string(&victim).unwrap();
+    let text = text.replacen("\"class\":\"Car\"", "\"class\":\"Truck\"", 1);
+    assert!(text.contains("Truck"), "no Car box in {}", victim.display());
+    std::fs::write(&victim, text).unwrap();
+    let before = env.db_counts();
+    let out = env.run(&[
+        "import-labels",
+        &sid.to_string(),
+        "--file",
+        bad_dir.to_str().unwrap(),
+        "--kind",
+        "predictions",
+    ]);
+    assert!(!out.status.success());
+    let err = stderr_of(&out);
+    let fname = victim.file_name().unwrap().to_str().unwrap();
+    assert!(err.contains(fname) && err.contains(".class"), "{err}");
+    assert_eq!(env.db_counts(), before);
 }

@@ -21,7 +21,7 @@ use std::net::TcpStream;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use common::{Env, Server, sim_copy, stderr_of};
+use common::{Env, Server, sim_copy, stderr_of, stdout_json};
 use reqwest::StatusCode;
 use serde_json::{Value, json};
 
@@ -633,4 +633,276 @@ async fn an_auth_refusal_keeps_the_connection_alive() {
             .expect("GET on the same client after a refusal");
         assert_eq!(r.status(), StatusCode::OK);
     }
+}
+
+/// The mutations a fault test tries: a job and a label import (each would
+/// add rows). Returns (status, body, Retry-After) of each.
+async fn try_writes(server: &Server, sid: i64) -> Vec<(u16, Value, Option<String>)> {
+    let client = server.client();
+    let doc = json!({"format": "radlab-json", "version": 1, "frame": "radar", "scans": []});
+    let mut out = Vec::new();
+    for (url, body) in [
+        (server.api("/jobs"), json!({"kind": "noop", "params": {}})),
+        (server.api(&format!("/sequences/{sid}/label-versions")), doc),
+    ] {
+        let r = client.post(&url).json(&body).send().await.expect("POST");
+        let status = r.status().as_u16();
+        let retry = r
+            .headers()
+            .get("retry-after")
+            .map(|h| h.to_str().unwrap().to_string());
+        let text = r.text().await.expect("body");
+        let v: Value = serde_json::from_str(&text).unwrap_or_else(|e| panic!("{url}: {e}: {text}"));
+        out.push((status, v, retry));
+    }
+    out
+}
+
+/// `/health`'s status, polled until it is `want` (at most 30 s).
+async fn health_becomes(server: &Server, want: &str) -> Value {
+    let client = server.client();
+    let t0 = Instant::now();
+    loop {
+        let r = client.get(server.api("/health")).send().await;
+        if let Ok(r) = r
+            && r.status() == StatusCode::OK
+        {
+            let v: Value = r.json().await.expect("health json");
+            if v["status"] == want {
+                return v;
+            }
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "health never {want}"
+        );
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+}
+
+/// Every refused write of a fault: 503 with the code, a Retry-After and a
+/// message saying nothing was written.
+fn assert_refused(got: &[(u16, Value, Option<String>)], code: &str) {
+    for (status, body, retry) in got {
+        assert_eq!(*status, 503, "{body}");
+        assert_eq!(body["error"]["code"], code, "{body}");
+        let msg = body["error"]["message"].as_str().unwrap();
+        assert!(msg.contains("nothing was written"), "{msg}");
+        assert!(!msg.contains('/'), "a path in {msg}");
+        assert!(
+            retry.as_deref().is_some_and(|s| s.parse::<u64>().is_ok()),
+            "{retry:?}"
+        );
+    }
+}
+
+/// Fault (issue 20): the SQLite file locked by another writer past the
+/// busy timeout. Every write answers 503 `database_busy` with Retry-After
+/// (not 500), reads still answer, `/health` says degraded, no row is
+/// added; once the lock is released the same writes succeed.
+#[tokio::test(flavor = "multi_thread")]
+async fn a_locked_database_answers_503_and_writes_nothing() {
+    let env = Env::with_postgres(false);
+    let (_, sid) = env.ingest_sim();
+    let server = env.serve_workers(0, &[("RADLAB_BUSY_TIMEOUT_MS", "300")]);
+    let client = server.client();
+    // Another process-like writer: its own connection holding the lock.
+    let url = env.db_url();
+    let locker = radlab_store::connect(&url, 1).await.expect("open");
+    let mut conn = locker.acquire().await.expect("conn");
+    sqlx::query("BEGIN IMMEDIATE")
+        .execute(&mut *conn)
+        .await
+        .expect("lock");
+    let before = env.db_counts();
+    let got = try_writes(&server, sid).await;
+    assert_refused(&got, "database_busy");
+    let (st, seqs) = get_json(&client, &server.api("/sequences")).await;
+    assert_eq!(st, 200, "{seqs}");
+    let h = health_becomes(&server, "degraded").await;
+    assert_eq!(h["database"]["writable"], false, "{h}");
+    assert_eq!(env.db_counts(), before, "a refused write left rows");
+    sqlx::query("ROLLBACK")
+        .execute(&mut *conn)
+        .await
+        .expect("unlock");
+    drop(conn);
+    locker.close().await;
+    health_becomes(&server, "ok").await;
+    let got = try_writes(&server, sid).await;
+    assert!(
+        got.iter().all(|(s, _, _)| (200..300).contains(s)),
+        "{got:?}"
+    );
+    assert_ne!(env.db_counts(), before);
+}
+
+/// Fault (issue 20): a Postgres database that turns read-only under a
+/// running server (`default_transaction_read_only`, the server's sessions
+/// ended so its pool reconnects, as after a failover to a standby). Writes
+/// answer 503 `database_read_only`, `/health` says degraded, no row is
+/// added; writable again, the same writes succeed.
+#[tokio::test(flavor = "multi_thread")]
+async fn a_read_only_postgres_answers_503_and_writes_nothing() {
+    let env = Env::with_postgres(true);
+    let (_, sid) = env.ingest_sim();
+    let server = env.serve_workers(0, &[]);
+    let url = env.db_url();
+    let db = url
+        .rsplit('/')
+        .next()
+        .and_then(|s| s.split('?').next())
+        .unwrap()
+        .to_string();
+    let admin = radlab_store::testdb::postgres_admin_url();
+    let set_read_only = |on: bool| {
+        let (admin, db) = (admin.clone(), db.clone());
+        async move {
+            let pool = radlab_store::connect(&admin, 1).await.expect("admin");
+            sqlx::query(sqlx::AssertSqlSafe(format!(
+                "ALTER DATABASE \"{db}\" SET default_transaction_read_only = {on}"
+            )))
+            .execute(&pool)
+            .await
+            .expect("alter database");
+            sqlx::query(sqlx::AssertSqlSafe(format!(
+                "SELECT CAST(COUNT(pg_terminate_backend(pid)) AS BIGINT) FROM pg_stat_activity \
+                 WHERE datname = '{db}' AND pid <> pg_backend_pid()"
+            )))
+            .execute(&pool)
+            .await
+            .expect("end the server's sessions");
+            pool.close().await;
+        }
+    };
+    set_read_only(true).await;
+    let h = health_becomes(&server, "degraded").await;
+    assert_eq!(h["database"]["writable"], false, "{h}");
+    let before = env.db_counts();
+    let got = try_writes(&server, sid).await;
+    assert_refused(&got, "database_read_only");
+    assert_eq!(env.db_counts(), before, "a refused write left rows");
+    set_read_only(false).await;
+    health_becomes(&server, "ok").await;
+    let got = try_writes(&server, sid).await;
+    assert!(
+        got.iter().all(|(s, _, _)| (200..300).contains(s)),
+        "{got:?}"
+    );
+    assert_ne!(env.db_counts(), before);
+}
+
+/// A small tmpfs mounted at `dir` (unmounted on drop), or `None` where
+/// this process may not mount (then the caller says so and skips).
+struct SmallDisk(PathBuf);
+
+impl SmallDisk {
+    fn mount(dir: &Path, size: &str) -> Option<SmallDisk> {
+        std::fs::create_dir_all(dir).unwrap();
+        let st = std::process::Command::new("mount")
+            .args(["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"])
+            .arg(dir)
+            .status()
+            .ok()?;
+        st.success().then(|| SmallDisk(dir.to_path_buf()))
+    }
+    /// Fill the disk: a file written until the disk refuses more.
+    fn fill(&self) -> PathBuf {
+        let p = self.0.join("filler");
+        let mut f = std::fs::File::create(&p).unwrap();
+        let chunk = vec![0u8; 64 * 1024];
+        while f.write_all(&chunk).is_ok() {}
+        while f.write_all(&chunk[..512]).is_ok() {}
+        p
+    }
+}
+
+impl Drop for SmallDisk {
+    fn drop(&mut self) {
+        let _ = std::process::Command::new("umount")
+            .arg("-l")
+            .arg(&self.0)
+            .status();
+    }
+}
+
+/// Fault (issue 20): the disk holding the database and the data directory
+/// fills up. A label import answers 503 `storage_full` (not 500) and
+/// stores nothing; an export to that disk fails naming its file and leaves
+/// no partial file; a label run's stage fails without a half-written
+/// version; with space again the same import and run succeed.
+#[tokio::test(flavor = "multi_thread")]
+async fn a_full_disk_answers_503_and_leaves_nothing_half_written() {
+    let env = Env::with_postgres(false);
+    let Some(disk) = SmallDisk::mount(&env.path().join("radlab-data"), "24m") else {
+        eprintln!("SKIPPED: this process may not mount a tmpfs (needs root)");
+        return;
+    };
+    let (seq, sid) = env.ingest_sim();
+    let truth_v = env.import_truth(&seq, sid);
+    let server = env.serve_workers(0, &[]);
+    let client = server.client();
+    let doc = std::fs::read(seq.join("groundtruth/radar_boxes.json")).unwrap();
+    let filler = disk.fill();
+    let before = env.db_counts();
+
+    let r = client
+        .post(server.api(&format!("/sequences/{sid}/label-versions?kind=radar")))
+        .header("content-type", "application/json")
+        .body(doc.clone())
+        .send()
+        .await
+        .unwrap();
+    let status = r.status().as_u16();
+    let retry = r.headers().get("retry-after").cloned();
+    let body: Value = r.json().await.unwrap();
+    assert_eq!(status, 503, "{body}");
+    assert_eq!(body["error"]["code"], "storage_full", "{body}");
+    assert!(retry.is_some());
+    assert_eq!(env.db_counts(), before, "a refused import left rows");
+
+    // An export onto the full disk: an error naming the file, no partial file.
+    let out_file = env.path().join("radlab-data/export.ndjson");
+    let o = env.run(&[
+        "export",
+        &truth_v.to_string(),
+        "--format",
+        "ndjson",
+        "--out",
+        out_file.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success(), "an export onto a full disk succeeded");
+    let err = stderr_of(&o);
+    assert!(err.contains("export.ndjson"), "{err}");
+    assert!(!out_file.exists(), "a partial export was left: {err}");
+
+    // A label run: its first stage cannot write; no half-written version.
+    let o = env.run(&["label", &sid.to_string(), "--wait"]);
+    let run = String::from_utf8_lossy(&o.stdout).to_string();
+    assert!(
+        !o.status.success() || run.contains("failed\":[{"),
+        "a label run on a full disk succeeded: {run}"
+    );
+    assert_eq!(
+        env.scalar("SELECT COUNT(*) FROM label_versions WHERE state = 'building'"),
+        0
+    );
+    assert_eq!(env.db_counts()["label_boxes"], before["label_boxes"]);
+
+    // Space again: the same import and a run succeed.
+    std::fs::remove_file(&filler).unwrap();
+    let r = client
+        .post(server.api(&format!("/sequences/{sid}/label-versions?kind=radar")))
+        .header("content-type", "application/json")
+        .body(doc)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 201, "{}", r.text().await.unwrap());
+    let o = env.run(&["label", &sid.to_string(), "--wait"]);
+    assert!(o.status.success(), "{}", stderr_of(&o));
+    let v = stdout_json(&o);
+    assert_eq!(v["failed"], json!([]), "{v}");
+    drop(server);
+    drop(disk);
 }
