@@ -12,7 +12,11 @@
 # Then a label import of IMPORT_BOXES boxes (default 345000, ~100 MB of
 # radlab-json with every optional box field, over the drive's radar scans),
 # timed end to end with curl.
-# Environment: DURATION (s per run), SECONDS_SIM (drive length, default 20),
+# Then mixed routes (scan pages, images, boxes, exports) at each CONNS, and
+# with SOAK_SECONDS > 0 a soak of that mix at 32 connections with the
+# server's memory sampled every minute.
+# Environment: PARTS (default "images mixed import": which parts run),
+# DURATION (s per run), SECONDS_SIM (drive length, default 20),
 # CONNS (default "32 128"), THREADS (wrk threads, default 2), KEEP=1 keeps
 # the scratch directory.
 set -euo pipefail
@@ -92,6 +96,9 @@ run() { # $1: label
     done
 }
 
+want() { case " ${PARTS:-images mixed import} " in *" $1 "*) return 0;; esac; return 1; }
+
+if want images; then
 echo "# cold: image cache off, every request decodes and renders" >&2
 start_server 0
 IDS=$(scan_ids)
@@ -107,7 +114,68 @@ for id in $IDS; do
 done
 run warm
 stop_server
+fi
 
+# Mixed routes, as reviewers and training jobs use them: scan pages, scan
+# images (cache on), a scan's boxes, the label version's export.
+write_mixed_lua() { # $1: label version, $@: scan ids
+    local v=$1; shift
+    cat >"$WORK/mixed.lua" <<EOF
+local ids = {$(echo "$@" | tr ' ' ',')}
+local i = 0
+request = function()
+  i = i + 1
+  local id = ids[(i % #ids) + 1]
+  local k = i % 4
+  local path
+  if k == 0 then path = "/api/v1/sequences/1/radar-scans?limit=50&offset=" .. ((i * 7) % #ids)
+  elseif k == 1 then path = "/api/v1/radar-scans/" .. id .. "/cartesian.png"
+  elseif k == 2 then path = "/api/v1/label-versions/$v/scans?limit=50"
+  else path = "/api/v1/label-versions/$v/export" end
+  return wrk.format("GET", path, {["Authorization"] = "Bearer $TOKEN", ["Accept-Encoding"] = "gzip"})
+end
+done = function(summary, latency, requests)
+  local e = summary.errors
+  io.write(string.format("RESULT requests=%d rps=%.1f p50_ms=%.1f p99_ms=%.1f errors=%d non2xx=%d\n",
+    summary.requests, summary.requests / (summary.duration / 1e6),
+    latency:percentile(50) / 1000, latency:percentile(99) / 1000,
+    e.connect + e.read + e.write + e.timeout, e.status))
+end
+EOF
+}
+
+if want mixed; then
+echo "# mixed: scan pages, images, a version's scans, its export" >&2
+start_server 256
+IDS=${IDS:-$(scan_ids)}
+VERSION=$(curl -sf -H "Authorization: Bearer $TOKEN" "$URL/api/v1/sequences/1/label-versions" |
+    python3 -c 'import json,sys; print(json.load(sys.stdin)["items"][0]["id"])')
+write_mixed_lua "$VERSION" $IDS
+for c in $CONNS; do
+    before=$(rss_kb)
+    line=$(wrk -t"$THREADS" -c"$c" -d"${DURATION}s" --timeout 5s --latency -s "$WORK/mixed.lua" "$URL" | grep '^RESULT')
+    after=$(rss_kb)
+    echo "mixed conns=$c ${line#RESULT } rss_before_mb=$((before / 1024)) rss_after_mb=$((after / 1024))"
+done
+if [ "${SOAK_SECONDS:-0}" -gt 0 ]; then
+    # The soak: the mixed load at 32 connections for SOAK_SECONDS, the
+    # server's resident memory sampled every 60 s.
+    echo "# soak: ${SOAK_SECONDS} s of mixed load at 32 connections" >&2
+    samples="$(($(rss_kb) / 1024))"
+    wrk -t"$THREADS" -c32 -d"${SOAK_SECONDS}s" --timeout 5s --latency -s "$WORK/mixed.lua" "$URL" >"$WORK/soak.out" &
+    WRK_PID=$!
+    while kill -0 "$WRK_PID" 2>/dev/null; do
+        sleep 60
+        if kill -0 "$WRK_PID" 2>/dev/null; then samples="$samples,$(($(rss_kb) / 1024))"; fi
+    done
+    wait "$WRK_PID" || true
+    line=$(grep '^RESULT' "$WORK/soak.out")
+    echo "soak seconds=${SOAK_SECONDS} conns=32 ${line#RESULT } rss_mb_every_60s=[$samples] rss_after_mb=$(($(rss_kb) / 1024))"
+fi
+stop_server
+fi
+
+want import || exit 0
 echo "# label import: $((${IMPORT_BOXES:-345000})) boxes" >&2
 start_server 0
 curl -sf -H "Authorization: Bearer $TOKEN" "$URL/api/v1/sequences/1/radar-scans?limit=10000" >"$WORK/scans.json"
