@@ -21,11 +21,22 @@ fn rt() -> tokio::runtime::Runtime {
         .expect("runtime")
 }
 
-fn pool(env: &Env) -> radlab_store::DbPool {
-    rt().block_on(async {
-        radlab_store::connect(&env.db_url(), 1)
-            .await
-            .expect("open db")
+/// Runs `f` with a fresh one-connection pool on `env`'s database, in one
+/// runtime: a pool must not outlive the runtime its connections were made
+/// in (a Postgres connection's socket belongs to that runtime's reactor;
+/// using it from the next runtime fails with "Tokio context is being
+/// shutdown").
+fn with_pool<T, F, Fut>(env: &Env, f: F) -> T
+where
+    F: FnOnce(radlab_store::DbPool) -> Fut,
+    Fut: std::future::Future<Output = T>,
+{
+    let url = env.db_url();
+    rt().block_on(async move {
+        let p = radlab_store::connect(&url, 1).await.expect("open db");
+        let out = f(p.clone()).await;
+        p.close().await;
+        out
     })
 }
 
@@ -293,13 +304,12 @@ fn two_worker_processes_work_off_1000_jobs_each_exactly_once() {
         1000,
         "a job was claimed twice"
     );
-    let p = pool(&env);
     let worker = if common::on_postgres() {
         "CAST(result_json AS json)->>'worker'"
     } else {
         "json_extract(result_json, '$.worker')"
     };
-    let per_worker: Vec<(String, i64)> = rt().block_on(async {
+    let per_worker: Vec<(String, i64)> = with_pool(&env, |p| async move {
         sqlx::query_as(sqlx::AssertSqlSafe(format!(
             "SELECT {worker}, COUNT(*) FROM jobs GROUP BY 1 ORDER BY 1"
         )))
@@ -477,8 +487,7 @@ fn a_two_second_schedule_with_two_workers_fires_once_per_period() {
     assert_eq!(del, 204);
     assert!(sigterm_and_wait(a).success());
     assert!(sigterm_and_wait(b).success());
-    let p = pool(&env);
-    let runs: Vec<(i64, String)> = rt().block_on(async {
+    let runs: Vec<(i64, String)> = with_pool(&env, |p| async move {
         sqlx::query_as(
             "SELECT id, idempotency_key FROM label_runs WHERE schedule_id = $1 ORDER BY id",
         )
