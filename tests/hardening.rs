@@ -830,7 +830,9 @@ impl Drop for SmallDisk {
 /// fills up. A label import answers 503 `storage_full` (not 500) and
 /// stores nothing; an export to that disk fails naming its file and leaves
 /// no partial file; a label run's stage fails without a half-written
-/// version; with space again the same import and run succeed.
+/// version; a `--copy` ingest is refused as `storage_full` with no rows and
+/// no orphan blobs; with space again the same import, ingest and run
+/// succeed.
 #[tokio::test(flavor = "multi_thread")]
 async fn a_full_disk_answers_503_and_leaves_nothing_half_written() {
     let env = Env::with_postgres(false);
@@ -889,8 +891,40 @@ async fn a_full_disk_answers_503_and_leaves_nothing_half_written() {
     );
     assert_eq!(env.db_counts()["label_boxes"], before["label_boxes"]);
 
-    // Space again: the same import and a run succeed.
+    // A `--copy` ingest whose blobs go to the full disk: refused as
+    // storage_full, no new rows and no orphan blob.
+    let blobs = env.path().join("radlab-data/blobs");
+    let blob_files = || -> Vec<PathBuf> {
+        let mut out = Vec::new();
+        let mut stack = vec![blobs.clone()];
+        while let Some(d) = stack.pop() {
+            let Ok(rd) = std::fs::read_dir(&d) else { continue };
+            for e in rd {
+                let p = e.unwrap().path();
+                if p.is_dir() {
+                    stack.push(p);
+                } else {
+                    out.push(p);
+                }
+            }
+        }
+        out.sort();
+        out
+    };
+    let blobs_before = blob_files();
+    let rows_before = env.db_counts();
+    let seq2 = sim_copy(env.path(), "drive2");
+    let o = env.run(&["ingest", "--copy", "--name", "drive2", seq2.to_str().unwrap()]);
+    let err = stderr_of(&o);
+    assert!(!o.status.success(), "a --copy ingest onto a full disk succeeded");
+    assert!(err.contains("storage_full"), "{err}");
+    assert_eq!(env.db_counts(), rows_before, "a refused ingest left rows: {err}");
+    assert_eq!(blob_files(), blobs_before, "a refused ingest left blobs: {err}");
+
+    // Space again: the same import, ingest and a run succeed.
     std::fs::remove_file(&filler).unwrap();
+    let v = env.run_json(&["ingest", "--copy", "--name", "drive2", seq2.to_str().unwrap()]);
+    assert!(v["sequence_id"].as_i64().is_some(), "{v}");
     let r = client
         .post(server.api(&format!("/sequences/{sid}/label-versions?kind=radar")))
         .header("content-type", "application/json")

@@ -26,6 +26,8 @@ use crate::boreas::{
     encode_lidar_bin, encode_radar_png, parse_label_file, parse_misc_calibrations, parse_pose_csv,
     parse_transform_txt, write_label_file, write_transform_txt,
 };
+use crate::detection_upload::{DetectionUpload, check_view_name, parse_upload};
+use crate::fusion::BoxClass;
 use crate::labels::LabelDocument;
 use crate::ros2::navtech::{
     FftAzimuth, MsgLayout, RadarConfiguration, schema_text_config, schema_text_fft,
@@ -110,6 +112,15 @@ pub const HARNESSES: &[Harness] = &[
         // A ~300-byte box from ~45 bytes of JSON, doubled by vector growth,
         // and the round trip.
         bytes_per_input_byte: 64,
+    },
+    Harness {
+        name: "detections_body",
+        decodes: "detection_upload::parse_upload (POST /sequences/{id}/detections bodies)",
+        run: detections_body,
+        // serde_json's value tree (a 32-byte value from 2 bytes, `[0,0`,
+        // doubled by vector growth; map nodes), the parsed labels and the
+        // round trip's body and second parse.
+        bytes_per_input_byte: 96,
     },
     Harness {
         name: "ros2_msgs",
@@ -259,6 +270,63 @@ pub fn radlab_json(data: &[u8]) {
     let back = LabelDocument::from_json_slice(&json, "fuzz-again.json")
         .expect("a serialised document parses");
     assert_eq!(back, doc, "radlab-json round trip");
+}
+
+/// The lidar frame timestamps the `detections_body` harness validates
+/// against (the seeds use them).
+pub const DETECTION_FRAMES_US: [i64; 4] = [100, 200, 300, 1_600_000_000_000_000];
+
+/// The body `parse_upload` would accept for `upload`.
+fn detection_body_of(upload: &DetectionUpload) -> Vec<u8> {
+    let frames: Vec<serde_json::Value> = upload
+        .frames
+        .iter()
+        .map(|(t_us, boxes)| {
+            let boxes: Vec<serde_json::Value> = boxes
+                .iter()
+                .map(|b| {
+                    serde_json::json!({"class": b.class, "x": b.x, "y": b.y, "z": b.z,
+                        "l": b.l, "w": b.w, "h": b.h, "yaw": b.rotation_z, "score": b.score,
+                        "num_points": b.num_points, "track_id": b.uuid})
+                })
+                .collect();
+            serde_json::json!({"timestamp_us": t_us, "boxes": boxes})
+        })
+        .collect();
+    serde_json::to_vec(&serde_json::json!({"view": upload.view, "frames": frames}))
+        .expect("a body serialises")
+}
+
+/// Detections bodies: parse and validate against [`DETECTION_FRAMES_US`];
+/// an accepted body holds only what the route promises (a safe view name,
+/// known frames each once, known classes, finite values, positive sizes,
+/// scores in [0, 1]) and re-serialises to a body that parses the same.
+pub fn detections_body(data: &[u8]) {
+    let Ok(upload) = parse_upload(data, &DETECTION_FRAMES_US) else {
+        return;
+    };
+    assert!(check_view_name(&upload.view).is_ok(), "accepted view name");
+    assert!(!upload.frames.is_empty(), "accepted an empty frame list");
+    let mut seen = std::collections::BTreeSet::new();
+    for (t_us, boxes) in &upload.frames {
+        assert!(DETECTION_FRAMES_US.contains(t_us), "accepted frame {t_us}");
+        assert!(seen.insert(*t_us), "accepted frame {t_us} twice");
+        for b in boxes {
+            assert!(BoxClass::parse(&b.class).is_some(), "accepted class {:?}", b.class);
+            for v in [b.x, b.y, b.z, b.rotation_z] {
+                assert!(v.is_finite(), "accepted a non-finite pose value {v}");
+            }
+            for s in [b.l, b.w, b.h] {
+                assert!(s.is_finite() && s > 0.0, "accepted size {s}");
+            }
+            let score = b.score.expect("a score");
+            assert!((0.0..=1.0).contains(&score), "accepted score {score}");
+        }
+    }
+    let body = detection_body_of(&upload);
+    let back = parse_upload(&body, &DETECTION_FRAMES_US).expect("a re-serialised body parses");
+    assert_eq!(back.view, upload.view, "view round trip");
+    assert_eq!(back.frames, upload.frames, "detections round trip");
 }
 
 /// Decodes `bytes` as message type `kind` (0 PointCloud2, 1

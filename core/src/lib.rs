@@ -24,6 +24,7 @@
 
 pub mod annotate;
 pub mod boreas;
+pub mod detection_upload;
 pub mod doppler;
 pub mod error;
 pub mod fusion;

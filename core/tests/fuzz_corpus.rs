@@ -120,3 +120,19 @@ fn whole_real_files_replay() {
         }
     }
 }
+
+/// The accept path of the `detections_body` harness is reached: its main
+/// seed is a body the route accepts, with every box kept.
+#[test]
+fn the_detections_seed_is_a_body_the_route_accepts() {
+    let bytes = std::fs::read(repo().join("fuzz/seeds/detections_body/three_frames.json")).unwrap();
+    let upload = radlab_core::detection_upload::parse_upload(
+        &bytes,
+        &radlab_core::fuzzing::DETECTION_FRAMES_US,
+    )
+    .unwrap();
+    assert_eq!(upload.view, "pvrcnn-anchor_sweeps2");
+    let boxes: Vec<usize> = upload.frames.iter().map(|(_, b)| b.len()).collect();
+    assert_eq!(boxes, [0, 3, 1]);
+    assert_eq!(upload.frames[1].1[0].num_points, Some(412));
+}
