@@ -898,7 +898,9 @@ async fn a_full_disk_answers_503_and_leaves_nothing_half_written() {
         let mut out = Vec::new();
         let mut stack = vec![blobs.clone()];
         while let Some(d) = stack.pop() {
-            let Ok(rd) = std::fs::read_dir(&d) else { continue };
+            let Ok(rd) = std::fs::read_dir(&d) else {
+                continue;
+            };
             for e in rd {
                 let p = e.unwrap().path();
                 if p.is_dir() {
@@ -914,16 +916,39 @@ async fn a_full_disk_answers_503_and_leaves_nothing_half_written() {
     let blobs_before = blob_files();
     let rows_before = env.db_counts();
     let seq2 = sim_copy(env.path(), "drive2");
-    let o = env.run(&["ingest", "--copy", "--name", "drive2", seq2.to_str().unwrap()]);
+    let o = env.run(&[
+        "ingest",
+        "--copy",
+        "--name",
+        "drive2",
+        seq2.to_str().unwrap(),
+    ]);
     let err = stderr_of(&o);
-    assert!(!o.status.success(), "a --copy ingest onto a full disk succeeded");
+    assert!(
+        !o.status.success(),
+        "a --copy ingest onto a full disk succeeded"
+    );
     assert!(err.contains("storage_full"), "{err}");
-    assert_eq!(env.db_counts(), rows_before, "a refused ingest left rows: {err}");
-    assert_eq!(blob_files(), blobs_before, "a refused ingest left blobs: {err}");
+    assert_eq!(
+        env.db_counts(),
+        rows_before,
+        "a refused ingest left rows: {err}"
+    );
+    assert_eq!(
+        blob_files(),
+        blobs_before,
+        "a refused ingest left blobs: {err}"
+    );
 
     // Space again: the same import, ingest and a run succeed.
     std::fs::remove_file(&filler).unwrap();
-    let v = env.run_json(&["ingest", "--copy", "--name", "drive2", seq2.to_str().unwrap()]);
+    let v = env.run_json(&[
+        "ingest",
+        "--copy",
+        "--name",
+        "drive2",
+        seq2.to_str().unwrap(),
+    ]);
     assert!(v["sequence_id"].as_i64().is_some(), "{v}");
     let r = client
         .post(server.api(&format!("/sequences/{sid}/label-versions?kind=radar")))

@@ -251,9 +251,7 @@ pub fn parse_upload(body: &[u8], frame_us: &[i64]) -> Result<DetectionUpload, Up
     let frames = match top.get("frames") {
         Some(Value::Array(a)) => a,
         None => {
-            return Err(shape(format!(
-                "view {view:?}: field frames is missing"
-            )));
+            return Err(shape(format!("view {view:?}: field frames is missing")));
         }
         Some(other) => {
             return Err(shape(format!(
@@ -304,9 +302,7 @@ pub fn parse_upload(body: &[u8], frame_us: &[i64]) -> Result<DetectionUpload, Up
         let boxes = match f.get("boxes") {
             Some(Value::Array(a)) => a,
             None => {
-                return Err(shape(format!(
-                    "{at}: field boxes is missing"
-                )));
+                return Err(shape(format!("{at}: field boxes is missing")));
             }
             Some(other) => {
                 return Err(shape(format!(

@@ -312,7 +312,11 @@ pub fn detections_body(data: &[u8]) {
         assert!(DETECTION_FRAMES_US.contains(t_us), "accepted frame {t_us}");
         assert!(seen.insert(*t_us), "accepted frame {t_us} twice");
         for b in boxes {
-            assert!(BoxClass::parse(&b.class).is_some(), "accepted class {:?}", b.class);
+            assert!(
+                BoxClass::parse(&b.class).is_some(),
+                "accepted class {:?}",
+                b.class
+            );
             for v in [b.x, b.y, b.z, b.rotation_z] {
                 assert!(v.is_finite(), "accepted a non-finite pose value {v}");
             }

@@ -68,4 +68,3 @@ pub async fn create(
     let row = seqs::get_detection_set(&state.store.pool, set_id).await?;
     Ok((StatusCode::CREATED, Json(row.into())))
 }
-
