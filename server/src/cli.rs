@@ -1722,3 +1722,66 @@ fn stage_params_from_sets(sets: &[String]) -> anyhow::Result<serde_json::Value> 
     }
     Ok(serde_json::Value::Object(root))
 }
+
+/// The storage fault behind `e`, if one of its causes is a store error
+/// that means the database or disk cannot take the write now.
+fn unavailable_in(e: &anyhow::Error) -> Option<radlab_store::Unavailable> {
+    e.chain().find_map(|cause| {
+        if let Some(s) = cause.downcast_ref::<radlab_store::Error>() {
+            return s.unavailable();
+        }
+        match cause.downcast_ref::<radlab_workers::Error>() {
+            Some(radlab_workers::Error::Store(s)) => s.unavailable(),
+            _ => None,
+        }
+    })
+}
+
+/// What `radlab` prints for a failed command: the error and each cause
+/// that adds something (a cause whose text the message already holds is
+/// not repeated), led by the API's code for a storage fault
+/// (`storage_full: the server's storage is full; ...`).
+pub fn error_text(e: &anyhow::Error) -> String {
+    let mut text = e.to_string();
+    for cause in e.chain().skip(1) {
+        let c = cause.to_string();
+        if !text.contains(&c) {
+            text.push_str(": ");
+            text.push_str(&c);
+        }
+    }
+    match unavailable_in(e) {
+        Some(kind) => format!("{}: {}: {text}", kind.code(), kind.message()),
+        None => text,
+    }
+}
+
+#[cfg(test)]
+mod error_text_tests {
+    use super::*;
+
+    #[test]
+    fn a_full_disk_under_a_blob_write_is_named_once_with_its_code() {
+        let io = std::io::Error::from(std::io::ErrorKind::StorageFull);
+        let blob = object_store::Error::Generic {
+            store: "LocalFileSystem",
+            source: Box::new(io),
+        };
+        let e = anyhow::Error::from(radlab_workers::Error::Store(radlab_store::Error::Blob(
+            blob,
+        )));
+        let text = error_text(&e);
+        assert!(
+            text.starts_with("storage_full: the server's storage is full"),
+            "{text}"
+        );
+        let cause = std::io::Error::from(std::io::ErrorKind::StorageFull).to_string();
+        assert_eq!(text.matches(&cause).count(), 1, "{text}");
+    }
+
+    #[test]
+    fn other_errors_keep_their_causes() {
+        let e = anyhow::anyhow!("inner cause").context("outer message");
+        assert_eq!(error_text(&e), "outer message: inner cause");
+    }
+}

@@ -222,14 +222,7 @@ impl ApiError {
                 },
             ),
             ApiError::Internal { .. } => (StatusCode::INTERNAL_SERVER_ERROR, "internal"),
-            ApiError::Unavailable(kind, _) => (
-                StatusCode::SERVICE_UNAVAILABLE,
-                match kind {
-                    radlab_store::Unavailable::Busy => "database_busy",
-                    radlab_store::Unavailable::ReadOnly => "database_read_only",
-                    radlab_store::Unavailable::Full => "storage_full",
-                },
-            ),
+            ApiError::Unavailable(kind, _) => (StatusCode::SERVICE_UNAVAILABLE, kind.code()),
         }
     }
 
@@ -374,18 +367,7 @@ impl From<radlab_store::Error> for ApiError {
         use radlab_store::Error as E;
         if let Some(kind) = e.unavailable() {
             tracing::warn!(cause = %e, "storage unavailable");
-            let message = match kind {
-                radlab_store::Unavailable::Busy => {
-                    "the database is locked by another writer past the busy timeout; nothing was written; retry"
-                }
-                radlab_store::Unavailable::ReadOnly => {
-                    "the database takes no writes now (read-only); nothing was written"
-                }
-                radlab_store::Unavailable::Full => {
-                    "the server's storage is full; nothing was written"
-                }
-            };
-            return ApiError::Unavailable(kind, message.to_string());
+            return ApiError::Unavailable(kind, kind.message().to_string());
         }
         match &e {
             E::NotFound { .. } => ApiError::NotFound(e.to_string()),

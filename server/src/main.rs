@@ -15,7 +15,7 @@ async fn main() -> std::process::ExitCode {
     match radlab_server::cli::run(cli).await {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", radlab_server::cli::error_text(&e));
             std::process::ExitCode::FAILURE
         }
     }

@@ -90,15 +90,58 @@ fn unavailable_of_db(e: &sqlx::Error) -> Option<Unavailable> {
     None
 }
 
+impl Unavailable {
+    /// The error code the API answers with (spec/interfaces.md, "Errors")
+    /// and the CLI prints.
+    pub fn code(self) -> &'static str {
+        match self {
+            Unavailable::Busy => "database_busy",
+            Unavailable::ReadOnly => "database_read_only",
+            Unavailable::Full => "storage_full",
+        }
+    }
+
+    /// What the caller is told: the fault, and that nothing was written.
+    pub fn message(self) -> &'static str {
+        match self {
+            Unavailable::Busy => {
+                "the database is locked by another writer past the busy timeout; nothing was written; retry"
+            }
+            Unavailable::ReadOnly => {
+                "the database takes no writes now (read-only); nothing was written"
+            }
+            Unavailable::Full => "the server's storage is full; nothing was written",
+        }
+    }
+}
+
+/// Whether `e` or one of its sources is an I/O error of a full disk
+/// (`ENOSPC`, `EDQUOT`): object_store wraps the I/O error of a blob write
+/// one or two levels deep.
+fn storage_full_in_chain(e: &(dyn std::error::Error + 'static)) -> bool {
+    let mut cur: Option<&(dyn std::error::Error + 'static)> = Some(e);
+    while let Some(err) = cur {
+        if let Some(io) = err.downcast_ref::<std::io::Error>()
+            && matches!(
+                io.kind(),
+                std::io::ErrorKind::StorageFull | std::io::ErrorKind::QuotaExceeded
+            )
+        {
+            return true;
+        }
+        cur = err.source();
+    }
+    false
+}
+
 impl Error {
     /// Whether this error means the database or disk cannot take the write
     /// now (answered as 503 with `Retry-After`, not as an internal error).
     pub fn unavailable(&self) -> Option<Unavailable> {
         match self {
             Error::Db(e) => unavailable_of_db(e),
-            Error::Io { source, .. } if source.kind() == std::io::ErrorKind::StorageFull => {
-                Some(Unavailable::Full)
-            }
+            Error::Io { source, .. } if storage_full_in_chain(source) => Some(Unavailable::Full),
+            Error::Blob(e) if storage_full_in_chain(e) => Some(Unavailable::Full),
             _ => None,
         }
     }
