@@ -769,7 +769,11 @@ fn four_worker_processes_drain_10000_jobs_exactly_once_through_ten_kill_9s() {
         let store = radlab_store::Store::open(&url, &data).await.unwrap();
         let mut tx = store.pool.begin().await.unwrap();
         for _ in 0..N {
-            let job = radlab_store::jobs::NewJob::new("noop", json!({"sleep_ms": 10}));
+            // 25 ms a job: 16 slots need at least 15.6 s for the queue,
+            // so all ten kills (about 6 s) fall mid-run even on Postgres,
+            // whose claims are fast (at 10 ms the queue could drain before
+            // the last kills, which then found nothing in hand).
+            let job = radlab_store::jobs::NewJob::new("noop", json!({"sleep_ms": 25}));
             radlab_store::jobs::enqueue_in(&mut tx, &job).await.unwrap();
         }
         tx.commit().await.unwrap();
