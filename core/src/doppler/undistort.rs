@@ -111,11 +111,10 @@ fn shift_row(src: &[u8], dst: &mut [u8], db: f64) {
     }
 }
 
-/// The ego-Doppler range shift of row `j` of `scan`, bins: the row measured
-/// a static return at range `r − shift · res` (`s_j β u_j / res`, module
-/// docs).
+/// The ego-Doppler range shift of row `j` of `scan`, m: the row measures
+/// a static return at range `r − shift` (`s_j β u_j`, module docs).
 #[inline]
-fn doppler_shift_bins(scan: &RadarScan, j: usize, vx_mps: f64, vy_mps: f64, beta_s: f64) -> f64 {
+fn doppler_shift_m(scan: &RadarScan, j: usize, vx_mps: f64, vy_mps: f64, beta_s: f64) -> f64 {
     let a = scan.azimuth_rad(j);
     let u = vx_mps * a.cos() + vy_mps * a.sin();
     let s = if scan.chirp(j) == Chirp::Up {
@@ -123,7 +122,15 @@ fn doppler_shift_bins(scan: &RadarScan, j: usize, vx_mps: f64, vy_mps: f64, beta
     } else {
         -1.0
     };
-    s * beta_s * u / scan.resolution_m
+    s * beta_s * u
+}
+
+/// The ego-Doppler range shift of row `j` of `scan`, bins: the row measured
+/// a static return at range `r − shift · res` (`s_j β u_j / res`, module
+/// docs).
+#[inline]
+fn doppler_shift_bins(scan: &RadarScan, j: usize, vx_mps: f64, vy_mps: f64, beta_s: f64) -> f64 {
+    doppler_shift_m(scan, j, vx_mps, vy_mps, beta_s) / scan.resolution_m
 }
 
 /// Row `j` of the ego-Doppler-corrected scan ([`UndistortOptions::doppler_only`])
@@ -514,16 +521,7 @@ pub fn undistort_reference(
     let beta = if opts.doppler { opts.beta_s } else { 0.0 };
     // Doppler range shift of each row, m: r_meas = r − shift.
     let shift_m: Vec<f64> = (0..m)
-        .map(|j| {
-            let a = scan.azimuth_rad(j);
-            let u = vx_mps * a.cos() + vy_mps * a.sin();
-            let s = if scan.chirp(j) == Chirp::Up {
-                1.0
-            } else {
-                -1.0
-            };
-            s * beta * u
-        })
+        .map(|j| doppler_shift_m(scan, j, vx_mps, vy_mps, beta))
         .collect();
     let mut out = scan.clone();
     if !opts.motion {
