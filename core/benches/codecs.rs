@@ -128,9 +128,31 @@ fn main() {
         grid.render_into(black_box(&scan), &mut img);
         black_box(&img);
     });
+    let big = CartesianParams {
+        resolution_m: 0.05,
+        width_px: 3000,
+    };
+    let big_grid = CartesianGrid::new(&big);
+    let big_time = time_it(budget, || {
+        big_grid.render_into(black_box(&scan), &mut img);
+        black_box(&img);
+    });
+    let big_reference = time_it(budget, || {
+        black_box(big_grid.render_reference(black_box(&scan)));
+    });
     println!(
-        "cartesian 640x640 @0.2384 m: render_cartesian {:.2} ms/scan, CartesianGrid reused {:.2} ms/scan",
+        "cartesian 3000x3000 @0.05 m: CartesianGrid reused {:.2} ms/scan (the reference {:.2} ms/scan)",
+        big_time.as_secs_f64() * 1e3,
+        big_reference.as_secs_f64() * 1e3
+    );
+    let reference = time_it(budget, || {
+        black_box(grid.render_reference(black_box(&scan)));
+    });
+    println!(
+        "cartesian 640x640 @0.2384 m: render_cartesian {:.2} ms/scan, CartesianGrid reused {:.2} ms/scan \
+         (the row-major reference render {:.2} ms/scan)",
         fresh.as_secs_f64() * 1e3,
-        reused.as_secs_f64() * 1e3
+        reused.as_secs_f64() * 1e3,
+        reference.as_secs_f64() * 1e3
     );
 }

@@ -76,40 +76,123 @@ pub fn pixel_to_metric(col: f64, row: f64, params: &CartesianParams) -> (f64, f6
 
 /// Per-pixel range and azimuth of a Cartesian grid, computed once and reused
 /// for every scan rendered with the same parameters.
+///
+/// The pixels are kept in square tiles of [`TILE_PX`], each tile's sorted by
+/// azimuth (then range), so a render walks each tile wedge by wedge: the
+/// two rows a pixel samples change once per wedge instead of every few
+/// pixels, each pixel's neighbour rows follow from the previous pixel's by
+/// a forward step, and both the polar bytes read and the image bytes
+/// written stay within a few kilobytes per tile. The arithmetic per pixel is that of
+/// [`CartesianGrid::render_reference`] (kept for the tests), so the images
+/// are bit-identical; only the order of the writes differs.
 #[derive(Debug, Clone)]
 pub struct CartesianGrid {
     params: CartesianParams,
-    /// Per pixel, row-major: (range m, azimuth rad in [0, 2π)).
+    /// Pixels tile by tile, each tile's sorted by (azimuth, range):
+    /// (range m, azimuth rad in [0, 2π)).
     polar: Vec<(f32, f32)>,
+    /// Row-major pixel index of each entry of `polar`.
+    pixel: Vec<u32>,
+    /// Where each tile's pixels start in `polar`, and the end.
+    tile_starts: Vec<u32>,
 }
 
-/// Azimuth cells of the per-scan row lookup table.
+/// Side of the square tiles a render walks, px: a tile's pixels read a
+/// few kilobytes of the polar image and write 32 rows of 32 bytes.
+const TILE_PX: usize = 32;
+
+/// Azimuth cells of the per-scan row lookup table of the reference render.
 const AZ_CELLS: usize = 4096;
 
+/// Range and azimuth (in [0, 2π)) of the centre of pixel (`row`, `col`),
+/// as the grid stores them.
+fn pixel_polar(row: usize, col: usize, params: &CartesianParams) -> (f32, f32) {
+    let (x, y) = pixel_to_metric(col as f64, row as f64, params);
+    let mut az = y.atan2(x);
+    if az < 0.0 {
+        az += TAU;
+    }
+    (x.hypot(y) as f32, az as f32)
+}
+
+/// The scan's rows sorted by azimuth, with their azimuths (rad).
+fn rows_by_azimuth(scan: &RadarScan) -> (Vec<usize>, Vec<f64>) {
+    let mut order: Vec<usize> = (0..scan.num_azimuths()).collect();
+    order.sort_by_key(|&r| scan.encoders[r]);
+    let az = order.iter().map(|&r| scan.azimuth_rad(r)).collect();
+    (order, az)
+}
+
+/// One pixel's bilinear sample: `j` is the number of sorted row azimuths
+/// at or below `a`, `u` the fractional bin (within `0..=bins-1`).
+#[inline(always)]
+fn sample(power: &[u8], bins: usize, order: &[usize], az: &[f64], j: usize, a: f64, u: f64) -> u8 {
+    let rows = az.len();
+    // Neighbours: sorted index j-1 (at or below a) and j (above), wrapping.
+    let (lo, a_lo) = if j == 0 {
+        (rows - 1, az[rows - 1] - TAU)
+    } else {
+        (j - 1, az[j - 1])
+    };
+    let (hi, a_hi) = if j == rows {
+        (0, az[0] + TAU)
+    } else {
+        (j, az[j])
+    };
+    let span = a_hi - a_lo;
+    let fv = if span > 0.0 { (a - a_lo) / span } else { 0.0 };
+    let u0 = u as usize;
+    let fu = u - u0 as f64;
+    let u1 = (u0 + 1).min(bins - 1);
+    let r_lo = order[lo] * bins;
+    let r_hi = order[hi] * bins;
+    let p_lo = f64::from(power[r_lo + u0]) * (1.0 - fu) + f64::from(power[r_lo + u1]) * fu;
+    let p_hi = f64::from(power[r_hi + u0]) * (1.0 - fu) + f64::from(power[r_hi + u1]) * fu;
+    let v = p_lo * (1.0 - fv) + p_hi * fv;
+    (v + 0.5) as u8
+}
+
 impl CartesianGrid {
-    /// Precomputes range and azimuth of every pixel centre.
+    /// Precomputes range and azimuth of every pixel centre, sorted by
+    /// azimuth.
     pub fn new(params: &CartesianParams) -> Self {
         let w = params.width_px;
-        let mut polar = Vec::with_capacity(w * w);
+        let tiles_per_row = w.div_ceil(TILE_PX);
+        let mut entries: Vec<(u32, f32, f32, u32)> = Vec::with_capacity(w * w);
         for i in 0..w {
             for j in 0..w {
-                let (x, y) = pixel_to_metric(j as f64, i as f64, params);
-                let mut az = y.atan2(x);
-                if az < 0.0 {
-                    az += TAU;
-                }
-                polar.push((x.hypot(y) as f32, az as f32));
+                let (r, a) = pixel_polar(i, j, params);
+                let tile = (i / TILE_PX) * tiles_per_row + j / TILE_PX;
+                entries.push((tile as u32, r, a, (i * w + j) as u32));
             }
         }
+        // Both values are finite and non-negative, so their bit patterns
+        // order as the numbers do.
+        entries.sort_unstable_by_key(|&(t, r, a, _)| (t, a.to_bits(), r.to_bits()));
+        let mut tile_starts = Vec::with_capacity(tiles_per_row * tiles_per_row + 1);
+        for (k, e) in entries.iter().enumerate() {
+            if k == 0 || entries[k - 1].0 != e.0 {
+                tile_starts.push(k as u32);
+            }
+        }
+        tile_starts.push(entries.len() as u32);
         CartesianGrid {
             params: *params,
-            polar,
+            polar: entries.iter().map(|&(_, r, a, _)| (r, a)).collect(),
+            pixel: entries.iter().map(|&(_, _, _, p)| p).collect(),
+            tile_starts,
         }
     }
 
     /// The parameters of this grid.
     pub fn params(&self) -> &CartesianParams {
         &self.params
+    }
+
+    /// Bytes this grid holds (its cache's budget counts them).
+    pub fn heap_bytes(&self) -> usize {
+        self.polar.len() * (std::mem::size_of::<(f32, f32)>() + std::mem::size_of::<u32>())
+            + self.tile_starts.len() * std::mem::size_of::<u32>()
     }
 
     /// Renders `scan` into a new `width_px²` grey image, row-major.
@@ -119,20 +202,110 @@ impl CartesianGrid {
         out
     }
 
-    /// Renders `scan` into `out` (resized to `width_px²`).
+    /// Renders `scan` into `out` (resized to `width_px²`), walking the
+    /// pixels in azimuth order (see the type's docs).
     pub fn render_into(&self, scan: &RadarScan, out: &mut Vec<u8>) {
-        let n_px = self.polar.len();
         out.clear();
-        out.resize(n_px, 0);
+        out.resize(self.pixel.len(), 0);
         let rows = scan.num_azimuths();
         let bins = scan.num_bins;
         if rows == 0 || bins == 0 || scan.power.len() < rows * bins {
             return;
         }
-        // Rows sorted by azimuth, with their azimuths.
-        let mut order: Vec<usize> = (0..rows).collect();
-        order.sort_by_key(|&r| scan.encoders[r]);
-        let az: Vec<f64> = order.iter().map(|&r| scan.azimuth_rad(r)).collect();
+        let (order, az) = rows_by_azimuth(scan);
+        for t in self.tile_starts.windows(2) {
+            let (start, end) = (t[0] as usize, t[1] as usize);
+            self.render_tile(scan, &order, &az, start..end, out);
+        }
+    }
+
+    /// The pixels `range` of one tile. Their azimuths never decrease, so
+    /// neither does j, the number of row azimuths at or below the pixel's:
+    /// the pixels come in wedges of one j, and a wedge's two rows, its
+    /// lower azimuth and its span are worked out once (as [`sample`] does
+    /// per pixel).
+    fn render_tile(
+        &self,
+        scan: &RadarScan,
+        order: &[usize],
+        az: &[f64],
+        range: std::ops::Range<usize>,
+        out: &mut [u8],
+    ) {
+        let rows = az.len();
+        let bins = scan.num_bins;
+        let inv_res = 1.0 / scan.resolution_m;
+        let offset = scan.range_offset_m;
+        let max_u = (bins - 1) as f64;
+        let polar = &self.polar[range.clone()];
+        let pixel = &self.pixel[range];
+        let n = polar.len();
+        let Some(&(_, a0)) = polar.first() else {
+            return;
+        };
+        let mut j = az.partition_point(|&x| x <= f64::from(a0));
+        let mut k = 0usize;
+        while k < n {
+            let a_first = f64::from(polar[k].1);
+            while j < rows && az[j] <= a_first {
+                j += 1;
+            }
+            let (lo, a_lo) = if j == 0 {
+                (rows - 1, az[rows - 1] - TAU)
+            } else {
+                (j - 1, az[j - 1])
+            };
+            let (hi, a_hi) = if j == rows {
+                (0, az[0] + TAU)
+            } else {
+                (j, az[j])
+            };
+            let span = a_hi - a_lo;
+            let row_lo = &scan.power[order[lo] * bins..][..bins];
+            let row_hi = &scan.power[order[hi] * bins..][..bins];
+            // This wedge's pixels: up to the first whose azimuth reaches
+            // the next row's.
+            let end = if j == rows {
+                n
+            } else {
+                let next = az[j];
+                k + polar[k..].partition_point(|&(_, a)| f64::from(a) < next)
+            };
+            for (&(r, a), &px) in polar[k..end].iter().zip(&pixel[k..end]) {
+                let u = (f64::from(r) - offset) * inv_res;
+                if !(0.0..=max_u).contains(&u) {
+                    continue;
+                }
+                let fv = if span > 0.0 {
+                    (f64::from(a) - a_lo) / span
+                } else {
+                    0.0
+                };
+                let u0 = u as usize;
+                let fu = u - u0 as f64;
+                let u1 = (u0 + 1).min(bins - 1);
+                let p_lo = f64::from(row_lo[u0]) * (1.0 - fu) + f64::from(row_lo[u1]) * fu;
+                let p_hi = f64::from(row_hi[u0]) * (1.0 - fu) + f64::from(row_hi[u1]) * fu;
+                let v = p_lo * (1.0 - fv) + p_hi * fv;
+                out[px as usize] = (v + 0.5) as u8;
+            }
+            k = end;
+        }
+    }
+
+    /// The reference render: pixel by pixel in row-major order, each
+    /// pixel's neighbour rows found through a lookup table of azimuth
+    /// cells. [`CartesianGrid::render_into`] must produce the same bytes.
+    pub fn render_reference(&self, scan: &RadarScan) -> Vec<u8> {
+        let params = &self.params;
+        let w = params.width_px;
+        let mut out = vec![0u8; w * w];
+        let rows = scan.num_azimuths();
+        let bins = scan.num_bins;
+        if rows == 0 || bins == 0 || scan.power.len() < rows * bins {
+            return out;
+        }
+        let (order, az) = rows_by_azimuth(scan);
         // lut[c] = number of sorted azimuths <= start of cell c.
         let cell = TAU / AZ_CELLS as f64;
         let mut lut = Vec::with_capacity(AZ_CELLS + 1);
@@ -147,8 +320,8 @@ impl CartesianGrid {
         let inv_res = 1.0 / scan.resolution_m;
         let offset = scan.range_offset_m;
         let max_u = (bins - 1) as f64;
-        let power = &scan.power;
-        for (px, &(r, a)) in out.iter_mut().zip(&self.polar) {
+        for (i, px) in out.iter_mut().enumerate() {
+            let (r, a) = pixel_polar(i / w, i % w, params);
             let u = (f64::from(r) - offset) * inv_res;
             if !(0.0..=max_u).contains(&u) {
                 continue;
@@ -159,29 +332,9 @@ impl CartesianGrid {
             while j < rows && az[j] <= a {
                 j += 1;
             }
-            // Neighbours: sorted index j-1 (at or below a) and j (above), wrapping.
-            let (lo, a_lo) = if j == 0 {
-                (rows - 1, az[rows - 1] - TAU)
-            } else {
-                (j - 1, az[j - 1])
-            };
-            let (hi, a_hi) = if j == rows {
-                (0, az[0] + TAU)
-            } else {
-                (j, az[j])
-            };
-            let span = a_hi - a_lo;
-            let fv = if span > 0.0 { (a - a_lo) / span } else { 0.0 };
-            let u0 = u as usize;
-            let fu = u - u0 as f64;
-            let u1 = (u0 + 1).min(bins - 1);
-            let r_lo = order[lo] * bins;
-            let r_hi = order[hi] * bins;
-            let p_lo = f64::from(power[r_lo + u0]) * (1.0 - fu) + f64::from(power[r_lo + u1]) * fu;
-            let p_hi = f64::from(power[r_hi + u0]) * (1.0 - fu) + f64::from(power[r_hi + u1]) * fu;
-            let v = p_lo * (1.0 - fv) + p_hi * fv;
-            *px = (v + 0.5) as u8;
+            *px = sample(&scan.power, bins, &order, &az, j, a, u);
         }
+        out
     }
 }
 
@@ -329,6 +482,105 @@ mod tests {
         // The pixel column left of centre sits at a tiny negative angle; use the nearest pixel.
         let v = img[pr.round() as usize * 640 + pc.round() as usize];
         assert!(v > 150, "{v}");
+    }
+
+    /// A scan with random power, jittered encoders (some rows out of
+    /// order, some repeated) and the given geometry.
+    fn random_scan(seed: u64, rows: usize, bins: usize, resolution_m: f64) -> RadarScan {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let step = 5600 / rows as u16;
+        let mut encoders: Vec<u16> = (0..rows as u16)
+            .map(|i| (i * step + rng.random_range(0..step.max(1))).min(5599))
+            .collect();
+        if rows > 3 {
+            encoders.swap(1, 2);
+            encoders[rows - 1] = encoders[rows - 2];
+        }
+        RadarScan {
+            timestamps_us: (0..rows as i64).map(|i| 625 * i).collect(),
+            encoders,
+            chirp_bytes: vec![0; rows],
+            num_bins: bins,
+            power: (0..rows * bins).map(|_| rng.random()).collect(),
+            resolution_m,
+            range_offset_m: rng.random_range(-0.5..0.5),
+        }
+    }
+
+    #[test]
+    fn the_azimuth_ordered_render_equals_the_reference() {
+        // The default geometry on a full RAS6 scan, then odd and even
+        // widths, pixels finer and coarser than the bins, images larger
+        // than the scan's range.
+        let cases = [
+            (CartesianParams::default(), 400, RAS6_BINS, RES_AFTER_M),
+            (
+                CartesianParams {
+                    resolution_m: 0.05,
+                    width_px: 257,
+                },
+                400,
+                600,
+                RES_AFTER_M,
+            ),
+            (
+                CartesianParams {
+                    resolution_m: 1.3,
+                    width_px: 96,
+                },
+                37,
+                50,
+                0.9,
+            ),
+            (
+                CartesianParams {
+                    resolution_m: 0.011,
+                    width_px: 300,
+                },
+                3,
+                2000,
+                0.01,
+            ),
+        ];
+        for (seed, (params, rows, bins, res)) in cases.into_iter().enumerate() {
+            let grid = CartesianGrid::new(&params);
+            let scan = random_scan(seed as u64, rows, bins, res);
+            let fast = grid.render(&scan);
+            let reference = grid.render_reference(&scan);
+            let differing = fast.iter().zip(&reference).filter(|(a, b)| a != b).count();
+            assert_eq!(differing, 0, "case {seed}: {differing} pixels differ");
+            assert!(fast.iter().any(|&v| v > 0), "case {seed}: a blank image");
+        }
+        // A scan with no rows is black in both.
+        let grid = CartesianGrid::new(&CartesianParams {
+            resolution_m: 1.0,
+            width_px: 16,
+        });
+        let mut empty = random_scan(9, 4, 10, 0.5);
+        empty.timestamps_us.clear();
+        empty.encoders.clear();
+        empty.chirp_bytes.clear();
+        empty.power.clear();
+        assert_eq!(grid.render(&empty), grid.render_reference(&empty));
+        assert!(grid.render(&empty).iter().all(|&v| v == 0));
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn the_azimuth_ordered_render_equals_the_reference_for_any_scan(
+            seed in 0u64..1_000_000,
+            rows in 1usize..64,
+            bins in 1usize..200,
+            res_cm in 1u32..200,
+            width_px in 16usize..80,
+            cell_cm in 5u32..300,
+        ) {
+            let params = CartesianParams { resolution_m: f64::from(cell_cm) / 100.0, width_px };
+            let grid = CartesianGrid::new(&params);
+            let scan = random_scan(seed, rows, bins, f64::from(res_cm) / 100.0);
+            proptest::prop_assert_eq!(grid.render(&scan), grid.render_reference(&scan));
+        }
     }
 
     #[test]
