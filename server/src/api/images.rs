@@ -96,9 +96,14 @@ struct Lru {
 pub struct ImageCache {
     budget_bytes: usize,
     lru: Mutex<Lru>,
-    /// At most this many renders at once (the number of cores): the others
-    /// wait here, so a burst of cold requests cannot take every blocking
-    /// thread and all memory.
+    /// At most this many cold requests hold a scan's file at once (four
+    /// per core): the others wait here, before reading it, so a burst of
+    /// cold requests cannot take all memory.
+    pub fetches: Semaphore,
+    /// At most this many renders at once (the number of cores), each on a
+    /// blocking thread. A request reads its file and rows under `fetches`
+    /// and waits here only for the CPU work, so the cores render while
+    /// other requests wait on the disk and the database.
     pub renders: Semaphore,
 }
 
@@ -129,6 +134,7 @@ impl ImageCache {
         ImageCache {
             budget_bytes,
             lru: Mutex::new(Lru::default()),
+            fetches: Semaphore::new(4 * max_renders.max(1)),
             renders: Semaphore::new(max_renders.max(1)),
         }
     }

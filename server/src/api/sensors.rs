@@ -96,8 +96,9 @@ impl Prepared {
 
 /// Serve the image `kind` of radar scan `id`, undistorted by `source`:
 /// from the cache when it was rendered before (304 when the client holds
-/// it already), otherwise rendered by `render` (decoded scan -> PNG) on a
-/// blocking thread under the render gate, then cached.
+/// it already), otherwise read under the fetch gate and rendered by
+/// `render` (decoded scan -> PNG) on a blocking thread under the render
+/// gate, then cached.
 async fn scan_image(
     state: &AppState,
     id: i64,
@@ -142,8 +143,8 @@ async fn scan_image(
     if let Some(png) = hit {
         return Ok(with_ego(images::png_response(png, &etag, revalidate)));
     }
-    let _permit = cache
-        .renders
+    let _fetch = cache
+        .fetches
         .acquire()
         .await
         .map_err(|e| ApiError::internal(format!("render gate closed: {e}")))?;
@@ -164,7 +165,14 @@ async fn scan_image(
         rel_path: file.rel_path.clone(),
         ego,
     };
-    let png = tokio::task::spawn_blocking(move || render(prepared)).await??;
+    let png = {
+        let _render = cache
+            .renders
+            .acquire()
+            .await
+            .map_err(|e| ApiError::internal(format!("render gate closed: {e}")))?;
+        tokio::task::spawn_blocking(move || render(prepared)).await??
+    };
     let png = Bytes::from(png);
     cache.insert(key, png.clone(), stamp);
     Ok(with_ego(images::png_response(png, &etag, revalidate)))
