@@ -154,8 +154,10 @@ pub async fn connect(db_url: &str, max_connections: u32) -> Result<DbPool> {
                     use sqlx::Executor;
                     conn.execute(sqlx::AssertSqlSafe(format!(
                         "PRAGMA journal_mode = WAL; PRAGMA synchronous = NORMAL; \
-                         PRAGMA foreign_keys = ON; PRAGMA busy_timeout = {}",
-                        busy_timeout().as_millis()
+                         PRAGMA foreign_keys = ON; PRAGMA busy_timeout = {}; \
+                         PRAGMA cache_size = -{}",
+                        busy_timeout().as_millis(),
+                        sqlite_cache_kib()
                     )))
                     .await?;
                 }
@@ -256,6 +258,24 @@ pub fn blob_store(data_dir: &Path, blobs_url: Option<&str>) -> Result<Arc<dyn Ob
             })
         }
     }
+}
+
+/// The most page cache one SQLite connection keeps, MiB, unless
+/// `RADLAB_SQLITE_CACHE_MB` says otherwise. SQLite's default is 2 MiB: a
+/// large import's inserts into the box table and its track index then
+/// spill pages to the WAL and read them back many times over.
+pub const SQLITE_CACHE_MB: u64 = 32;
+
+/// The page cache per SQLite connection, KiB (`PRAGMA cache_size = -KiB`):
+/// `RADLAB_SQLITE_CACHE_MB` when set (a whole number of MiB, at least 1),
+/// else [`SQLITE_CACHE_MB`]. Pages are allocated as they are used.
+pub fn sqlite_cache_kib() -> u64 {
+    std::env::var("RADLAB_SQLITE_CACHE_MB")
+        .ok()
+        .and_then(|v| v.trim().parse::<u64>().ok())
+        .unwrap_or(SQLITE_CACHE_MB)
+        .clamp(1, 1 << 20)
+        * 1024
 }
 
 /// How long a connection waits for another writer's lock.
