@@ -38,6 +38,36 @@ fn text(env: &Env, sql: &str) -> Option<String> {
     .unwrap()
 }
 
+/// One open connection to `env`'s database, on a runtime of its own (the
+/// pool is used only in the runtime that made it), for polling fast
+/// enough to catch a short job while it runs.
+struct Poller {
+    rt: tokio::runtime::Runtime,
+    pool: radlab_store::DbPool,
+}
+
+impl Poller {
+    fn new(env: &Env) -> Self {
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap();
+        let pool = rt
+            .block_on(radlab_store::connect(&env.db_url(), 1))
+            .expect("open db");
+        Poller { rt, pool }
+    }
+
+    fn text(&self, sql: &str) -> Option<String> {
+        self.rt.block_on(async {
+            sqlx::query_scalar(sqlx::AssertSqlSafe(sql.to_string()))
+                .fetch_optional(&self.pool)
+                .await
+                .unwrap_or_else(|e| panic!("{sql}: {e}"))
+        })
+    }
+}
+
 fn ingest(env: &Env) -> i64 {
     let seq = sim_copy(env.path(), "drive");
     let v = env.run_json(&["ingest", seq.to_str().unwrap()]);
@@ -135,6 +165,7 @@ fn sigkill_and_sigterm_during_every_stage_kind_change_no_label() {
     let run = stdout_json(&env.run(&["label", &sid.to_string()]));
     assert!(run["run_id"].as_i64().is_some(), "{run}");
     let mut hits: BTreeMap<String, Vec<&str>> = BTreeMap::new();
+    let poller = Poller::new(&env);
     let deadline = Instant::now() + Duration::from_secs(600);
     loop {
         let pending = env.scalar("SELECT COUNT(*) FROM jobs WHERE status IN ('queued', 'running')");
@@ -153,7 +184,7 @@ fn sigkill_and_sigterm_during_every_stage_kind_change_no_label() {
         let mut sent: Option<(String, String, &str)> = None;
         let t0 = Instant::now();
         while t0.elapsed() < Duration::from_secs(120) {
-            if let Some(h) = text(&env, &held) {
+            if let Some(h) = poller.text(&held) {
                 let (id, kind) = h.split_once(' ').unwrap();
                 let sig = match hits.get(kind).map_or(0, Vec::len) {
                     0 => Some("-KILL"),
@@ -166,12 +197,13 @@ fn sigkill_and_sigterm_during_every_stage_kind_change_no_label() {
                     break;
                 }
             }
-            let pending =
-                env.scalar("SELECT COUNT(*) FROM jobs WHERE status IN ('queued', 'running')");
-            if pending == 0 {
+            let pending = poller.text(
+                "SELECT CAST(COUNT(*) AS TEXT) FROM jobs WHERE status IN ('queued', 'running')",
+            );
+            if pending.as_deref() == Some("0") {
                 break;
             }
-            std::thread::sleep(Duration::from_millis(5));
+            std::thread::sleep(Duration::from_millis(2));
         }
         if sent.is_none() {
             signal(&w, "-TERM");

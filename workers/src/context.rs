@@ -324,6 +324,10 @@ impl JobContext {
                 .map_err(radlab_store::Error::from)?;
             labels::append_scans(&mut conn, id, c).await?;
         }
+        // A last step once every chunk is in: a cancel, a lost lease or a
+        // SIGTERM that came during the last chunk stops the job here, before
+        // the runner makes the version ready.
+        self.step(1.0, &format!("wrote {kind}")).await?;
         let boxes: usize = scans.iter().map(|s| s.boxes.len()).sum();
         Ok(json!({"label_version_id": id, "kind": kind, "scans": scans.len(), "boxes": boxes}))
     }
