@@ -68,6 +68,9 @@ struct Caches {
 pub(crate) type RowTiming = (Vec<i64>, Vec<f64>);
 
 /// Scans whose row timing is kept (about 10 KB each).
+/// The most bytes the Cartesian pixel grids of one server hold together.
+const GRID_CACHE_BYTES: usize = 512 << 20;
+
 const TIMING_CACHE_SCANS: usize = 4096;
 
 impl AppState {
@@ -104,16 +107,25 @@ impl AppState {
         &self.caches.images
     }
 
+    /// The pixel grid of `params`, built once and kept (see
+    /// [`GRID_CACHE_BYTES`]).
     fn grid(&self, params: CartesianParams) -> Arc<CartesianGrid> {
         let key = (params.resolution_m.to_bits(), params.width_px);
-        let mut grids = self.caches.grids.lock().unwrap_or_else(|p| p.into_inner());
-        if grids.len() > 16 {
+        let lock = || self.caches.grids.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some(g) = lock().get(&key) {
+            return g.clone();
+        }
+        // Built outside the lock (a 4096 px grid takes seconds). Bounded in
+        // count and in bytes (that grid holds about 200 MB): past either
+        // bound the grids are built again as asked for.
+        let grid = Arc::new(CartesianGrid::new(&params));
+        let mut grids = lock();
+        let held: usize = grids.values().map(|g| g.heap_bytes()).sum();
+        if grids.len() >= 16 || held + grid.heap_bytes() > GRID_CACHE_BYTES {
             grids.clear();
         }
-        grids
-            .entry(key)
-            .or_insert_with(|| Arc::new(CartesianGrid::new(&params)))
-            .clone()
+        grids.insert(key, grid.clone());
+        grid
     }
 
     fn cached_timing(&self, scan_id: i64) -> Option<Arc<RowTiming>> {
