@@ -26,7 +26,11 @@ export RADLAB_TEST_PYTHON="$PWD/.venv-test/bin/python"
 
 # Benchmarks are plain release harnesses: compile-check them here, run them
 # with `cargo bench` (see README.md).
-cargo check --workspace --benches --quiet
+# (.ci/run has just run clippy over --all-targets, benches included, and
+# says so with RADLAB_BENCHES_CHECKED=1.)
+if [ "${RADLAB_BENCHES_CHECKED:-0}" != 1 ]; then
+  cargo check --workspace --benches --quiet
+fi
 
 # PostgreSQL (the second backend): the schema comparison, the scale-out
 # tests and the Postgres pass below make a fresh database per test on the
