@@ -123,33 +123,58 @@ fn rows_by_azimuth(scan: &RadarScan) -> (Vec<usize>, Vec<f64>) {
     (order, az)
 }
 
-/// One pixel's bilinear sample: `j` is the number of sorted row azimuths
-/// at or below `a`, `u` the fractional bin (within `0..=bins-1`).
-#[inline(always)]
-fn sample(power: &[u8], bins: usize, order: &[usize], az: &[f64], j: usize, a: f64, u: f64) -> u8 {
-    let rows = az.len();
-    // Neighbours: sorted index j-1 (at or below a) and j (above), wrapping.
-    let (lo, a_lo) = if j == 0 {
-        (rows - 1, az[rows - 1] - TAU)
-    } else {
-        (j - 1, az[j - 1])
-    };
-    let (hi, a_hi) = if j == rows {
-        (0, az[0] + TAU)
-    } else {
-        (j, az[j])
-    };
-    let span = a_hi - a_lo;
-    let fv = if span > 0.0 { (a - a_lo) / span } else { 0.0 };
-    let u0 = u as usize;
-    let fu = u - u0 as f64;
-    let u1 = (u0 + 1).min(bins - 1);
-    let r_lo = order[lo] * bins;
-    let r_hi = order[hi] * bins;
-    let p_lo = f64::from(power[r_lo + u0]) * (1.0 - fu) + f64::from(power[r_lo + u1]) * fu;
-    let p_hi = f64::from(power[r_hi + u0]) * (1.0 - fu) + f64::from(power[r_hi + u1]) * fu;
-    let v = p_lo * (1.0 - fv) + p_hi * fv;
-    (v + 0.5) as u8
+/// The two rows around an azimuth: `j` is the number of sorted row
+/// azimuths at or below it (`order`: rows by azimuth, `az`: their
+/// azimuths), wrapping from the last row to the first across 2π.
+#[derive(Debug, Clone, Copy)]
+struct Wedge<'a> {
+    row_lo: &'a [u8],
+    row_hi: &'a [u8],
+    a_lo: f64,
+    span: f64,
+}
+
+impl<'a> Wedge<'a> {
+    fn new(scan: &'a RadarScan, order: &[usize], az: &[f64], j: usize) -> Self {
+        let rows = az.len();
+        let bins = scan.num_bins;
+        // Neighbours: sorted index j-1 (at or below) and j (above), wrapping.
+        let (lo, a_lo) = if j == 0 {
+            (rows - 1, az[rows - 1] - TAU)
+        } else {
+            (j - 1, az[j - 1])
+        };
+        let (hi, a_hi) = if j == rows {
+            (0, az[0] + TAU)
+        } else {
+            (j, az[j])
+        };
+        Wedge {
+            row_lo: &scan.power[order[lo] * bins..][..bins],
+            row_hi: &scan.power[order[hi] * bins..][..bins],
+            a_lo,
+            span: a_hi - a_lo,
+        }
+    }
+
+    /// The bilinear sample at azimuth `a` (inside the wedge) and
+    /// fractional bin `u` (within `0..=bins-1`).
+    #[inline(always)]
+    fn sample(&self, a: f64, u: f64) -> u8 {
+        let fv = if self.span > 0.0 {
+            (a - self.a_lo) / self.span
+        } else {
+            0.0
+        };
+        let u0 = u as usize;
+        let fu = u - u0 as f64;
+        let u1 = (u0 + 1).min(self.row_lo.len() - 1);
+        let (lo, hi) = (self.row_lo, self.row_hi);
+        let p_lo = f64::from(lo[u0]) * (1.0 - fu) + f64::from(lo[u1]) * fu;
+        let p_hi = f64::from(hi[u0]) * (1.0 - fu) + f64::from(hi[u1]) * fu;
+        let v = p_lo * (1.0 - fv) + p_hi * fv;
+        (v + 0.5) as u8
+    }
 }
 
 impl CartesianGrid {
@@ -221,9 +246,8 @@ impl CartesianGrid {
 
     /// The pixels `range` of one tile. Their azimuths never decrease, so
     /// neither does j, the number of row azimuths at or below the pixel's:
-    /// the pixels come in wedges of one j, and a wedge's two rows, its
-    /// lower azimuth and its span are worked out once (as [`sample`] does
-    /// per pixel).
+    /// the pixels come in wedges of one j, and each wedge's [`Wedge`] is
+    /// worked out once (the reference does it per pixel).
     fn render_tile(
         &self,
         scan: &RadarScan,
@@ -250,19 +274,7 @@ impl CartesianGrid {
             while j < rows && az[j] <= a_first {
                 j += 1;
             }
-            let (lo, a_lo) = if j == 0 {
-                (rows - 1, az[rows - 1] - TAU)
-            } else {
-                (j - 1, az[j - 1])
-            };
-            let (hi, a_hi) = if j == rows {
-                (0, az[0] + TAU)
-            } else {
-                (j, az[j])
-            };
-            let span = a_hi - a_lo;
-            let row_lo = &scan.power[order[lo] * bins..][..bins];
-            let row_hi = &scan.power[order[hi] * bins..][..bins];
+            let wedge = Wedge::new(scan, order, az, j);
             // This wedge's pixels: up to the first whose azimuth reaches
             // the next row's.
             let end = if j == rows {
@@ -273,21 +285,9 @@ impl CartesianGrid {
             };
             for (&(r, a), &px) in polar[k..end].iter().zip(&pixel[k..end]) {
                 let u = (f64::from(r) - offset) * inv_res;
-                if !(0.0..=max_u).contains(&u) {
-                    continue;
+                if (0.0..=max_u).contains(&u) {
+                    out[px as usize] = wedge.sample(f64::from(a), u);
                 }
-                let fv = if span > 0.0 {
-                    (f64::from(a) - a_lo) / span
-                } else {
-                    0.0
-                };
-                let u0 = u as usize;
-                let fu = u - u0 as f64;
-                let u1 = (u0 + 1).min(bins - 1);
-                let p_lo = f64::from(row_lo[u0]) * (1.0 - fu) + f64::from(row_lo[u1]) * fu;
-                let p_hi = f64::from(row_hi[u0]) * (1.0 - fu) + f64::from(row_hi[u1]) * fu;
-                let v = p_lo * (1.0 - fv) + p_hi * fv;
-                out[px as usize] = (v + 0.5) as u8;
             }
             k = end;
         }
@@ -332,7 +332,7 @@ impl CartesianGrid {
             while j < rows && az[j] <= a {
                 j += 1;
             }
-            *px = sample(&scan.power, bins, &order, &az, j, a, u);
+            *px = Wedge::new(scan, &order, &az, j).sample(a, u);
         }
         out
     }
