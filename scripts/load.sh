@@ -67,6 +67,19 @@ scan_ids() {
         python3 -c 'import json,sys; print(" ".join(str(s["id"]) for s in json.load(sys.stdin)["items"]))'
 }
 
+# The end of every wrk script: one RESULT line of the run's figures.
+write_done_lua() {
+    cat <<'EOF'
+done = function(summary, latency, requests)
+  local e = summary.errors
+  io.write(string.format("RESULT requests=%d rps=%.1f p50_ms=%.1f p99_ms=%.1f errors=%d non2xx=%d\n",
+    summary.requests, summary.requests / (summary.duration / 1e6),
+    latency:percentile(50) / 1000, latency:percentile(99) / 1000,
+    e.connect + e.read + e.write + e.timeout, e.status))
+end
+EOF
+}
+
 # wrk script: every request the next scan's cartesian.png, round robin.
 write_lua() { # $@: scan ids
     cat >"$WORK/scans.lua" <<EOF
@@ -77,14 +90,8 @@ request = function()
   return wrk.format("GET", "/api/v1/radar-scans/" .. ids[(i % #ids) + 1] .. "/cartesian.png",
     {["Authorization"] = "Bearer $TOKEN"})
 end
-done = function(summary, latency, requests)
-  local e = summary.errors
-  io.write(string.format("RESULT requests=%d rps=%.1f p50_ms=%.1f p99_ms=%.1f errors=%d non2xx=%d\n",
-    summary.requests, summary.requests / (summary.duration / 1e6),
-    latency:percentile(50) / 1000, latency:percentile(99) / 1000,
-    e.connect + e.read + e.write + e.timeout, e.status))
-end
 EOF
+    write_done_lua >>"$WORK/scans.lua"
 }
 
 run() { # $1: label
@@ -134,14 +141,8 @@ request = function()
   else path = "/api/v1/label-versions/$v/export" end
   return wrk.format("GET", path, {["Authorization"] = "Bearer $TOKEN", ["Accept-Encoding"] = "gzip"})
 end
-done = function(summary, latency, requests)
-  local e = summary.errors
-  io.write(string.format("RESULT requests=%d rps=%.1f p50_ms=%.1f p99_ms=%.1f errors=%d non2xx=%d\n",
-    summary.requests, summary.requests / (summary.duration / 1e6),
-    latency:percentile(50) / 1000, latency:percentile(99) / 1000,
-    e.connect + e.read + e.write + e.timeout, e.status))
-end
 EOF
+    write_done_lua >>"$WORK/mixed.lua"
 }
 
 if want mixed; then
