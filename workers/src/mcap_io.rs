@@ -154,11 +154,20 @@ pub fn check_string_lengths(opcode: u8, body: &[u8]) -> Result<(), String> {
                 let Some(end) = run(at, body.len(), "map")? else {
                     return Ok(());
                 };
+                // Every key and value lies inside the map: the crate reads
+                // strings while it is short of the map's end, each to its
+                // stated length, and allocates that length first (a length
+                // prefix across the map's end once read 1.7 GB of claimed
+                // string: `fuzz/regressions/mcap/channel_map_string_length_crosses_the_map_end.mcap`).
                 let mut p = at + 4;
                 while p < end {
                     p = match run(p, end, "map string")? {
                         Some(e) => e,
-                        None => break,
+                        None => {
+                            return Err(format!(
+                                "record {opcode:#04x}: a map string's length at body byte {p} crosses the map's end at byte {end}"
+                            ));
+                        }
                     };
                 }
                 Some(end)
@@ -172,9 +181,13 @@ pub fn check_string_lengths(opcode: u8, body: &[u8]) -> Result<(), String> {
     Ok(())
 }
 
-/// Checks the records of an uncompressed chunk's `records` field with
-/// [`check_string_lengths`] (the records of a compressed chunk are only
-/// seen decompressed, inside the crate's `ChunkReader`).
+/// Checks the records of a chunk's (decompressed) `records` field before
+/// the crate's `ChunkReader` reads them: each record must end inside the
+/// chunk, and its strings must fit it ([`check_string_lengths`]). The
+/// crate has no record length limit inside a chunk: a record claiming
+/// close to 2^64 bytes overflowed its `9 + len` (a panic in a debug build;
+/// found by the `mcap` fuzz target,
+/// `fuzz/regressions/mcap/stored_chunk_record_length_overflows.mcap`).
 fn check_stored_chunk(records: &[u8]) -> Result<(), String> {
     let mut at = 0usize;
     while let Some(head) = records.get(at..at + 9) {
@@ -187,7 +200,11 @@ fn check_stored_chunk(records: &[u8]) -> Result<(), String> {
             .ok()
             .and_then(|l| records.get(start..start.checked_add(l)?))
         else {
-            return Ok(()); // a truncated record: the crate reports it
+            return Err(format!(
+                "record {opcode:#04x} at byte {at} of the chunk's records claims {len} bytes, \
+                 past their end ({} bytes)",
+                records.len()
+            ));
         };
         check_string_lengths(opcode, body)?;
         at = start + body.len();
@@ -691,6 +708,76 @@ mod tests {
             }
             e => panic!("{e:?}"),
         }
+    }
+
+    #[test]
+    fn a_chunk_record_running_past_the_chunk_is_an_error_naming_it() {
+        // Found by the fuzz target: a stored chunk whose record claims
+        // nearly 2^64 bytes (the crate's `9 + len` overflowed).
+        let bytes =
+            include_bytes!("../../fuzz/regressions/mcap/stored_chunk_record_length_overflows.mcap");
+        let e = stream_records::<_, ()>(&bytes[..], |_| {}, |_, _| Ok(())).unwrap_err();
+        match e {
+            StreamError::Mcap {
+                chunk: Some(_),
+                message,
+                ..
+            } => assert!(message.contains("past their end"), "{message}"),
+            e => panic!("{e:?}"),
+        }
+        // The same in a bag radlab wrote: its first chunk's first record
+        // made to claim one byte more than the chunk holds.
+        let mut bag = bag_bytes(Compression::None, 5);
+        let chunk = bag
+            .windows(9)
+            .position(|w| w[0] == op::CHUNK && w[1..9] != [0; 8])
+            .expect("a chunk record");
+        // After the opcode and length: two u64 times, the uncompressed size
+        // and CRC, the compression string (u32 length, empty), then the
+        // records' u64 length and the records.
+        let records = chunk + 9 + 8 + 8 + 8 + 4 + 4 + 8;
+        let records_len = u64::from_le_bytes(bag[records - 8..records].try_into().unwrap());
+        bag[records + 1..records + 9].copy_from_slice(&records_len.to_le_bytes());
+        let e = stream_records::<_, ()>(&bag[..], |_| {}, |_, _| Ok(())).unwrap_err();
+        match e {
+            StreamError::Mcap { message, .. } => {
+                assert!(message.contains("past their end"), "{message}")
+            }
+            e => panic!("{e:?}"),
+        }
+    }
+
+    #[test]
+    fn a_map_string_across_the_map_end_is_an_error_naming_it() {
+        // Found by the fuzz target: a channel's metadata map whose last
+        // string's length prefix begins 2 bytes before the map's end; the
+        // crate read the length from past the map and allocated 1.7 GB.
+        let bytes = include_bytes!(
+            "../../fuzz/regressions/mcap/channel_map_string_length_crosses_the_map_end.mcap"
+        );
+        let e = stream_records::<_, ()>(&bytes[..], |_| {}, |_, _| Ok(())).unwrap_err();
+        match e {
+            StreamError::Mcap { message, .. } => {
+                assert!(message.contains("crosses the map's end"), "{message}")
+            }
+            e => panic!("{e:?}"),
+        }
+        // A map of one key and a value whose length prefix is cut by the
+        // map's end, directly.
+        let mut body = Vec::new();
+        body.extend_from_slice(&1u16.to_le_bytes()); // channel id
+        body.extend_from_slice(&1u16.to_le_bytes()); // schema id
+        for s in ["/a", "cdr"] {
+            body.extend_from_slice(&(s.len() as u32).to_le_bytes());
+            body.extend_from_slice(s.as_bytes());
+        }
+        body.extend_from_slice(&(4u32 + 1 + 2).to_le_bytes()); // map bytes
+        body.extend_from_slice(&1u32.to_le_bytes());
+        body.push(b'k');
+        body.extend_from_slice(&[0xff, 0xff]); // half a length prefix
+        body.extend_from_slice(&[0xff, 0x7f]); // the rest, past the map
+        let e = check_string_lengths(op::CHANNEL, &body).unwrap_err();
+        assert!(e.contains("crosses the map's end"), "{e}");
     }
 
     #[test]
