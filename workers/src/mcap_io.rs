@@ -701,11 +701,14 @@ mod tests {
         // uncompressed_size follows the two u64 times of the chunk body.
         let at = chunk + 9 + 16;
         bag[at..at + 8].copy_from_slice(&(MAX_CHUNK_BYTES + 1).to_le_bytes());
-        let e = stream_records::<_, ()>(&bag[..], |_| {}, |_, _| Ok(())).unwrap_err();
-        match e {
-            StreamError::Mcap { message, .. } => {
-                assert!(message.contains("more than radlab reads"), "{message}")
-            }
+        let message = mcap_error(&bag);
+        assert!(message.contains("more than radlab reads"), "{message}");
+    }
+
+    /// The message of the MCAP error that streaming `bytes` must end in.
+    fn mcap_error(bytes: &[u8]) -> String {
+        match stream_records::<_, ()>(bytes, |_| {}, |_, _| Ok(())).unwrap_err() {
+            StreamError::Mcap { message, .. } => message,
             e => panic!("{e:?}"),
         }
     }
@@ -726,7 +729,7 @@ mod tests {
             e => panic!("{e:?}"),
         }
         // The same in a bag radlab wrote: its first chunk's first record
-        // made to claim one byte more than the chunk holds.
+        // made to claim as many bytes as all the chunk's records.
         let mut bag = bag_bytes(Compression::None, 5);
         let chunk = bag
             .windows(9)
@@ -738,13 +741,8 @@ mod tests {
         let records = chunk + 9 + 8 + 8 + 8 + 4 + 4 + 8;
         let records_len = u64::from_le_bytes(bag[records - 8..records].try_into().unwrap());
         bag[records + 1..records + 9].copy_from_slice(&records_len.to_le_bytes());
-        let e = stream_records::<_, ()>(&bag[..], |_| {}, |_, _| Ok(())).unwrap_err();
-        match e {
-            StreamError::Mcap { message, .. } => {
-                assert!(message.contains("past their end"), "{message}")
-            }
-            e => panic!("{e:?}"),
-        }
+        let message = mcap_error(&bag);
+        assert!(message.contains("past their end"), "{message}");
     }
 
     #[test]
@@ -755,13 +753,8 @@ mod tests {
         let bytes = include_bytes!(
             "../../fuzz/regressions/mcap/channel_map_string_length_crosses_the_map_end.mcap"
         );
-        let e = stream_records::<_, ()>(&bytes[..], |_| {}, |_, _| Ok(())).unwrap_err();
-        match e {
-            StreamError::Mcap { message, .. } => {
-                assert!(message.contains("crosses the map's end"), "{message}")
-            }
-            e => panic!("{e:?}"),
-        }
+        let message = mcap_error(bytes);
+        assert!(message.contains("crosses the map's end"), "{message}");
         // A map of one key and a value whose length prefix is cut by the
         // map's end, directly.
         let mut body = Vec::new();
