@@ -24,7 +24,7 @@ fn scalar(env: &Env, sql: &str) -> i64 {
     env.scalar(sql)
 }
 
-/// The contract's roles (interfaces.md, "Authentication and roles"):
+/// The contract's roles (docs/design/interfaces.md, "Authentication and roles"):
 /// reads need viewer; drafts/edits annotator; reviews/publishing reviewer;
 /// every other write admin.
 fn expected_role(method: &str, path: &str) -> Option<&'static str> {

@@ -6,7 +6,7 @@ radlab's MCAP ingest tests; nothing here is shared with radlab's Rust code).
     python3 tests/mcap_from_folder.py DRIVE_DIR OUT.mcap [--compression zstd|lz4|none]
         [--radar png|navtech]
 
-Layout (interfaces.md, "MCAP ingest"): radar/<t>.png as CompressedImage on
+Layout (docs/design/interfaces.md, "MCAP ingest"): radar/<t>.png as CompressedImage on
 /radar/b_scan_png, lidar/<t>.bin as PointCloud2 on /lidar/points (a layout of
 its own: x y z float32, t float64 at offset 12, intensity float32 at 20,
 ring uint16 at 24, point_step 26), applanix/<sensor>_poses.csv as
@@ -21,7 +21,7 @@ of Navtech's iasdk at commit 0f208fddb75b1fb945d8c162816d1384ca0a2dd0): one
 message per azimuth on /radar_data/fft_data whose numbers are uint8[] in
 network byte order, and a configuration message on
 /radar_data/configuration_data every 4 rotations. The PNG rows are read with
-Pillow (pip install pillow). Boreas facts: boreas-format.md (pose
+Pillow (pip install pillow). Boreas facts: docs/design/boreas-format.md (pose
 rotation C_enu_sensor = Cx(roll) Cy(pitch) Cz(heading), passive elementary
 rotations; CSV columns t,x,y,z,vx,vy,vz,roll,pitch,heading,wz,wy,wx).
 """
@@ -103,7 +103,7 @@ NAVTECH_CONFIG = msgdef(
     [("std_msgs/Header", HEADER), ("builtin_interfaces/Time", TIME)],
 )
 # Boreas polar PNG rows: i64 LE timestamp (us), u16 LE encoder (5600 per
-# revolution), one chirp/valid byte, then the range bins (boreas-format.md).
+# revolution), one chirp/valid byte, then the range bins (docs/design/boreas-format.md).
 # Range resolution 0.0596 m up to 2021-09-21 00:00 UTC, 0.04381 m after.
 RES_UPGRADE_US = 1_632_182_400_000_000
 

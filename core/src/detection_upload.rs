@@ -1,4 +1,4 @@
-//! The body of `POST /sequences/{id}/detections` (spec/interfaces.md,
+//! The body of `POST /sequences/{id}/detections` (docs/design/interfaces.md,
 //! "Detections"): one detector view of a sequence in the lidar frame and
 //! the Boreas label convention, `{view, frames: [{timestamp_us, boxes}]}`.
 //!

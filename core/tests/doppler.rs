@@ -76,7 +76,7 @@ fn fft_correlation_matches_direct_correlation() {
     assert_eq!(
         (c.first_bin(), n),
         (91, 4565 - 91),
-        "doppler.md §4.1 window"
+        "docs/design/doppler.md §4.1 window"
     );
     let mut rng = ChaCha8Rng::seed_from_u64(7);
     let mut f = FilteredScan {
@@ -186,7 +186,7 @@ fn too_few_measurements_are_rejected() {
 ///
 /// `chain_prior`: pass the previous scan's accepted estimate as the prior,
 /// which enables srd's `prior_threshold` gate on the RANSAC hypotheses
-/// (doppler.md §4.2 step 3, 6 m/s); the first scan of a drive has none.
+/// (docs/design/doppler.md §4.2 step 3, 6 m/s); the first scan of a drive has none.
 fn ego_errors(average_adjacent_pairs: bool, chain_prior: bool) -> (Vec<f64>, usize, usize) {
     let tag = format!(
         "{}, {}",
@@ -290,7 +290,7 @@ fn ego_errors(average_adjacent_pairs: bool, chain_prior: bool) -> (Vec<f64>, usi
 /// pairs) out-votes the true one: v ≈ (−0.3, −0.3) m/s for scans 3–14. The
 /// scene is physical (the simulator gives every static and vehicle return
 /// its relative radial velocity, r ± β·rdot per chirp); srd's prior gate
-/// (doppler.md §4.2 step 3) fixes it once the drive has had a good scan.
+/// (docs/design/doppler.md §4.2 step 3) fixes it once the drive has had a good scan.
 #[test]
 fn simulated_ego_velocity_error() {
     let (published, rej_p, _) = ego_errors(false, false);

@@ -107,7 +107,7 @@ pub enum EgoSource {
     /// The simulator's truth (per scan `ego` of radar_boxes.json).
     Truth,
     /// [`EgoVelocityEstimator`] (published parameters), each scan gated by
-    /// the previous scan's accepted estimate (srd's prior, doppler.md §4.2).
+    /// the previous scan's accepted estimate (srd's prior, docs/design/doppler.md §4.2).
     Estimated,
     /// As `Estimated` with `average_adjacent_pairs` (the doppler module's
     /// option against the grazing-incidence lag bias).

@@ -91,7 +91,7 @@ fn unavailable_of_db(e: &sqlx::Error) -> Option<Unavailable> {
 }
 
 impl Unavailable {
-    /// The error code the API answers with (spec/interfaces.md, "Errors")
+    /// The error code the API answers with (docs/design/interfaces.md, "Errors")
     /// and the CLI prints.
     pub fn code(self) -> &'static str {
         match self {

@@ -1,7 +1,7 @@
 //! The topics map of an MCAP ingest (`radlab ingest FILE.mcap --map
 //! topics.toml`): which topics carry which sensor, the frame names, and
 //! scalar calibrations a bag has no standard message for. Every key is
-//! optional; the defaults are the contract's (interfaces.md, "MCAP ingest").
+//! optional; the defaults are the contract's (docs/design/interfaces.md, "MCAP ingest").
 //!
 //! ```toml
 //! [topics]

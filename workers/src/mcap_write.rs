@@ -1,5 +1,5 @@
 //! A Boreas / Boreas-RT drive folder written as a ROS 2 MCAP bag in the
-//! layout [`crate::ingest::mcap`] reads by default (interfaces.md, "MCAP
+//! layout [`crate::ingest::mcap`] reads by default (docs/design/interfaces.md, "MCAP
 //! ingest"): radar PNGs as `sensor_msgs/msg/CompressedImage`, lidar `.bin`
 //! sweeps as `sensor_msgs/msg/PointCloud2` (`x, y, z, intensity` float32,
 //! `ring` uint16, `t` float64 s relative to the stamp), the pose CSVs as

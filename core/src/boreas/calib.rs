@@ -1,4 +1,4 @@
-//! Boreas calibration files (boreas-format.md §7): 4×4 rigid transforms
+//! Boreas calibration files (docs/design/boreas-format.md §7): 4×4 rigid transforms
 //! `calib/T_a_b.txt` (p_a = T_a_b · p_b) and the Boreas-RT scalar
 //! calibrations `calib/misc_calibrations.yaml`.
 

@@ -1,4 +1,4 @@
-//! Polar-to-Cartesian rendering of radar scans (boreas-format.md §4).
+//! Polar-to-Cartesian rendering of radar scans (docs/design/boreas-format.md §4).
 //!
 //! Pixel geometry (pyboreas `radar_polar_to_cartesian`), with `W` =
 //! `width_px`, `cr` = `resolution_m` and

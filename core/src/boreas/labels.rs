@@ -1,4 +1,4 @@
-//! Boreas 3D box label files (boreas-format.md §8):
+//! Boreas 3D box label files (docs/design/boreas-format.md §8):
 //! `<labelFolder>/<lidar_us>.txt`, one box per line,
 //!
 //! `uuid class l w h x y z rotation_z numPoints [score]`

@@ -1,4 +1,4 @@
-//! Boreas Velodyne lidar `.bin` files (boreas-format.md §5).
+//! Boreas Velodyne lidar `.bin` files (docs/design/boreas-format.md §5).
 //!
 //! Raw little-endian `f32`, six per point: `x, y, z` (m, lidar frame),
 //! `intensity`, `laser_id` (ring), `t` (s, offset from the file's mid-scan

@@ -4,8 +4,8 @@
 //!
 //! Every decoder takes bytes or text plus a `source_name` (usually the file
 //! path) that every error message names, together with the line, row or
-//! field at fault. Formats and conventions: boreas-format.md (shared
-//! reference) and the module docs.
+//! field at fault. Formats and conventions: docs/design/boreas-format.md and the
+//! module docs.
 
 pub mod calib;
 pub mod cartesian;

@@ -1,5 +1,5 @@
 //! Boreas pose CSVs (`applanix/<sensor>_poses.csv`, `gps_post_process.csv`;
-//! boreas-format.md §6) and pose interpolation.
+//! docs/design/boreas-format.md §6) and pose interpolation.
 //!
 //! Columns, parsed **by position** (header names vary: `GPSTime,...`,
 //! `ROSTime,...`, or no header at all):
@@ -98,7 +98,7 @@ impl PoseSample {
     }
 }
 
-/// Passive elementary rotation about x (boreas-format.md §6.2).
+/// Passive elementary rotation about x (docs/design/boreas-format.md §6.2).
 fn cx(a: f64) -> Matrix3<f64> {
     let (s, c) = a.sin_cos();
     Matrix3::new(1.0, 0.0, 0.0, 0.0, c, s, 0.0, -s, c)
@@ -555,7 +555,7 @@ mod tests {
 
     #[test]
     fn heading_gives_minus_heading_direction() {
-        // boreas-format.md §6.2: sensor x points at angle −heading from East.
+        // docs/design/boreas-format.md §6.2: sensor x points at angle −heading from East.
         let s = sample(
             0,
             [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.5, 0.0, 0.0, 0.0],

@@ -1,4 +1,4 @@
-//! Boreas / Boreas-RT radar polar PNG (boreas-format.md §3).
+//! Boreas / Boreas-RT radar polar PNG (docs/design/boreas-format.md §3).
 //!
 //! A scan is an 8-bit greyscale PNG with one row per azimuth (400 rows for
 //! the Navtech sensors). Each row starts with 11 metadata bytes:

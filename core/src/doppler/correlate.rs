@@ -1,5 +1,5 @@
 //! Per-row preprocessing and adjacent-azimuth cross-correlation
-//! (doppler.md §4.2 steps 1–2; srd `doppler_extractor.cpp`).
+//! (docs/design/doppler.md §4.2 steps 1–2; srd `doppler_extractor.cpp`).
 //!
 //! Both the Gaussian smoothing of the filter and the correlation are done
 //! with one cached real FFT plan pair of length `L ≥ N + max(2h, pad + 1)`
@@ -18,7 +18,7 @@ use crate::boreas::radar::RadarScan;
 use crate::{Error, Result};
 
 /// The published preprocessing and correlation parameters (srd
-/// `config/doppler_config.yaml`, doppler.md §4.1).
+/// `config/doppler_config.yaml`, docs/design/doppler.md §4.1).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PreprocessParams {
     /// Window start, m (`min_range`, 4).
@@ -361,7 +361,7 @@ impl RowCorrelator {
     }
 
     /// Filters one full row of power bytes (`num_bins`) into `out` (window
-    /// length): doppler.md §4.2 step 1 with the C++ noise estimate.
+    /// length): docs/design/doppler.md §4.2 step 1 with the C++ noise estimate.
     ///
     /// The fast form of [`Self::filter_row_reference`] (same arithmetic up
     /// to f32 rounding): the row mean and the negative-part noise level come

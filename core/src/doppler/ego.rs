@@ -1,5 +1,5 @@
 //! Radar ego velocity from adjacent-azimuth Doppler (Lisus et al. 2024;
-//! srd `doppler_extractor.cpp`; doppler.md §4.2 steps 2–6).
+//! srd `doppler_extractor.cpp`; docs/design/doppler.md §4.2 steps 2–6).
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -9,7 +9,7 @@ use super::pair_velocity_mps;
 use crate::boreas::radar::{Chirp, RadarScan};
 use crate::{Error, Result};
 
-/// srd's linear bias correction (doppler.md §4.2 step 5).
+/// srd's linear bias correction (docs/design/doppler.md §4.2 step 5).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct BiasCorrection {
     pub x_slope: f64,
@@ -38,7 +38,7 @@ impl BiasCorrection {
     }
 }
 
-/// Parameters of [`EgoVelocityEstimator`] (doppler.md §4.1).
+/// Parameters of [`EgoVelocityEstimator`] (docs/design/doppler.md §4.1).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EgoParams {
     /// Doppler β, s (from `misc_calibrations.yaml`; [`super::BETA_DEFAULT_S`] otherwise).

@@ -1,5 +1,5 @@
 //! Spinning-radar Doppler: ego velocity, undistortion and the per-vehicle
-//! velocity prior (shared/reference/doppler.md; the project paper,
+//! velocity prior (docs/design/doppler.md; the project paper,
 //! Sections III-B and III-C).
 //!
 //! - [`correlate`]: the published per-row preprocessing (Cen-2018 style
@@ -22,7 +22,7 @@
 //!   box (annular sector, up to three peaks per pair, consensus, equation 3)
 //!   ([`VehicleDopplerEstimator`]).
 //!
-//! Conventions (doppler.md §2): `u = v · a(θ)` is the radar's own velocity
+//! Conventions (docs/design/doppler.md §2): `u = v · a(θ)` is the radar's own velocity
 //! `v = (vx, vy)` (radar frame, x forward, y right, forward positive)
 //! projected on the beam `a(θ) = (cos θ, sin θ)`, θ clockwise from forward.
 //! Up-chirp rows (byte 10 ≠ 0) measure `r − β u`, down-chirp rows `r + β u`.
@@ -39,14 +39,14 @@ pub use undistort::{UndistortOptions, Undistorter, undistort};
 pub use vehicle::{SectorMethod, VehicleDopplerEstimator, VehicleDopplerResult, VehicleParams};
 
 /// β of srd for the Boreas-RT RAS6: 0.944 · f_t / (Δf · f_meas), s
-/// (doppler.md §1.1; f_t = 76.04 GHz, Δf = 893 MHz, 1600 azimuths/s).
+/// (docs/design/doppler.md §1.1; f_t = 76.04 GHz, Δf = 893 MHz, 1600 azimuths/s).
 pub const BETA_SRD_S: f64 = 0.944 * 76.04e9 / (893.0e6 * 1600.0);
-/// β default of pyboreas when `misc_calibrations.yaml` gives none, s (doppler.md §1.1).
+/// β default of pyboreas when `misc_calibrations.yaml` gives none, s (docs/design/doppler.md §1.1).
 pub const BETA_DEFAULT_S: f64 = 0.049;
 
 /// Radial velocity (m/s) of one pair from its integer lag `lag_bins`
 /// (row i+1 sits `lag_bins` farther than row i): `(lag/2) · res / (±β)`,
-/// `+β` when row i is an up-chirp (doppler.md §4.2 step 2).
+/// `+β` when row i is an up-chirp (docs/design/doppler.md §4.2 step 2).
 pub fn pair_velocity_mps(lag_bins: f64, resolution_m: f64, beta_s: f64, row_i_up: bool) -> f64 {
     let b = if row_i_up { beta_s } else { -beta_s };
     0.5 * lag_bins * resolution_m / b

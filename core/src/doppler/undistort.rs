@@ -1,5 +1,5 @@
 //! Ego-Doppler range correction and motion-distortion removal of a polar
-//! scan (Burnett et al. 2021; doppler.md §2 and §5), polar in, polar out.
+//! scan (Burnett et al. 2021; docs/design/doppler.md §2 and §5), polar in, polar out.
 //!
 //! Model: the radar moves at a constant velocity `v = (vx, vy)` (radar
 //! frame, forward positive) over the scan, without rotation (the ego

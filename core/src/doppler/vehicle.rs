@@ -1,5 +1,5 @@
 //! Single-scan longitudinal speed of a vehicle box from its residual
-//! Doppler (the project paper, Section III-C, equation 3; doppler.md §6).
+//! Doppler (the project paper, Section III-C, equation 3; docs/design/doppler.md §6).
 //!
 //! Input: the **ego-Doppler-corrected** scan ([`super::undistort()`] with
 //! [`super::UndistortOptions::doppler_only`]) and a radar-frame box
@@ -31,7 +31,7 @@
 //! Deviation from the paper (issue 18). After the ego correction a target's
 //! own radial velocity `d_i` still moves its returns along each beam: an
 //! up-chirp row shows them at `r − β d_i`, a down-chirp row at `r + β d_i`
-//! (doppler.md §2 with the residual `u = d_i`, §6.5). At 30 m/s and
+//! (docs/design/doppler.md §2 with the residual `u = d_i`, §6.5). At 30 m/s and
 //! β = 0.049 s that is ±1.5 m, beyond the paper's 1 m buffer, so a fixed
 //! sector cuts part of one chirp's return and the correlation lag is biased
 //! toward zero (the estimate comes out low). Widening the buffer lets more
@@ -79,7 +79,7 @@
 //! From the spread of the pair solutions around equation 3: with residuals
 //! `e_i = d_i + v̂ c_i` of the `n` used measurements,
 //! `σ_v² = max(Σ e_i² / (n − 1), q²/12) / Σ c_i²`, `q` the velocity quantum
-//! of one lag bin, `res / (2β)` (doppler.md §1.1); for `n = 1` only the
+//! of one lag bin, `res / (2β)` (docs/design/doppler.md §1.1); for `n = 1` only the
 //! quantum term. That is the least-squares standard error of `v̂` with the
 //! pair noise estimated from the pairs themselves, floored by the lag
 //! quantisation (a perfect fit of integer lags is not a zero error).

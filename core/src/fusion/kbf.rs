@@ -3,7 +3,7 @@
 //! Follows the structure of MS3D++'s `label_fusion` (ball query of box
 //! centres, vote threshold, kernel-density estimates per group, BEV NMS)
 //! with the paper's parameters as defaults (radius 0.5 m, at least 3 views)
-//! and these deliberate differences (see `shared/reference/fusion-tracking.md`):
+//! and these deliberate differences (see docs/design/fusion-tracking.md):
 //!
 //! - **Grouping is greedy by score**: the highest-scoring unused box seeds a
 //!   ball of `radius_m` (3-D centre distance) over unused boxes; a view

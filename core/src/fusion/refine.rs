@@ -1,5 +1,5 @@
 //! MS3D++-style temporal refinement of fused boxes over a sequence
-//! (`shared/reference/fusion-tracking.md` §2.9), with the paper's final
+//! (docs/design/fusion-tracking.md §2.9), with the paper's final
 //! threshold (keep boxes with score > 0.3).
 //!
 //! 1. Track the fused boxes in the world frame with the radlab tracker

@@ -1,5 +1,5 @@
 //! Lie-group tools for SE(3) in the STEAM / lgmath convention
-//! (trajectory-gp.md §1–2): tangent vectors `ξ = [ρ; φ]` with the
+//! (docs/design/trajectory-gp.md §1–2): tangent vectors `ξ = [ρ; φ]` with the
 //! **translation first**, left perturbations `T ← exp(δ^) T`, and the 6×6
 //! left Jacobian `𝒥(ξ)` with `exp((ξ + δ)^) ≈ exp((𝒥(ξ) δ)^) exp(ξ^)`.
 //!
@@ -83,7 +83,7 @@ pub fn adjoint(t: &Isometry3<f64>) -> Matrix6<f64> {
 }
 
 /// Barfoot's `Q(ξ)`, the upper-right block of the SE(3) left Jacobian
-/// (trajectory-gp.md §2.2), with Taylor coefficients `1/6, 1/24, 1/120`
+/// (docs/design/trajectory-gp.md §2.2), with Taylor coefficients `1/6, 1/24, 1/120`
 /// (and their θ² terms) below [`SERIES_ANGLE_RAD`].
 pub fn q_matrix(xi: &Vector6<f64>) -> Matrix3<f64> {
     let (r, p) = (rho(xi), phi(xi));

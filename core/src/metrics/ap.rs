@@ -1,4 +1,4 @@
-//! Single-class detection AP with the project convention (metrics.md §8.2):
+//! Single-class detection AP with the project convention (docs/design/metrics.md §8.2):
 //! predictions with score >= 0.05, one global stable sort by (descending
 //! score, frame, index in frame), greedy matching of each prediction to the
 //! best unmatched reference of its frame with IoU >= threshold, all-point
@@ -29,7 +29,7 @@ pub struct ApEvent {
     pub tp: bool,
 }
 
-/// AP at one IoU threshold, with the comparison variants of metrics.md.
+/// AP at one IoU threshold, with the comparison variants of docs/design/metrics.md.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[allow(non_snake_case)]
 pub struct ApResult {

@@ -1,5 +1,5 @@
 //! Detection AP and tracking metrics with TrackEval's exact conventions
-//! (see `shared/reference/metrics.md`).
+//! (see docs/design/metrics.md).
 //!
 //! Input is one sequence of [`EvalFrame`]s (reference and predicted
 //! [`EvalBox`]es per frame). [`evaluate`] returns the contract's

@@ -17,7 +17,7 @@
 //!    return is corrected for the Doppler shift a *static* target would
 //!    have (`r = r_meas ∓ β·ṙ_static` on up/down-chirp rows, `ṙ_static =
 //!    −v_radar·d`, the radar's velocity over ground from its pose at the
-//!    scan time; doppler.md §2), then placed in the world (ENU) through the
+//!    scan time; docs/design/doppler.md §2), then placed in the world (ENU) through the
 //!    radar pose at the row's own timestamp (the motion distortion of a
 //!    spinning radar is removed point by point).
 //! 3. **Static background**: a return is static when the world cells

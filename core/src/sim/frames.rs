@@ -4,7 +4,7 @@
 //! - ENU world: x east, y north, z up; the ground is the plane z = 0.
 //! - body: the ego's planar state frame, x forward, y left, z up, at the
 //!   Applanix origin's ground projection rotated by the ego heading.
-//! - Applanix: x right, y forward, z up (boreas-format.md §7.2), origin
+//! - Applanix: x right, y forward, z up (docs/design/boreas-format.md §7.2), origin
 //!   [`APPLANIX_HEIGHT_M`] above the ground.
 //! - lidar: yawed like the real `boreas-2021-09-02-11-42` extrinsic (lidar x
 //!   points ~47° to the right of forward), z up.
@@ -68,7 +68,7 @@ pub fn t_radar_lidar() -> Isometry3<f64> {
 pub const CAMERA_INTRINSICS_PX: [f64; 4] = [1460.98, 1460.93, 1230.0, 1035.08];
 
 /// `P_camera`: the 4 × 4 projection `[fx 0 cx 0; 0 fy cy 0; 0 0 1 0; 0 0 0 1]`
-/// as Boreas ships it (boreas-format.md §7.1).
+/// as Boreas ships it (docs/design/boreas-format.md §7.1).
 pub fn p_camera() -> nalgebra::Matrix4<f64> {
     let [fx, fy, cx, cy] = CAMERA_INTRINSICS_PX;
     nalgebra::Matrix4::new(

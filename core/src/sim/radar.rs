@@ -6,7 +6,7 @@
 //! −0.31 m). Every row is rendered at its own time `t_i` from the ego and
 //! traffic states at `t_i` (motion distortion comes for free).
 //!
-//! Doppler (doppler.md §2): with `rdot` the range rate of a return (relative
+//! Doppler (docs/design/doppler.md §2): with `rdot` the range rate of a return (relative
 //! radial velocity, negative when approaching; `u = −rdot`), the measured
 //! range is
 //!

@@ -1,6 +1,6 @@
 //! Stage (c) of the paper: the one multi-object tracker of radlab
 //! (MCTrack-style, with MCTrack's bugs fixed; see
-//! `shared/reference/fusion-tracking.md` §3–4).
+//! docs/design/fusion-tracking.md §3–4).
 //!
 //! - Boxes live in a world frame ([`WorldBox`]; [`WorldBox::from_lidar`]
 //!   maps a lidar-frame [`DetBox`] through `T_enu_lidar`).

@@ -42,7 +42,7 @@
 //! - **`doppler.v_long` is absolute** too: the vehicle estimator
 //!   ([`crate::doppler::VehicleDopplerEstimator`]) runs on the
 //!   ego-Doppler-corrected scan, so the residual Doppler is the target's own
-//!   velocity over ground projected on the beams (doppler.md §6.5); `v_long`
+//!   velocity over ground projected on the beams (docs/design/doppler.md §6.5); `v_long`
 //!   is the signed speed along the box length axis `(cos yaw, sin yaw)` in
 //!   radar axes (after the estimator's 2 m/s deadband, so small speeds are
 //!   exactly 0). The paper's prior is `v̂ [cos ψ, sin ψ]` in radar axes,
@@ -74,7 +74,7 @@
 //!   track starts at rest with the wide `init_velocity_std_mps`, then takes
 //!   the measurement and a zero across-heading velocity with
 //!   `birth_velocity_std_mps` (the paper's along-the-axis assumption), i.e.
-//!   the anisotropic prior of fusion-tracking.md §8: tight along the
+//!   the anisotropic prior of docs/design/fusion-tracking.md §8: tight along the
 //!   heading, loose across it.
 //!
 //! `Zero`, `Doppler` and `GroundTruth` only affect births: association,
@@ -179,7 +179,7 @@ impl std::fmt::Display for BirthPrior {
 /// no rescaling for the lower rate. Changed fields:
 ///
 /// - `min_hits`: 3 → 1. MCTrack confirms a track at birth (its tentative
-///   status was found unnecessary; fusion-tracking.md §3.5), and the paper
+///   status was found unnecessary; docs/design/fusion-tracking.md §3.5), and the paper
 ///   runs MCTrack. At 4 Hz, three hits cost the first 0.5 s of every track
 ///   (two scans of misses), 1.25 s of drive at 10 Hz-equivalent frames.
 /// - `birth_velocity_std_mps`: 1 → 2 m/s. A radar prior is a single-scan

@@ -1,5 +1,5 @@
 //! O(K) Cholesky solve of a symmetric positive-definite block-tridiagonal
-//! system with 12×12 blocks (trajectory-gp.md §7): each WNOA prior term
+//! system with 12×12 blocks (docs/design/trajectory-gp.md §7): each WNOA prior term
 //! couples only adjacent knots, and measurements at knot times are unary,
 //! so the Gauss–Newton Hessian has exactly this shape.
 

@@ -1,5 +1,5 @@
 //! The WNOA (constant-velocity) Gaussian-process trajectory on SE(3)
-//! (trajectory-gp.md §3–6, STEAM conventions): knot states, the prior
+//! (docs/design/trajectory-gp.md §3–6, STEAM conventions): knot states, the prior
 //! factor with its Jacobians, and queries at any time.
 //!
 //! State of knot k: `T_k = T_{v,enu}` (maps ENU points into the vehicle
@@ -52,7 +52,7 @@ pub fn q_inverse(dt_s: f64, qc: &[f64; 6]) -> SMatrix<f64, 12, 12> {
 
 /// Prior error `e = [ξ₂₁ − Δt ϖ₁; 𝒥(ξ₂₁)⁻¹ ϖ₂ − ϖ₁]` between consecutive
 /// knots and its Jacobians w.r.t. `(δT₁, δϖ₁)` and `(δT₂, δϖ₂)` (left
-/// pose perturbations), trajectory-gp.md §5.
+/// pose perturbations), docs/design/trajectory-gp.md §5.
 pub fn prior_error(
     k1: &Knot,
     k2: &Knot,
@@ -87,7 +87,7 @@ pub fn prior_error(
 }
 
 /// GP interpolation between two knots at `t_us` (`k1.t_us < t_us < k2.t_us`),
-/// trajectory-gp.md §6.1: returns `(T(t), ϖ(t))`.
+/// docs/design/trajectory-gp.md §6.1: returns `(T(t), ϖ(t))`.
 pub fn interpolate(k1: &Knot, k2: &Knot, t_us: i64) -> (Isometry3<f64>, Vector6<f64>) {
     let big_t = (k2.t_us - k1.t_us) as f64 * 1e-6;
     let tau = (t_us - k1.t_us) as f64 * 1e-6;

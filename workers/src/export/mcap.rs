@@ -1,5 +1,5 @@
 //! The `mcap` export: one MCAP file with Foxglove's protobuf schemas that
-//! opens in Foxglove and Rerun (interfaces.md, "Datasets and exports").
+//! opens in Foxglove and Rerun (docs/design/interfaces.md, "Datasets and exports").
 //!
 //! | topic | schema | frame | one message per |
 //! | --- | --- | --- | --- |

@@ -1,5 +1,5 @@
 //! Exports of a label version in the formats training code reads
-//! (interfaces.md "Datasets and exports"), and datasets: named, immutable
+//! (docs/design/interfaces.md "Datasets and exports"), and datasets: named, immutable
 //! snapshots of (sequence, label version) pairs with a split.
 //!
 //! Every format is streamed: a version is read a page of scans at a time

@@ -1,4 +1,4 @@
-//! The RADIATE layout (boreas-format.md §9, read from marcelsheeny/radiate_sdk):
+//! The RADIATE layout (docs/design/boreas-format.md §9, read from marcelsheeny/radiate_sdk):
 //!
 //! - `<sequence>/Navtech_Cartesian/NNNNNN.png`, frames numbered from 1 in the
 //!   version's scan order;

@@ -8,7 +8,7 @@
 //!   for lidar-frame versions, `<sequence>/labels_detection_radar/<us>.txt`
 //!   for radar-frame ones, each line
 //!   `uuid class l w h x y z rotation_z numPoints [score]` as pyboreas'
-//!   `BoundingBoxes.load_from_file` reads it (boreas-format.md §8). pyboreas
+//!   `BoundingBoxes.load_from_file` reads it (docs/design/boreas-format.md §8). pyboreas
 //!   builds the box rotation as `Cz_passive(rotation_z)`, so the length axis
 //!   is `(cos r, -sin r, 0)` in the file's frame: lidar boxes keep their
 //!   stored yaw (radlab stores lidar boxes in that convention); radar boxes,
