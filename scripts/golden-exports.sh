@@ -15,7 +15,7 @@ SECONDS_SIM=${SECONDS_SIM:-12}
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
 rm -rf "$OUT" && mkdir -p "$OUT"
-export RADLAB_DB="$work/radlab.db" RADLAB_DATA_DIR="$work/data"
+export RADLAB_DB="sqlite://$work/radlab.db" RADLAB_DATA_DIR="$work/data"
 "$BIN" simulate --out "$work/drives" --scenario mixed --seconds "$SECONDS_SIM" --seed "$SEED" >/dev/null
 drive=$(ls -d "$work"/drives/*/ | head -1)
 "$BIN" ingest "$drive" >/dev/null
@@ -26,7 +26,7 @@ import json, sys
 for line in open(sys.argv[1]):
     v = json.loads(line)
     for k in list(v):
-        if k in ("created_at", "published_at", "updated_at") or k.endswith("_at"):
+        if k in ("created_us", "published_us"):
             v.pop(k)
     print(json.dumps(v, sort_keys=True))
 PY
@@ -41,5 +41,12 @@ print(re.sub(r'"(created_at|published_at|exported_at)"\s*:\s*"[^"]*"', r'"\1":"-
 PY
   done
   "$BIN" export "$id" --format boreas --out "$OUT/v$id-boreas" >/dev/null
+  "$BIN" review-queue "$id" > "$OUT/v$id.queue.jsonl" 2>&1 || true
 done
+# the radar tracker over the Doppler version (the last radar version)
+last=$(python3 -c 'import json,sys; print([json.loads(l)["id"] for l in open(sys.argv[1]) if json.loads(l)["kind"]=="radar"][-1])' "$work/versions.jsonl")
+"$BIN" track-radar 1 --boxes "$last" --wait >/dev/null
+"$BIN" versions 1 | tail -1 | python3 -c 'import json,sys; v=json.loads(sys.stdin.read()); [v.pop(k) for k in ("created_us","published_us")]; print(json.dumps(v, sort_keys=True))' > "$OUT/tracks.version.json"
+tid=$(python3 -c 'import json,sys; print(json.load(open(sys.argv[1]))["id"])' "$OUT/tracks.version.json")
+"$BIN" export "$tid" --format radlab-json --out "$OUT/tracks.radlab-json" >/dev/null
 ls "$OUT" | wc -l
