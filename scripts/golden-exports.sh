@@ -28,6 +28,11 @@ for line in open(sys.argv[1]):
     for k in list(v):
         if k in ("created_us", "published_us"):
             v.pop(k)
+    # the doppler stage's fingerprint covers the stored ego rows, which
+    # carry their creation time
+    p = v.get("params") or {}
+    if "ego" in (p.get("other_inputs") or {}):
+        p.pop("other_inputs"); p.pop("fingerprint", None)
     print(json.dumps(v, sort_keys=True))
 PY
 for id in $(python3 -c 'import json,sys; [print(json.loads(l)["id"]) for l in open(sys.argv[1])]' "$work/versions.jsonl"); do
@@ -41,7 +46,7 @@ print(re.sub(r'"(created_at|published_at|exported_at)"\s*:\s*"[^"]*"', r'"\1":"-
 PY
   done
   "$BIN" export "$id" --format boreas --out "$OUT/v$id-boreas" >/dev/null
-  "$BIN" review-queue "$id" > "$OUT/v$id.queue.jsonl" 2>&1 || true
+  "$BIN" review-queue "$id" > "$OUT/v$id.queue.jsonl" 2>/dev/null
 done
 # the radar tracker over the Doppler version (the last radar version)
 last=$(python3 -c 'import json,sys; print([json.loads(l)["id"] for l in open(sys.argv[1]) if json.loads(l)["kind"]=="radar"][-1])' "$work/versions.jsonl")
