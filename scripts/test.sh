@@ -25,7 +25,7 @@ export RADLAB_TEST_PYTHON="$PWD/.venv-test/bin/python"
 # tests/data/ (see tests/data/README.md): nothing outside the repository is read.
 
 # Benchmarks are plain release harnesses: compile-check them here, run them
-# with `cargo bench` (see README.md).
+# with `cargo bench` (see docs/benchmarks.md).
 # (.ci/run has just run clippy over --all-targets, benches included, and
 # says so with RADLAB_BENCHES_CHECKED=1.)
 if [ "${RADLAB_BENCHES_CHECKED:-0}" != 1 ]; then

@@ -46,7 +46,7 @@ pub struct Harness {
     /// The `cargo fuzz` target name, also the folder of its seeds
     /// (`fuzz/seeds/<name>`) and regressions (`fuzz/regressions/<name>`).
     pub name: &'static str,
-    /// What it decodes (for the README table).
+    /// What it decodes (for the table of docs/fuzzing.md).
     pub decodes: &'static str,
     /// Runs the decoder on `data`; panics only when a check fails.
     pub run: fn(&[u8]),

@@ -6,7 +6,7 @@
 //! points and detector-view boxes gone, spurious returns in the air, the
 //! radar nearly unchanged, every drive deterministic.
 //!
-//! The figures of the README (20 s mixed drive, three weathers):
+//! The figures of docs/benchmarks.md (20 s mixed drive, three weathers):
 //! `cargo test -p radlab-core --test sim_weather -- --ignored --nocapture`.
 
 use std::collections::{BTreeMap, BTreeSet};
@@ -596,7 +596,7 @@ impl radlab_core::sim::SimSink for FigureSink {
     }
 }
 
-/// The README's figures: a 20 s mixed drive (seed 15, full lidar) in each
+/// The figures of docs/benchmarks.md: a 20 s mixed drive (seed 15, full lidar) in each
 /// weather: lidar points per frame, the share of truth vehicles per range
 /// band with at least one detector-view box, and the mean radar change
 /// against clear weather.
