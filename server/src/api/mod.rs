@@ -452,8 +452,8 @@ async fn ui_css() -> Response {
     )
 }
 
-/// The editor's ES modules and styles, served at `/ui/{name}` (no build
-/// step: the files as written, embedded in the binary).
+/// The scan UI's ES modules, styles and icon, served at `/ui/{name}` (no
+/// build step: the files as written, embedded in the binary).
 const UI_FILES: &[(&str, &str, &str)] = &[
     (
         "editor.js",
@@ -469,6 +469,11 @@ const UI_FILES: &[(&str, &str, &str)] = &[
         "editor.css",
         include_str!("../../../web-static/editor.css"),
         "text/css; charset=utf-8",
+    ),
+    (
+        "favicon.svg",
+        include_str!("../../../web-static/favicon.svg"),
+        "image/svg+xml",
     ),
 ];
 
