@@ -1,6 +1,10 @@
 //! The review UI in a real headless Chromium, driven over WebDriver: open a
-//! simulated drive, check the boxes drawn against the API, step to the next
-//! scan with the arrow key.
+//! simulated drive in the viewer (the scan UI's read-only mode), check the
+//! boxes drawn against the API, step to the next scan with the arrow key,
+//! with no error in the browser console.
+//!
+//! `RADLAB_SCREENSHOT_DIR=docs/screenshots` writes viewer-signed-in.png
+//! there (the README's figure).
 
 #[path = "support/browser.rs"]
 mod browser_support;
@@ -8,7 +12,7 @@ mod common;
 
 use std::time::{Duration, Instant};
 
-use browser_support::{Driver, free_port, session, start_chromedriver};
+use browser_support::{Driver, console_errors, free_port, session, start_chromedriver};
 use common::{Env, sim_copy, stderr_of, stdout_json};
 use std::process::Stdio;
 use thirtyfour::prelude::*;
@@ -32,11 +36,47 @@ async fn wait_ready(driver: &WebDriver, hash: &str) {
     }
 }
 
-/// A chromedriver process and a headless Chromium session.
-async fn browser() -> (Driver, WebDriver, tempfile::TempDir) {
+/// A chromedriver process (and its URL) and a headless Chromium session.
+async fn browser() -> (Driver, String, WebDriver, tempfile::TempDir) {
     let (process, driver_url) = start_chromedriver();
-    let (driver, profile) = session(&driver_url, (1100, 800)).await;
-    (process, driver, profile)
+    let (driver, profile) = session(&driver_url, (1180, 1000)).await;
+    (process, driver_url, driver, profile)
+}
+
+/// The radar image on the scan UI's canvas: its width in pixels once drawn,
+/// 0 when it failed (the reason shown in #editor-error).
+async fn image_width(driver: &WebDriver) -> WebDriverResult<i64> {
+    let deadline = Instant::now() + Duration::from_secs(20);
+    loop {
+        let w = driver
+            .execute(
+                "const c = document.getElementById('radar-canvas'); \
+                 if (!c || !c.hasAttribute('data-loaded')) return -1; \
+                 return c.getAttribute('data-loaded') === '1' ? Number(c.getAttribute('data-width-px')) : 0;",
+                vec![],
+            )
+            .await?;
+        let w = w.json().as_i64().unwrap_or(-1);
+        let err = driver
+            .execute(
+                "const e = document.getElementById('editor-error'); return e ? e.textContent : '';",
+                vec![],
+            )
+            .await?;
+        if w > 0 || (w == 0 && !err.json().as_str().unwrap_or("").is_empty()) {
+            return Ok(w);
+        }
+        assert!(
+            Instant::now() < deadline,
+            "radar image neither loaded nor failed"
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+}
+
+/// An attribute of the radar image's canvas.
+async fn canvas_attr(driver: &WebDriver, name: &str) -> WebDriverResult<Option<String>> {
+    driver.find(By::Id("radar-canvas")).await?.attr(name).await
 }
 
 /// Sign in through the page's form with `token` and check who it says.
@@ -116,43 +156,127 @@ async fn viewer_draws_boxes_and_steps_with_arrow_keys() {
         "the simulated drive should put boxes on the first scans"
     );
 
-    let (_driver_process, driver, _profile) = browser().await;
+    let (_driver_process, driver_url, driver, _profile) = browser().await;
+    let shots = std::env::var_os("RADLAB_SCREENSHOT_DIR").map(std::path::PathBuf::from);
 
     let result = async {
         sign_in(&driver, &server.url, &server.token).await?;
+        // The sign-in's wrong token was refused (a 401 in the console):
+        // the log from here on.
+        console_errors(&driver_url, &driver).await;
         let hash0 = format!("#/sequences/{sid}/scans/0");
         driver.goto(format!("{}/{hash0}", server.url)).await?;
         wait_ready(&driver, &hash0).await;
-        let polys = driver.find_all(By::Css("svg#boxes polygon.box")).await?;
+        // The viewer is the scan UI in its read-only mode.
+        let ui = driver.find(By::Id("editor")).await?;
+        assert_eq!(ui.attr("data-mode").await?.as_deref(), Some("view"));
+        assert_eq!(ui.attr("data-can-edit").await?.as_deref(), Some("false"));
+        let polys = driver.find_all(By::Css("#boxes-g polygon.box")).await?;
         assert_eq!(polys.len(), want0, "boxes drawn on scan 0");
+        let count = driver
+            .find(By::Id("box-count"))
+            .await?
+            .attr("data-count")
+            .await?;
+        assert_eq!(count, Some(want0.to_string()));
         let idx = driver.find(By::Id("scan-index")).await?.text().await?;
         assert_eq!(idx, format!("1 of {total}"));
-        let t0 = driver.find(By::Id("scan-time")).await?.attr("data-timestamp-us").await?.unwrap();
+        let t0 = driver
+            .find(By::Id("scan-time"))
+            .await?
+            .attr("data-timestamp-us")
+            .await?
+            .unwrap();
         assert_eq!(t0, scans["items"][0]["timestamp_us"].to_string());
-        // The radar image really loaded.
-        let deadline = Instant::now() + Duration::from_secs(20);
-        loop {
-            let w = driver.execute("const i = document.getElementById('radar-image'); return i.complete ? i.naturalWidth : 0;", vec![]).await?;
-            if w.json().as_i64() == Some(640) {
-                break;
-            }
-            assert!(Instant::now() < deadline, "radar image did not load");
-            tokio::time::sleep(Duration::from_millis(100)).await;
-        }
+        // The radar image really loaded, and is tone-mapped: a gain above
+        // 1 chosen from the image (a linear scan shown as is is dark).
+        assert_eq!(image_width(&driver).await?, 640);
+        let gain = driver
+            .find(By::Id("tone-gain"))
+            .await?
+            .prop("value")
+            .await?
+            .unwrap();
+        assert!(gain.parse::<f64>().unwrap() > 1.0, "tone gain {gain}");
+        let links = driver
+            .find(By::Id("open-editor"))
+            .await?
+            .attr("href")
+            .await?
+            .unwrap();
+        assert_eq!(links, format!("#/sequences/{sid}/edit/{version}/0"));
 
-        driver.find(By::Tag("body")).await?.send_keys(Key::Right).await?;
+        driver
+            .find(By::Tag("body"))
+            .await?
+            .send_keys(Key::Right)
+            .await?;
         let hash1 = format!("#/sequences/{sid}/scans/1");
         wait_ready(&driver, &hash1).await;
         let idx = driver.find(By::Id("scan-index")).await?.text().await?;
         assert_eq!(idx, format!("2 of {total}"));
-        let polys = driver.find_all(By::Css("svg#boxes polygon.box")).await?;
+        let polys = driver.find_all(By::Css("#boxes-g polygon.box")).await?;
         assert_eq!(polys.len(), want1, "boxes drawn on scan 1");
-        let t1 = driver.find(By::Id("scan-time")).await?.attr("data-timestamp-us").await?.unwrap();
+        let t1 = driver
+            .find(By::Id("scan-time"))
+            .await?
+            .attr("data-timestamp-us")
+            .await?
+            .unwrap();
         assert_eq!(t1, scans["items"][1]["timestamp_us"].to_string());
+        assert_eq!(image_width(&driver).await?, 640);
+        let review = driver
+            .find(By::Id("open-review"))
+            .await?
+            .attr("href")
+            .await?
+            .unwrap();
+        assert_eq!(
+            review,
+            format!("#/sequences/{sid}/edit/{version}/1?mode=review")
+        );
 
-        driver.find(By::Tag("body")).await?.send_keys(Key::Left).await?;
+        driver
+            .find(By::Tag("body"))
+            .await?
+            .send_keys(Key::Left)
+            .await?;
         wait_ready(&driver, &hash0).await;
-        assert_eq!(driver.find(By::Id("scan-index")).await?.text().await?, format!("1 of {total}"));
+        assert_eq!(
+            driver.find(By::Id("scan-index")).await?.text().await?,
+            format!("1 of {total}")
+        );
+        if let Some(dir) = &shots {
+            tokio::time::sleep(Duration::from_millis(300)).await;
+            std::fs::create_dir_all(dir).unwrap();
+            driver.screenshot(&dir.join("viewer-signed-in.png")).await?;
+        }
+        // Stepping, the images, the boxes: no error in the console (no
+        // failed request, no missing favicon).
+        let errors = console_errors(&driver_url, &driver).await;
+        assert!(errors.is_empty(), "browser console errors: {errors:#?}");
+
+        // The viewer's "edit this version" opens the editor of the (here
+        // published, so read-only) version at the scan shown.
+        driver.find(By::Id("open-editor")).await?.click().await?;
+        let edit0 = format!("#/sequences/{sid}/edit/{version}/0");
+        wait_ready(&driver, &edit0).await;
+        let ui = driver.find(By::Id("editor")).await?;
+        assert_eq!(ui.attr("data-mode").await?.as_deref(), Some("edit"));
+        assert_eq!(
+            driver
+                .find_all(By::Css("#boxes-g polygon.box"))
+                .await?
+                .len(),
+            want0
+        );
+        assert_eq!(image_width(&driver).await?, 640);
+        let note = driver.find(By::Id("read-only-note")).await?.text().await?;
+        assert!(note.contains("published"), "{note}");
+        if let Some(dir) = &shots {
+            tokio::time::sleep(Duration::from_millis(300)).await;
+            driver.screenshot(&dir.join("editor-readonly.png")).await?;
+        }
         WebDriverResult::Ok(())
     }
     .await;
@@ -217,7 +341,7 @@ async fn evaluation_page_shows_metrics_and_speed_bin_chart() {
         .count();
     assert!(bins_with_frames > 0);
 
-    let (_p, driver, _profile) = browser().await;
+    let (_p, _driver_url, driver, _profile) = browser().await;
     let result = async {
         sign_in(&driver, &server.url, &server.token).await?;
         let hash = format!("#/evaluations/{id}");
@@ -258,28 +382,7 @@ async fn viewer_switches_between_raw_and_undistorted_images() {
     assert!(out.status.success(), "{}", stderr_of(&out));
     let sid = stdout_json(&out)["sequence_id"].as_i64().unwrap();
     let server = env.serve(&[]);
-    let (_p, driver, _profile) = browser().await;
-
-    async fn image_width(driver: &WebDriver) -> WebDriverResult<i64> {
-        let deadline = Instant::now() + Duration::from_secs(20);
-        loop {
-            let w = driver
-                .execute("const i = document.getElementById('radar-image'); return i.complete ? i.naturalWidth : -1;", vec![])
-                .await?;
-            let w = w.json().as_i64().unwrap_or(-1);
-            let err = driver
-                .execute("const e = document.getElementById('image-error'); return e ? e.textContent : '';", vec![])
-                .await?;
-            if w > 0 || (w == 0 && !err.json().as_str().unwrap_or("").is_empty()) {
-                return Ok(w);
-            }
-            assert!(
-                Instant::now() < deadline,
-                "radar image neither loaded nor failed"
-            );
-            tokio::time::sleep(Duration::from_millis(100)).await;
-        }
-    }
+    let (_p, _driver_url, driver, _profile) = browser().await;
 
     async fn choose_undistort(driver: &WebDriver, value: &str) -> WebDriverResult<()> {
         driver
@@ -301,7 +404,7 @@ async fn viewer_switches_between_raw_and_undistorted_images() {
             0,
             "no estimate yet: the image fails"
         );
-        let msg = driver.find(By::Id("image-error")).await?.text().await?;
+        let msg = driver.find(By::Id("editor-error")).await?.text().await?;
         assert!(msg.contains("ego-doppler"), "{msg}");
 
         // Estimate (the CLI, against the same database), then reload.
@@ -319,9 +422,8 @@ async fn viewer_switches_between_raw_and_undistorted_images() {
         let hash_gt = format!("#/sequences/{sid}/scans/0?version=1&undistort=groundtruth");
         wait_ready(&driver, &hash_gt).await;
         assert_eq!(image_width(&driver).await?, 640);
-        let img = driver.find(By::Id("radar-image")).await?;
         assert_eq!(
-            img.attr("data-undistort").await?.as_deref(),
+            canvas_attr(&driver, "data-undistort").await?.as_deref(),
             Some("groundtruth")
         );
         driver
@@ -331,13 +433,13 @@ async fn viewer_switches_between_raw_and_undistorted_images() {
             .await?;
         let hash1 = format!("#/sequences/{sid}/scans/1?version=1&undistort=groundtruth");
         wait_ready(&driver, &hash1).await;
-        let img = driver.find(By::Id("radar-image")).await?;
+        assert_eq!(image_width(&driver).await?, 640);
         assert_eq!(
-            img.attr("data-undistort").await?.as_deref(),
+            canvas_attr(&driver, "data-undistort").await?.as_deref(),
             Some("groundtruth")
         );
         assert!(
-            img.attr("data-src")
+            canvas_attr(&driver, "data-src")
                 .await?
                 .unwrap()
                 .contains("undistort=groundtruth")
@@ -400,7 +502,7 @@ async fn demo_sign_in_link_opens_signed_in() {
         link.starts_with(&format!("http://127.0.0.1:{port}/#token=rl_")),
         "{link}"
     );
-    let (_p, driver, _profile) = browser().await;
+    let (_p, _driver_url, driver, _profile) = browser().await;
     let result = async {
         driver.goto(link.clone()).await?;
         wait_ready(&driver, "#/").await;

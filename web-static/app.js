@@ -1,10 +1,15 @@
-// radlab review UI: plain JS, no build step. Routes:
+// radlab review UI: plain JS ES modules, no build step. Routes:
 //   #/                         sequence list
-//   #/sequences/{id}/scans/{i} radar scan i of a sequence, with the boxes of
-//                              a chosen label version (?version=V)
+//   #/sequences/{id}/scans/{i} radar scan i of a sequence, read-only, with
+//                              the boxes of a chosen label version
+//                              (?version=V) and the image raw or undistorted
+//                              (?undistort=estimated|groundtruth)
 //   #/sequences/{id}/edit/{v}/{i}  the editor (and ?mode=review the review
-//                              mode) of label version v at scan i (editor.js)
-"use strict";
+//                              mode) of label version v at scan i
+//   #/evaluations/{id}         an evaluation's metrics (evaluation.js)
+// The scan routes are one UI in three modes (editor.js).
+import { showEvaluation } from "/evaluation.js";
+import { showEditor, showViewer, UNDISTORT } from "/ui/editor.js";
 
 const API = "/api/v1";
 const app = document.getElementById("app");
@@ -111,20 +116,6 @@ function el(tag, attrs = {}, ...children) {
   return e;
 }
 
-function fmtTime(us) {
-  if (us == null) return "–";
-  const d = new Date(Math.floor(us / 1000));
-  return d.toISOString().replace("T", " ").replace("Z", "") + ` UTC (${us} µs)`;
-}
-
-// Pixel geometry of the Cartesian image (pyboreas): x forward is up the
-// image, y right; pixel (row i, column j) centre is at x = c - i*res,
-// y = -c + j*res with c = (W/2 - 0.5)*res for even W, floor(W/2)*res for odd.
-function metricToSvg(x, y, res, width) {
-  const c = width % 2 === 0 ? (width / 2 - 0.5) * res : Math.floor(width / 2) * res;
-  return [(y + c) / res + 0.5, (c - x) / res + 0.5];
-}
-
 async function showSequences() {
   crumbs.textContent = "sequences";
   const list = await getJson("/sequences?limit=1000");
@@ -142,110 +133,6 @@ async function showSequences() {
       el("tbody", {}, ...rows)));
 }
 
-const state = { seq: null, versions: [], scanTotal: 0, undistort: "none" };
-const UNDISTORT = [["none", "raw"], ["estimated", "undistorted: Doppler ego velocity"], ["groundtruth", "undistorted: GNSS-INS velocity"]];
-
-async function showScan(seqId, idx, versionParam) {
-  if (!state.seq || state.seq.id !== seqId) {
-    state.seq = await getJson(`/sequences/${seqId}`);
-    state.versions = (await getJson(`/sequences/${seqId}/label-versions`)).items;
-  }
-  const list = await getJson(`/sequences/${seqId}/radar-scans?offset=${idx}&limit=1`);
-  state.scanTotal = list.total;
-  crumbs.replaceChildren(el("a", { href: "#/", text: "sequences" }), " / ", state.seq.name);
-  if (list.items.length === 0) {
-    app.replaceChildren(el("p", { class: "muted", text: list.total === 0 ? "This sequence has no radar scans." : `No scan ${idx}.` }));
-    return;
-  }
-  const scan = list.items[0];
-  const version = versionParam != null ? Number(versionParam) : (state.versions.length ? state.versions[state.versions.length - 1].id : null);
-  const res = 0.2384, width = 640;
-
-  const imgPath = `/radar-scans/${scan.id}/cartesian.png?resolution_m=${res}&width_px=${width}&undistort=${state.undistort}`;
-  const img = el("img", { id: "radar-image", alt: `radar scan ${idx}`, "data-undistort": state.undistort, "data-src": API + imgPath });
-  const imageError = el("p", { id: "image-error", class: "error" });
-  loadImage(img, imgPath, imageError);
-  const undistort = el("select", { id: "undistort-select" }, ...UNDISTORT.map(([v, t]) => el("option", { value: v, text: t })));
-  undistort.value = state.undistort;
-  undistort.addEventListener("change", () => { state.undistort = undistort.value; go(seqId, idx, select.value || null); });
-  const svg = document.createElementNS("http://www.w3.org/2000/svg", "svg");
-  svg.setAttribute("id", "boxes");
-  svg.setAttribute("viewBox", `0 0 ${width} ${width}`);
-  const select = el("select", { id: "version-select" }, el("option", { value: "", text: "(no boxes)" }),
-    ...state.versions.map((v) => el("option", { value: v.id, text: `#${v.id} ${v.kind} (${v.stats.num_boxes} boxes)` })));
-  select.value = version == null ? "" : String(version);
-  select.addEventListener("change", () => go(seqId, idx, select.value || null));
-  const prev = el("button", { id: "prev", text: "◀ prev" });
-  const next = el("button", { id: "next", text: "next ▶" });
-  prev.disabled = idx <= 0;
-  next.disabled = idx >= state.scanTotal - 1;
-  prev.addEventListener("click", () => go(seqId, idx - 1, select.value || null));
-  next.addEventListener("click", () => go(seqId, idx + 1, select.value || null));
-  const boxCount = el("dd", { id: "box-count", text: "–" });
-  const side = el("div", { class: "side" },
-    el("dl", {},
-      el("dt", { text: "scan" }), el("dd", { id: "scan-index", text: `${idx + 1} of ${state.scanTotal}` }),
-      el("dt", { text: "scan time (row 199)" }), el("dd", { id: "scan-time", "data-timestamp-us": scan.timestamp_us, text: fmtTime(scan.timestamp_us) }),
-      el("dt", { text: "azimuth rows span" }), el("dd", { text: `${((scan.last_row_us - scan.first_row_us) / 1000).toFixed(1)} ms, ${scan.num_azimuths} × ${scan.num_bins} bins @ ${scan.resolution_m} m` }),
-      el("dt", { text: "image" }), el("dd", {}, undistort),
-      el("dt", { text: "label version" }), el("dd", {}, select),
-      el("dt", { text: "boxes drawn" }), boxCount),
-    version == null ? "" : el("p", {}, el("a", { id: "open-editor", href: `#/sequences/${seqId}/edit/${version}/${idx}`, text: "edit this version ▸" }),
-      " · ", el("a", { id: "open-review", href: `#/sequences/${seqId}/edit/${version}/${idx}?mode=review`, text: "review ▸" })),
-    el("p", {}, prev, " ", next), imageError, el("p", { class: "muted" }, "Keys: ", el("kbd", { text: "←" }), " / ", el("kbd", { text: "→" }), " previous / next scan"));
-  app.replaceChildren(el("div", { class: "scan-view" }, el("div", { class: "stage" }, img, svg), side));
-
-  if (version != null) {
-    getJson(`/label-versions/${version}/evaluations`).then((evs) => {
-      if (!evs.items.length) return;
-      side.append(el("h4", { text: "Evaluations" }), el("ul", { id: "evaluations" }, ...evs.items.map((e) =>
-        el("li", {}, el("a", { href: `#/evaluations/${e.id}`, text: `#${e.id}: v${e.predictions_version} vs v${e.reference_version}` })))));
-    }).catch(() => {});
-    try {
-      const b = await getJson(`/radar-scans/${scan.id}/boxes?version=${version}`);
-      for (const box of b.boxes) drawBox(svg, box, res, width);
-      boxCount.textContent = String(b.boxes.length);
-      boxCount.setAttribute("data-count", String(b.boxes.length));
-    } catch (e) {
-      boxCount.replaceChildren(el("span", { class: "error", text: e.message }));
-    }
-  } else {
-    boxCount.textContent = "0";
-    boxCount.setAttribute("data-count", "0");
-  }
-}
-
-function drawBox(svg, b, res, width) {
-  const c = Math.cos(b.yaw), s = Math.sin(b.yaw);
-  const hl = b.l / 2, hw = b.w / 2;
-  // Radar frame: yaw from +x toward +y; width axis is (-sin, cos).
-  const corners = [[hl, hw], [hl, -hw], [-hl, -hw], [-hl, hw]].map(([a, d]) =>
-    metricToSvg(b.x + a * c - d * s, b.y + a * s + d * c, res, width));
-  const poly = document.createElementNS("http://www.w3.org/2000/svg", "polygon");
-  poly.setAttribute("class", "box");
-  poly.setAttribute("points", corners.map((p) => p.map((v) => v.toFixed(2)).join(",")).join(" "));
-  if (b.track_id) poly.setAttribute("data-track-id", b.track_id);
-  const title = document.createElementNS("http://www.w3.org/2000/svg", "title");
-  const dop = b.doppler ? (b.doppler.v_long != null ? ` Doppler v_long ${b.doppler.v_long.toFixed(1)} m/s (${b.doppler.pairs_used}/${b.doppler.pairs_total} pairs)` : " Doppler rejected") : "";
-  title.textContent = `${b.class}${b.track_id ? " " + b.track_id : ""}${b.score != null ? " score " + b.score.toFixed(2) : ""}${dop}`;
-  if (b.doppler) poly.setAttribute("data-v-long", b.doppler.v_long == null ? "" : String(b.doppler.v_long));
-  poly.append(title);
-  const [hx, hy] = metricToSvg(b.x, b.y, res, width);
-  const [fx, fy] = metricToSvg(b.x + hl * c, b.y + hl * s, res, width);
-  const line = document.createElementNS("http://www.w3.org/2000/svg", "line");
-  line.setAttribute("class", "heading");
-  line.setAttribute("x1", hx); line.setAttribute("y1", hy); line.setAttribute("x2", fx); line.setAttribute("y2", fy);
-  svg.append(poly, line);
-}
-
-function go(seqId, idx, version) {
-  const q = new URLSearchParams();
-  if (version != null) q.set("version", version);
-  if (state.undistort !== "none") q.set("undistort", state.undistort);
-  const qs = q.toString();
-  location.hash = `#/sequences/${seqId}/scans/${idx}` + (qs ? `?${qs}` : "");
-}
-
 async function route() {
   const h = location.hash || "#/";
   const [path, query] = h.slice(1).split("?");
@@ -256,16 +143,13 @@ async function route() {
   try {
     if (!token()) { showSignIn(); document.body.setAttribute("data-ready", "sign-in"); return; }
     if (!me) { me = await getJson("/me"); showSession(); }
+    const ctx = { app, crumbs, getJson, apiFetch, el, me };
     if (m) {
       const u = params.get("undistort");
-      state.undistort = UNDISTORT.some(([v]) => v === u) ? u : "none";
-      await showScan(Number(m[1]), Number(m[2]), params.get("version"));
+      await showViewer(ctx, Number(m[1]), params.get("version"), Number(m[2]), UNDISTORT.some(([v]) => v === u) ? u : "none");
     }
-    else if (ed) {
-      const editor = await import("/ui/editor.js");
-      await editor.showEditor({ app, crumbs, getJson, apiFetch, el, me }, Number(ed[1]), Number(ed[2]), Number(ed[3]), params.get("mode"));
-    }
-    else if (ev) { crumbs.replaceChildren(el("a", { href: "#/", text: "sequences" }), " / evaluation"); await window.showEvaluation(app, getJson, Number(ev[1])); }
+    else if (ed) await showEditor(ctx, Number(ed[1]), Number(ed[2]), Number(ed[3]), params.get("mode"));
+    else if (ev) { crumbs.replaceChildren(el("a", { href: "#/", text: "sequences" }), " / evaluation"); await showEvaluation(app, getJson, Number(ev[1])); }
     else await showSequences();
     document.body.setAttribute("data-ready", h);
   } catch (e) {
@@ -279,14 +163,6 @@ async function route() {
   }
 }
 
-document.addEventListener("keydown", (e) => {
-  const m = (location.hash || "").match(/^#\/sequences\/(\d+)\/scans\/(\d+)(?:\?(.*))?$/);
-  if (!m || e.target.tagName === "SELECT") return;
-  const idx = Number(m[2]);
-  const version = new URLSearchParams(m[3] || "").get("version");
-  if (e.key === "ArrowRight" && idx < state.scanTotal - 1) go(Number(m[1]), idx + 1, version);
-  if (e.key === "ArrowLeft" && idx > 0) go(Number(m[1]), idx - 1, version);
-});
 window.addEventListener("hashchange", () => { document.body.removeAttribute("data-ready"); takeTokenFromFragment(); route(); });
 takeTokenFromFragment();
 route();

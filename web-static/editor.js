@@ -1,15 +1,21 @@
-// radlab editor and review mode for one label version: an ES module loaded
-// by app.js for the route #/sequences/{sid}/edit/{version}/{idx}[?mode=review].
+// radlab's one UI for a scan, an ES module imported by app.js, in three
+// modes over one image pipeline:
+//   view    #/sequences/{sid}/scans/{idx}[?version=V&undistort=U]: read-only,
+//           any label version (lidar versions through the nearest frame),
+//           the raw or undistorted image (showViewer)
+//   edit    #/sequences/{sid}/edit/{version}/{idx}: the editor (showEditor)
+//   review  the same with ?mode=review
 //
 // The radar image is tone-mapped on a canvas (gain, gamma, colour map) and
-// panned / zoomed with the mouse; boxes, range rings, trajectories and
-// comments are SVG over it, in image units under one view transform. Every
-// edit is a PATCH of the scan with If-Match (autosave); a 409 edit_conflict
-// shows the other edit next to this one and lets the user keep either.
+// panned / zoomed with the mouse, the neighbouring scans prefetched; boxes,
+// range rings, trajectories and comments are SVG over it, in image units
+// under one view transform. Every edit is a PATCH of the scan with If-Match
+// (autosave); a 409 edit_conflict shows the other edit next to this one and
+// lets the user keep either.
 import * as G from "/ui/geometry.js";
 
-const RES_M = 0.2384;
-const WIDTH_PX = 640;
+const RES_M = G.IMAGE.resolution_m;
+const WIDTH_PX = G.IMAGE.width_px;
 const STAGE_PX = 720;
 const CLASSES = ["Car", "Pedestrian", "Cyclist", "Misc"];
 const SVG_NS = "http://www.w3.org/2000/svg";
@@ -49,6 +55,12 @@ function svg(tag, attrs = {}) {
   return e;
 }
 
+function fmtTime(us) {
+  if (us == null) return "–";
+  const d = new Date(Math.floor(us / 1000));
+  return d.toISOString().replace("T", " ").replace("Z", "") + ` UTC (${us} µs)`;
+}
+
 function newId() {
   if (window.crypto && crypto.randomUUID) return crypto.randomUUID();
   return "b" + Date.now().toString(16) + Math.random().toString(16).slice(2, 10);
@@ -60,26 +72,58 @@ function newTrackId() {
 
 const ROLE_RANK = { viewer: 0, annotator: 1, reviewer: 2, admin: 3 };
 
+// The image choices of the viewer: raw, or undistorted with an ego velocity.
+export const UNDISTORT = [["none", "raw"], ["estimated", "undistorted: Doppler ego velocity"], ["groundtruth", "undistorted: GNSS-INS velocity"]];
+
+// The editor (mode "edit") or review mode ("review") of label version
+// versionId at scan idx.
 export async function showEditor(ctx, seqId, versionId, idx, mode) {
-  if (!E || E.versionId !== versionId || !document.getElementById("editor")) {
-    E = await createEditor(ctx, seqId, versionId);
+  if (!E || E.family !== "edit" || E.seqId !== seqId || E.versionId !== versionId || !E.root.isConnected) {
+    E = await createScanUi(ctx, seqId, versionId);
   }
   E.mode = mode === "review" ? "review" : "edit";
   await E.show(idx);
 }
 
-async function createEditor(ctx, seqId, versionId) {
+// The read-only viewer of a sequence at scan idx: the boxes of label
+// version versionParam (the newest version when null, none when ""), the
+// image raw or undistorted (one of UNDISTORT).
+export async function showViewer(ctx, seqId, versionParam, idx, undistort) {
+  if (!E || E.family !== "view" || E.seqId !== seqId || !E.root.isConnected) {
+    E = await createScanUi(ctx, seqId, null);
+  }
+  await E.showView(idx, versionParam, undistort);
+}
+
+// Every scan of the sequence, a page of 10000 at a time.
+async function allScans(getJson, seqId) {
+  const items = [];
+  for (;;) {
+    const r = await getJson(`/sequences/${seqId}/radar-scans?offset=${items.length}&limit=10000`);
+    items.push(...r.items);
+    if (!r.items.length || items.length >= r.total) return items;
+  }
+}
+
+// versionId null: the viewer (its version chosen per scan shown).
+async function createScanUi(ctx, seqId, versionId) {
   const { getJson, apiFetch, el, me } = ctx;
+  const family = versionId == null ? "view" : "edit";
   const seq = await getJson(`/sequences/${seqId}`);
-  const version = await getJson(`/label-versions/${versionId}`);
-  const scans = (await getJson(`/sequences/${seqId}/radar-scans?limit=10000`)).items;
+  const versions = family === "view" ? (await getJson(`/sequences/${seqId}/label-versions`)).items : null;
+  const version = family === "edit" ? await getJson(`/label-versions/${versionId}`) : null;
+  const scans = await allScans(getJson, seqId);
   const ego = new Map();
-  getJson(`/sequences/${seqId}/ego-velocities?limit=10000`).then((r) => {
-    for (const it of r.items || []) ego.set(it.timestamp_us, it);
-  }).catch(() => {});
+  if (family === "edit") {
+    getJson(`/sequences/${seqId}/ego-velocities?limit=10000`).then((r) => {
+      for (const it of r.items || []) ego.set(it.timestamp_us, it);
+    }).catch(() => {});
+  }
   const rank = ROLE_RANK[me.role] ?? 0;
+  const editable = family === "edit";
   const ed = {
-    versionId, seqId, seq, version, scans, ego, mode: "edit", idx: 0,
+    family, versionId, seqId, seq, version, scans, ego, mode: family === "view" ? "view" : "edit", idx: 0,
+    undistort: "none",
     cache: new Map(),
     view: { scale: STAGE_PX / WIDTH_PX, tx: 0, ty: 0 },
     tone: { gain: 4, gamma: 0.8, map: "grey" },
@@ -93,9 +137,9 @@ async function createEditor(ctx, seqId, versionId) {
     queueItems: new Map(),
     accepted: new Set(),
     pendingSet: null,
-    canEdit: rank >= 1 && !me.read_only && version.state === "draft",
-    canReview: rank >= 2 && !me.read_only,
-    canDraft: rank >= 1 && !me.read_only,
+    canEdit: editable && rank >= 1 && !me.read_only && version.state === "draft",
+    canReview: editable && rank >= 2 && !me.read_only,
+    canDraft: editable && rank >= 1 && !me.read_only,
   };
 
   // ---------- DOM ----------
@@ -126,7 +170,7 @@ async function createEditor(ctx, seqId, versionId) {
   const cmap = el("select", { id: "tone-map" }, ...Object.keys(G.COLOUR_MAPS).map((m) => el("option", { value: m, text: m })));
   const lidarBox = el("input", { id: "toggle-lidar", type: "checkbox" });
   const motionBox = el("input", { id: "toggle-motion", type: "checkbox" });
-  const toolbar = el("div", { class: "editor-toolbar" }, prev, " ", scanLabel, " ", next, " ", modeBtn,
+  const toolbar = el("div", { class: "editor-toolbar" }, prev, " ", scanLabel, " ", next, " ", editable ? modeBtn : "",
     el("label", {}, " contrast ", gain), el("label", {}, " gamma ", gamma), el("label", {}, " colours ", cmap),
     el("label", {}, lidarBox, " lidar (L)"), el("label", {}, motionBox, " motion (V)"), " ", saveState,
     " ", el("button", { id: "help-button", text: "?" }));
@@ -149,16 +193,42 @@ async function createEditor(ctx, seqId, versionId) {
   const reviewPanel = el("div", { class: "panel review-only" }, el("h4", { text: "Review" }),
     el("dl", {}, el("dt", { text: "this scan" }), scanState), reviewButtons, commentForm, commentList, queueArea);
   const versionInfo = el("p", { id: "version-info", class: "muted" });
-  const side = el("div", { class: "editor-side" }, versionInfo, readOnlyNote, progress, progressText, boxPanel, reviewPanel,
-    el("p", { id: "editor-error", class: "error" }));
+  // The scan shown, in every mode.
+  const scanIndex = el("dd", { id: "scan-index" });
+  const scanTime = el("dd", { id: "scan-time" });
+  const scanSpan = el("dd", { id: "scan-span" });
+  const scanPanel = el("dl", { id: "scan-info" }, el("dt", { text: "scan" }), scanIndex,
+    el("dt", { text: "scan time (row 199)" }), scanTime, el("dt", { text: "azimuth rows span" }), scanSpan);
+  // The viewer's choices: the image, the label version drawn, the links to
+  // its editor, review mode and evaluations.
+  const undistortSel = el("select", { id: "undistort-select" }, ...UNDISTORT.map(([v, t]) => el("option", { value: v, text: t })));
+  const versionSel = el("select", { id: "version-select" }, el("option", { value: "", text: "(no boxes)" }),
+    ...(versions || []).map((v) => el("option", { value: v.id, text: `#${v.id} ${v.kind} (${v.stats.num_boxes} boxes)` })));
+  const boxCount = el("dd", { id: "box-count", text: "–" });
+  const versionLinks = el("p", { id: "version-links" });
+  const evaluations = el("div", { id: "evaluations-area" });
+  const viewPanel = el("div", { class: "panel" },
+    el("dl", {}, el("dt", { text: "image" }), el("dd", {}, undistortSel),
+      el("dt", { text: "label version" }), el("dd", {}, versionSel), el("dt", { text: "boxes drawn" }), boxCount),
+    versionLinks, evaluations,
+    el("p", { class: "muted" }, "Keys: ", el("kbd", { text: "←" }), " / ", el("kbd", { text: "→" }), " previous / next scan, ", el("kbd", { text: "?" }), " all keys"));
+  const side = editable
+    ? el("div", { class: "editor-side" }, versionInfo, readOnlyNote, progress, progressText, scanPanel, boxPanel, reviewPanel,
+      el("p", { id: "editor-error", class: "error" }))
+    : el("div", { class: "editor-side" }, scanPanel, viewPanel, boxPanel, el("p", { id: "editor-error", class: "error" }));
   const help = el("div", { id: "shortcuts", class: "overlay hidden" }, el("h3", { text: "Keys and mouse" }),
     el("table", {}, el("tbody", {}, ...SHORTCUTS.map(([k, t]) => el("tr", {}, el("td", {}, el("kbd", { text: k })), el("td", { text: t }))))),
     el("p", { class: "muted", text: "Esc or ? closes" }));
   const conflict = el("div", { id: "conflict-dialog", class: "overlay hidden" });
-  const root = el("div", { id: "editor", "data-version": String(versionId) }, toolbar, el("div", { class: "editor-body" }, stage, side), help, conflict);
+  const root = el("div", { id: "editor", "data-version": String(versionId ?? "") }, toolbar, el("div", { class: "editor-body" }, stage, side), help, conflict);
+  ed.root = root;
   ctx.app.replaceChildren(root);
-  ctx.crumbs.replaceChildren(el("a", { href: "#/", text: "sequences" }), " / ",
-    el("a", { href: `#/sequences/${seqId}/scans/0?version=${versionId}`, text: seq.name }), ` / version #${versionId}`);
+  if (editable) {
+    ctx.crumbs.replaceChildren(el("a", { href: "#/", text: "sequences" }), " / ",
+      el("a", { href: `#/sequences/${seqId}/scans/0?version=${versionId}`, text: seq.name }), ` / version #${versionId}`);
+  } else {
+    ctx.crumbs.replaceChildren(el("a", { href: "#/", text: "sequences" }), " / ", seq.name);
+  }
 
   const errorEl = side.querySelector("#editor-error");
   function showError(msg) { errorEl.textContent = msg || ""; }
@@ -192,7 +262,8 @@ async function createEditor(ctx, seqId, versionId) {
     classSel.disabled = !ed.canEdit;
     for (const b of reviewButtons.querySelectorAll("button[data-review]")) b.disabled = !ed.canReview;
   }
-  describeVersion();
+  if (editable) describeVersion();
+  else { root.setAttribute("data-can-edit", "false"); classSel.disabled = true; }
 
   // ---------- data of a scan ----------
   async function fetchGrey(path) {
@@ -220,7 +291,10 @@ async function createEditor(ctx, seqId, versionId) {
       ed.cache.set(i, e);
     }
     const q = `resolution_m=${RES_M}&width_px=${WIDTH_PX}`;
-    if (!e.image) e.image = fetchGrey(`/radar-scans/${e.scan.id}/cartesian.png?${q}`).catch((err) => ({ error: err.message }));
+    if (!e.image) {
+      const path = `/radar-scans/${e.scan.id}/cartesian.png?${q}&undistort=${ed.undistort}`;
+      e.image = fetchGrey(path).then((img) => ({ ...img, path }), (err) => ({ error: err.message, path }));
+    }
     if (ed.overlays.motion && !e.motion) e.motion = fetchGrey(`/radar-scans/${e.scan.id}/motion.png?${q}`).catch((err) => ({ error: err.message }));
     if (ed.overlays.lidar && !e.lidar) {
       e.lidar = apiFetch(`/radar-scans/${e.scan.id}/lidar-points?max_points=20000`).then(async (r) => {
@@ -229,10 +303,24 @@ async function createEditor(ctx, seqId, versionId) {
       }).catch((err) => ({ error: err.message }));
     }
     if (!e.state && !e.statePromise) {
-      e.statePromise = getJson(`/label-versions/${versionId}/scans/${e.scan.timestamp_us}`).then((s) => { e.state = s; e.statePromise = null; return s; })
-        .catch((err) => { e.statePromise = null; throw err; });
+      // (A promise forgotten meanwhile, e.g. for another version, stores nothing.)
+      const p = scanBoxes(e.scan).then((s) => { if (e.statePromise === p) { e.state = s; e.statePromise = null; } return s; },
+        (err) => { if (e.statePromise === p) e.statePromise = null; throw err; });
+      e.statePromise = p;
     }
     return e;
+  }
+  // The boxes of a scan: the editor reads the version's scan (with its
+  // revision); the viewer any version's boxes in the scan's radar frame
+  // (lidar versions from the nearest labelled frame), or none.
+  async function scanBoxes(scan) {
+    if (editable) return getJson(`/label-versions/${versionId}/scans/${scan.timestamp_us}`);
+    const v = ed.versionId;
+    if (v == null) return { boxes: [] };
+    const b = await getJson(`/radar-scans/${scan.id}/boxes?version=${v}`);
+    // Boxes of versions that are not drafts' may carry no id: one per box
+    // for the selection.
+    return { boxes: b.boxes.map((x, k) => (x.box_id ? x : { ...x, box_id: `#${k + 1}` })) };
   }
   async function stateOf(e) { return e.state || (e.statePromise || entry(scans.indexOf(e.scan)).statePromise); }
   function forgetBoxes(exceptIdx) {
@@ -348,9 +436,11 @@ async function createEditor(ctx, seqId, versionId) {
       return g;
     }));
   }
-  loadReviewSummary();
-  loadVersionScans().then(() => showScanState());
-  loadQueue();
+  if (editable) {
+    loadReviewSummary();
+    loadVersionScans().then(() => showScanState());
+    loadQueue();
+  }
 
   function showScanState() {
     const ts = scans[ed.idx] && scans[ed.idx].timestamp_us;
@@ -465,8 +555,13 @@ async function createEditor(ctx, seqId, versionId) {
       const src = b.source || "auto";
       const poly = svg("polygon", { class: `box source-${src}` + (b.keyframe ? " keyframe" : ""), points: polyPoints(b), "data-box-id": b.box_id, "data-source": src });
       if (b.track_id) poly.setAttribute("data-track-id", b.track_id);
+      if (b.doppler) poly.setAttribute("data-v-long", b.doppler.v_long == null ? "" : String(b.doppler.v_long));
+      const title = svg("title");
+      const dop = b.doppler ? (b.doppler.v_long != null ? ` Doppler v_long ${b.doppler.v_long.toFixed(1)} m/s (${b.doppler.pairs_used}/${b.doppler.pairs_total} pairs)` : " Doppler rejected") : "";
+      title.textContent = `${b.class}${b.track_id ? " " + b.track_id : ""}${b.score != null ? " score " + b.score.toFixed(2) : ""}${dop}`;
+      poly.append(title);
       const [hx, hy] = toImg(b.x, b.y);
-      const [fx, fy] = toImg(b.x + (b.l / 2) * Math.cos(b.yaw), b.y + (b.l / 2) * Math.sin(b.yaw));
+      const [fx, fy] = toImg(...G.boxFront(b));
       const line = svg("line", { class: "heading", x1: hx, y1: hy, x2: fx, y2: fy });
       const vl = b.doppler && b.doppler.v_long != null ? `${b.doppler.v_long.toFixed(1)} m/s` : "";
       const label = svg("text", { x: hx + 6 / scale, y: hy - 6 / scale, class: "box-label", "font-size": 11 / scale });
@@ -501,7 +596,7 @@ async function createEditor(ctx, seqId, versionId) {
 
   async function drawTrajectory() {
     const b = selectedBox();
-    if (!b || !b.track_id) { trajG.replaceChildren(); return; }
+    if (!editable || !b || !b.track_id) { trajG.replaceChildren(); return; }
     let t = ed.tracks.get(b.track_id);
     if (!t) {
       t = getJson(`/label-versions/${versionId}/tracks/${encodeURIComponent(b.track_id)}`).catch(() => null);
@@ -552,7 +647,7 @@ async function createEditor(ctx, seqId, versionId) {
   function showBoxInfo() {
     const b = selectedBox();
     boxPanel.classList.toggle("empty", !b);
-    if (!b) { boxInfo.replaceChildren(el("dd", { class: "muted", text: "none (click a box, or D to draw one)" })); return; }
+    if (!b) { boxInfo.replaceChildren(el("dd", { class: "muted", text: ed.canEdit ? "none (click a box, or D to draw one)" : "none (click a box)" })); return; }
     if (classSel.value !== b.class) classSel.value = b.class;
     const v = G.boxVelocity(b);
     const rows = [
@@ -577,18 +672,25 @@ async function createEditor(ctx, seqId, versionId) {
     trimCache();
     root.setAttribute("data-mode", ed.mode);
     root.classList.toggle("review", ed.mode === "review");
+    root.classList.toggle("viewer", ed.mode === "view");
     modeBtn.textContent = ed.mode === "review" ? "review mode (Tab: edit)" : "edit mode (Tab: review)";
     scanLabel.textContent = `scan ${idx + 1} of ${scans.length}`;
     scanLabel.setAttribute("data-idx", String(idx));
     prev.disabled = idx <= 0;
     next.disabled = idx >= scans.length - 1;
     root.setAttribute("data-timestamp-us", String(e.scan.timestamp_us));
+    showScanInfo(idx, e.scan);
     showScanState();
     showError("");
     try {
       await stateOf(e);
+      const n = e.state ? e.state.boxes.length : 0;
+      boxCount.textContent = String(n);
+      boxCount.setAttribute("data-count", String(n));
     } catch (err) {
       showError(err.message);
+      boxCount.replaceChildren(el("span", { class: "error", text: err.message }));
+      boxCount.removeAttribute("data-count");
     }
     const [img, lidar] = await Promise.all([ed.overlays.motion ? e.motion : e.image, ed.overlays.lidar ? e.lidar : null]);
     if (ed.idx !== idx) return;
@@ -598,6 +700,9 @@ async function createEditor(ctx, seqId, versionId) {
     if (lidar && lidar.error) showError(`lidar: ${lidar.error}`);
     canvas.setAttribute("data-loaded", img && !img.error ? "1" : "0");
     canvas.setAttribute("data-image", ed.overlays.motion ? "motion" : "cartesian");
+    canvas.setAttribute("data-width-px", img && !img.error ? String(img.width) : "0");
+    canvas.setAttribute("data-undistort", ed.undistort);
+    canvas.setAttribute("data-src", (img && img.path) || "");
     root.setAttribute("data-etag", e.state ? e.state.etag : "");
     applyView();
     if (ed.mode === "review" && !e.comments) {
@@ -605,12 +710,76 @@ async function createEditor(ctx, seqId, versionId) {
     }
   };
 
-  function go(idx) {
-    if (idx < 0 || idx >= scans.length) return;
-    location.hash = `#/sequences/${seqId}/edit/${versionId}/${idx}` + (ed.mode === "review" ? "?mode=review" : "");
+  function showScanInfo(idx, scan) {
+    scanIndex.textContent = `${idx + 1} of ${scans.length}`;
+    scanTime.setAttribute("data-timestamp-us", String(scan.timestamp_us));
+    scanTime.textContent = fmtTime(scan.timestamp_us);
+    scanSpan.textContent = `${((scan.last_row_us - scan.first_row_us) / 1000).toFixed(1)} ms, ${scan.num_azimuths} × ${scan.num_bins} bins @ ${scan.resolution_m} m`;
+    if (ed.mode !== "view") return;
+    const v = ed.versionId;
+    versionLinks.replaceChildren(...(v == null ? [] : [
+      el("a", { id: "open-editor", href: `#/sequences/${seqId}/edit/${v}/${idx}`, text: "edit this version ▸" }), " · ",
+      el("a", { id: "open-review", href: `#/sequences/${seqId}/edit/${v}/${idx}?mode=review`, text: "review ▸" })]));
   }
-  prev.addEventListener("click", () => go(ed.idx - 1));
-  next.addEventListener("click", () => go(ed.idx + 1));
+
+  // The viewer's address: the label version as asked for (null: none in
+  // the address, the newest shown), the image's undistortion unless raw.
+  function viewHash(idx, v, undistort) {
+    const q = new URLSearchParams();
+    if (v != null) q.set("version", v);
+    if (undistort !== "none") q.set("undistort", undistort);
+    const qs = q.toString();
+    return `#/sequences/${seqId}/scans/${idx}` + (qs ? `?${qs}` : "");
+  }
+
+  // To scan idx; in the viewer, the buttons keep the version chosen, the
+  // keys the version of the address.
+  function go(idx, button) {
+    if (idx < 0 || idx >= scans.length) return;
+    if (ed.mode === "view") location.hash = viewHash(idx, button ? versionSel.value || null : ed.versionParam, ed.undistort);
+    else location.hash = `#/sequences/${seqId}/edit/${versionId}/${idx}` + (ed.mode === "review" ? "?mode=review" : "");
+  }
+  prev.addEventListener("click", () => go(ed.idx - 1, true));
+  next.addEventListener("click", () => go(ed.idx + 1, true));
+  versionSel.addEventListener("change", () => { location.hash = viewHash(ed.idx, versionSel.value || null, ed.undistort); });
+  undistortSel.addEventListener("change", () => { location.hash = viewHash(ed.idx, versionSel.value || null, undistortSel.value); });
+
+  // The viewer at scan idx with version versionParam (as in the address)
+  // and the image undistorted by `undistort`.
+  ed.showView = async (idx, versionParam, undistort) => {
+    ed.versionParam = versionParam;
+    const v = versionParam != null ? Number(versionParam) : versions.length ? versions[versions.length - 1].id : null;
+    if (v !== ed.versionId) {
+      ed.versionId = v;
+      ed.version = versions.find((x) => x.id === v) || null;
+      ed.selected = null;
+      forgetBoxes(-1);
+      showEvaluations(v);
+    }
+    if (undistort !== ed.undistort) {
+      ed.undistort = undistort;
+      for (const e of ed.cache.values()) e.image = null;
+    }
+    versionSel.value = v == null ? "" : String(v);
+    undistortSel.value = undistort;
+    root.setAttribute("data-version", v == null ? "" : String(v));
+    if (!scans.length || idx >= scans.length) {
+      ctx.app.replaceChildren(el("p", { class: "muted", text: scans.length ? `No scan ${idx}.` : "This sequence has no radar scans." }));
+      return;
+    }
+    await ed.show(idx);
+  };
+
+  // The evaluations of version v, linked to their pages.
+  function showEvaluations(v) {
+    evaluations.replaceChildren();
+    if (v == null) return;
+    getJson(`/label-versions/${v}/evaluations`).then((evs) => {
+      if (!evs.items.length || ed.versionId !== v) return;
+      evaluations.replaceChildren(el("h4", { text: "Evaluations" }), el("ul", { id: "evaluations" }, ...evs.items.map((x) =>
+        el("li", {}, el("a", { href: `#/evaluations/${x.id}`, text: `#${x.id}: v${x.predictions_version} vs v${x.reference_version}` })))));
+    }).catch(() => {});
+  }
   modeBtn.addEventListener("click", () => { ed.mode = ed.mode === "review" ? "edit" : "review"; go(ed.idx); });
   gain.addEventListener("input", () => { ed.tone.gain = Number(gain.value); ed.toneSet = true; drawCanvas(); });
   gamma.addEventListener("input", () => { ed.tone.gamma = Number(gamma.value); drawCanvas(); });
@@ -972,7 +1141,7 @@ async function createEditor(ctx, seqId, versionId) {
     }
     if (ctrl && (k === "z" || k === "Z")) { shift ? undoEdit(ed.redo, ed.undo) : undoEdit(ed.undo, ed.redo); return done(); }
     if (ctrl) return;
-    if (k === "Tab") { ed.mode = ed.mode === "review" ? "edit" : "review"; go(ed.idx); return done(); }
+    if (k === "Tab" && editable) { ed.mode = ed.mode === "review" ? "edit" : "review"; go(ed.idx); return done(); }
     if (k === "PageUp") { go(ed.idx - 1); return done(); }
     if (k === "PageDown") { go(ed.idx + 1); return done(); }
     const moves = { ArrowUp: [0.1, 0], ArrowDown: [-0.1, 0], ArrowRight: [0, 0.1], ArrowLeft: [0, -0.1] };

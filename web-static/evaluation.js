@@ -1,7 +1,6 @@
 // Evaluation page: #/evaluations/{id}. Metrics tables and an SVG chart of
 // MOTA, IDF1 and IDSW per 1000 reference boxes by speed bin (the paper's
-// Fig. 5 and 6), drawn without any library.
-"use strict";
+// Fig. 5 and 6), drawn without any library. An ES module imported by app.js.
 
 const SVG_NS = "http://www.w3.org/2000/svg";
 
@@ -65,7 +64,7 @@ function metricTable(obj, keys, percentKeys) {
   return t;
 }
 
-window.showEvaluation = async function showEvaluation(app, getJson, id) {
+export async function showEvaluation(app, getJson, id) {
   const ev = await getJson(`/evaluations/${id}`);
   const h = document.createElement("h2");
   h.textContent = `Evaluation ${id}: predictions v${ev.predictions_version} against reference v${ev.reference_version} (${ev.kind})`;
@@ -94,4 +93,4 @@ window.showEvaluation = async function showEvaluation(app, getJson, id) {
     }
   }
   app.replaceChildren(...parts);
-};
+}

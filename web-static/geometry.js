@@ -1,6 +1,13 @@
-// Geometry of the editor: radar-frame metres <-> image pixels, rotated
-// boxes, the velocity prediction of a box into the next scan, and the
-// client-side tone mapping of the radar image. Pure functions, no DOM.
+// Geometry of the scan UI (viewer, editor and review mode): radar-frame
+// metres <-> image pixels, rotated boxes, the velocity prediction of a box
+// into the next scan, and the client-side tone mapping of the radar image.
+// Pure functions, no DOM.
+
+// The Cartesian image the UI asks for: the server's default geometry
+// (pyboreas' visualisation, 640 px at 0.2384 m/px). The API does not
+// describe it in a scan's metadata (a scan's own resolution_m is its polar
+// bin size), so it is written here once and sent with every image request.
+export const IMAGE = Object.freeze({ resolution_m: 0.2384, width_px: 640 });
 
 // Cartesian image geometry (pyboreas, as the server renders cartesian.png):
 // x forward is up the image, y right; the centre of pixel (row i, col j) is
@@ -28,6 +35,11 @@ export function boxCorners(b) {
   const c = Math.cos(b.yaw), s = Math.sin(b.yaw);
   const hl = b.l / 2, hw = b.w / 2;
   return [[hl, hw], [hl, -hw], [-hl, -hw], [-hl, hw]].map(([a, d]) => [b.x + a * c - d * s, b.y + a * s + d * c]);
+}
+
+// The middle of the box's front edge (the end of its heading line).
+export function boxFront(b) {
+  return [b.x + (b.l / 2) * Math.cos(b.yaw), b.y + (b.l / 2) * Math.sin(b.yaw)];
 }
 
 // Whether radar-frame point (x, y) is inside the box.

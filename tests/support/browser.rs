@@ -78,3 +78,27 @@ pub async fn session(driver_url: &str, window: (u32, u32)) -> (WebDriver, tempfi
         .expect("WebDriver session");
     (driver, profile)
 }
+
+/// The browser console's errors since the last call (Chromium's "browser"
+/// log, kept by chromedriver from level WARNING by default): script errors,
+/// `console.error` and failed loads, e.g. "… favicon.ico - Failed to load
+/// resource: the server responded with a status of 404".
+pub async fn console_errors(driver_url: &str, driver: &WebDriver) -> Vec<String> {
+    let url = format!("{driver_url}/session/{}/se/log", driver.session_id());
+    let log: serde_json::Value = reqwest::Client::new()
+        .post(url)
+        .json(&serde_json::json!({"type": "browser"}))
+        .send()
+        .await
+        .expect("the browser log")
+        .json()
+        .await
+        .expect("the browser log as JSON");
+    log["value"]
+        .as_array()
+        .expect("log entries")
+        .iter()
+        .filter(|e| e["level"] == "SEVERE")
+        .map(|e| e["message"].as_str().unwrap_or_default().to_string())
+        .collect()
+}
