@@ -15,7 +15,7 @@ mod common;
 
 use std::time::{Duration, Instant};
 
-use browser_support::{session, start_chromedriver};
+use browser_support::{console_errors, session, start_chromedriver};
 use common::{Env, client_with_token};
 use serde_json::{Value, json};
 use thirtyfour::prelude::*;
@@ -137,8 +137,9 @@ fn f(v: &Value) -> f64 {
     v.as_f64().unwrap_or_else(|| panic!("not a number: {v}"))
 }
 
-/// The editor's image geometry (editor.js: 640 px at 0.2384 m/px, shown
-/// at 720 px, no pan): radar-frame metres to page pixels of the overlay.
+/// The editor's image geometry (geometry.js IMAGE: 640 px at 0.2384 m/px,
+/// shown at 720 px by editor.js, no pan): radar-frame metres to page pixels
+/// of the overlay.
 const RES_M: f64 = 0.2384;
 const SCALE: f64 = 720.0 / 640.0;
 fn to_screen(x: f64, y: f64, origin: (f64, f64)) -> (f64, f64) {
@@ -187,7 +188,7 @@ async fn check_overlays(
         (0.0, 0.0, 0.0, 0.0);
     for scan in &scans[1..6] {
         let id = scan["id"].as_i64().unwrap();
-        let q = "resolution_m=0.2384&width_px=640";
+        let q = format!("resolution_m={RES_M}&width_px=640");
         let raw = client
             .get(api(&format!("/radar-scans/{id}/cartesian.png?{q}")))
             .send()
@@ -591,9 +592,10 @@ async fn editor_draws_edits_interpolates_resolves_conflicts_and_reviews() {
 }
 
 /// The review queue in review mode: a draft of a version whose moving
-/// vehicles the lidar "missed" lists its parent's queue; accepting a
-/// radar-only proposal adds the proposed box to the draft; a viewer sees
-/// the queue without the accept buttons.
+/// vehicles the lidar "missed" lists its parent's queue (with no failed
+/// request in the console); accepting a radar-only proposal adds the
+/// proposed box to the draft; a viewer sees the queue without the accept
+/// buttons.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn review_queue_proposals_are_accepted_into_the_draft() {
     let env = Env::new();
@@ -654,6 +656,11 @@ async fn review_queue_proposals_are_accepted_into_the_draft() {
         heading.as_str().unwrap().contains(&format!("of #{v}")),
         "{heading}"
     );
+    // The draft has no queue of its own: the page asked for the parent's
+    // directly, so the console shows no failed request (no 409, and no 404
+    // for a favicon).
+    let errors = console_errors(&driver_url, &driver).await;
+    assert!(errors.is_empty(), "browser console errors: {errors:#?}");
     let ts = js(
         &driver,
         "return Number(document.querySelector('#review-queue button.accept-proposal').getAttribute('data-ts'));",

@@ -356,15 +356,12 @@ async function createScanUi(ctx, seqId, versionId) {
     } catch (e) { /* an older server: no per-scan states */ }
   }
   async function loadQueue() {
-    // The review queue of this version; a draft without one shows its
-    // parent's (the queue is computed on the version under review).
+    // The review queue of this version; a draft shows its parent's (the
+    // queue is computed on a published version, the pipeline's output),
+    // asked for directly: no failed request for the draft's own.
     try {
-      let from = versionId;
-      let r = await apiFetch(`/label-versions/${versionId}/review-queue?limit=1000`);
-      if (!r.ok && version.state === "draft" && version.parents && version.parents.length) {
-        from = version.parents[0];
-        r = await apiFetch(`/label-versions/${from}/review-queue?limit=1000`);
-      }
+      const from = version.state === "draft" && version.parents && version.parents.length ? version.parents[0] : versionId;
+      const r = await apiFetch(`/label-versions/${from}/review-queue?limit=1000`);
       if (!r.ok) return;
       const q = await r.json();
       if (!q.items || !q.items.length) return;
