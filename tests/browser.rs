@@ -257,9 +257,32 @@ async fn viewer_draws_boxes_and_steps_with_arrow_keys() {
         assert!(errors.is_empty(), "browser console errors: {errors:#?}");
 
         // The viewer's "edit this version" opens the editor of the (here
-        // published, so read-only) version at the scan shown.
+        // published, so read-only) radar version at the scan shown: the
+        // simulator's radar truth, imported now.
+        let truth = seq.join("groundtruth/radar_boxes.json");
+        let o = env.run(&[
+            "import-labels",
+            &sid.to_string(),
+            "--file",
+            truth.to_str().unwrap(),
+            "--kind",
+            "radar",
+        ]);
+        assert!(o.status.success(), "{}", stderr_of(&o));
+        let radar = stdout_json(&o)["label_version_id"].as_i64().unwrap();
+        let want_radar = api_box_count(
+            &client,
+            &server.api(&format!("/radar-scans/{s0}/boxes?version={radar}")),
+        )
+        .await;
+        assert!(want_radar > 0, "the truth puts boxes on the first scan");
+        let view_radar = format!("#/sequences/{sid}/scans/0?version={radar}");
+        driver
+            .execute(&format!("location.hash = '{view_radar}';"), vec![])
+            .await?;
+        wait_ready(&driver, &view_radar).await;
         driver.find(By::Id("open-editor")).await?.click().await?;
-        let edit0 = format!("#/sequences/{sid}/edit/{version}/0");
+        let edit0 = format!("#/sequences/{sid}/edit/{radar}/0");
         wait_ready(&driver, &edit0).await;
         let ui = driver.find(By::Id("editor")).await?;
         assert_eq!(ui.attr("data-mode").await?.as_deref(), Some("edit"));
@@ -268,7 +291,7 @@ async fn viewer_draws_boxes_and_steps_with_arrow_keys() {
                 .find_all(By::Css("#boxes-g polygon.box"))
                 .await?
                 .len(),
-            want0
+            want_radar
         );
         assert_eq!(image_width(&driver).await?, 640);
         let note = driver.find(By::Id("read-only-note")).await?.text().await?;
