@@ -47,10 +47,12 @@ cargo test --workspace --no-fail-fast "$@" || status=$?
 
 # The store, queue and end-to-end API tests again, every one of them on
 # its own new Postgres database (tests/common: RADLAB_TEST_DB=postgres).
+# The end-to-end tests are one binary (tests/main.rs); a test's name starts
+# with its file's module, so these filters pick the files of this pass
+# (libtest runs a test that matches any of them once).
 if [ $# -eq 0 ]; then
-  RADLAB_TEST_DB=postgres cargo test -p radlab-server --no-fail-fast \
-    --test api --test api_contract --test auth --test queue --test review \
-    --test review_queue --test exports --test ingest --test detections \
-    --test evaluation --test stage_configs --test python_client || status=$?
+  RADLAB_TEST_DB=postgres cargo test -p radlab-server --no-fail-fast --test e2e -- \
+    api:: api_contract:: auth:: queue:: review:: review_queue:: exports:: \
+    ingest:: detections:: evaluation:: stage_configs:: python_client:: || status=$?
 fi
 exit $status

@@ -1,7 +1,7 @@
 //! The HTTP API over a real `radlab serve` process: ingest as a job, the
 //! allowed-roots rule, sensor data endpoints, errors and the OpenAPI document.
 
-mod common;
+use crate::common;
 
 use std::time::{Duration, Instant};
 

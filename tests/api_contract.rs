@@ -5,7 +5,7 @@
 //! chunked) too; every route of the router is documented; and every JSON
 //! response of every route validates against its component schema.
 
-mod common;
+use crate::common;
 
 use std::cell::RefCell;
 use std::collections::{BTreeMap, BTreeSet};

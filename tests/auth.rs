@@ -4,7 +4,7 @@
 //! JSON-only bodies and closed CORS; the failed-authentication limiter;
 //! and no token in any log line.
 
-mod common;
+use crate::common;
 
 use std::io::{BufRead, BufReader};
 use std::process::Stdio;

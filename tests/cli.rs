@@ -1,6 +1,6 @@
 //! `radlab simulate` and `radlab demo` over the real binary.
 
-mod common;
+use crate::common;
 
 use common::{Env, stderr_of, stdout_json};
 

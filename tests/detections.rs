@@ -5,7 +5,7 @@
 //! `GET /lidar-frames/{id}/points?deskew=&sweeps=` against core's
 //! `deskew_to_mid` and the simulator's ground-truth lidar poses.
 
-mod common;
+use crate::common;
 
 use std::path::Path;
 use std::time::{Duration, Instant};

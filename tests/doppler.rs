@@ -4,7 +4,7 @@
 //! drive whose ground truth (`groundtruth/radar_boxes.json`) gives the true
 //! ego velocity and box velocities of every scan.
 
-mod common;
+use crate::common;
 
 use std::collections::HashMap;
 

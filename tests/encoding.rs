@@ -7,7 +7,7 @@
 //! polls a body once more after its end, and a bare `stream::unfold` panics
 //! then.
 
-mod common;
+use crate::common;
 
 use std::io::Read as _;
 

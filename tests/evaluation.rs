@@ -2,7 +2,7 @@
 //! job over two stored label versions give the same metrics object; a version
 //! scored against itself is perfect; bad input is named.
 
-mod common;
+use crate::common;
 
 use std::time::{Duration, Instant};
 

@@ -7,7 +7,7 @@
 //! (its radlab-json export) and the drive's lidar files, and prints the
 //! export's throughput (no timing assertion).
 
-mod common;
+use crate::common;
 
 use std::collections::BTreeMap;
 use std::path::Path;

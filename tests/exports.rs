@@ -19,7 +19,7 @@
 //!   export with range requests, byte-identical manifests and exports from
 //!   the same inputs, and bad requests answered 422 naming the field.
 
-mod common;
+use crate::common;
 
 use std::collections::BTreeMap;
 use std::path::Path;

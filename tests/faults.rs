@@ -7,7 +7,7 @@
 //! (Locked and read-only databases: `tests/hardening.rs`; kill -9 of many
 //! workers over 10,000 jobs: `tests/queue.rs`.)
 
-mod common;
+use crate::common;
 
 use std::collections::BTreeMap;
 use std::process::{Child, Stdio};

@@ -14,7 +14,7 @@
 //! - radar images carry a strong ETag (304 on If-None-Match);
 //! - an auth refusal leaves the client's keep-alive connection usable.
 
-mod common;
+use crate::common;
 
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::TcpStream;

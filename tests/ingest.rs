@@ -2,7 +2,7 @@
 //! bad input named with its file and row/line while the database stays as
 //! it was.
 
-mod common;
+use crate::common;
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;

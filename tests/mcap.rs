@@ -8,7 +8,7 @@
 //! - `radlab simulate --format mcap` (the Rust writer) does the same;
 //! - every bad input names topic, message index and field, stores nothing.
 
-mod common;
+use crate::common;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};

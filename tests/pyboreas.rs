@@ -11,7 +11,7 @@
 //! test runs with `python3` when it has pyboreas, and otherwise says loudly
 //! that it skipped.
 
-mod common;
+use crate::common;
 
 use std::collections::BTreeMap;
 use std::path::Path;

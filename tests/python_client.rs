@@ -12,7 +12,7 @@
 //! `python3` when it has numpy and pytest, and otherwise says loudly that it
 //! skipped.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

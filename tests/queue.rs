@@ -3,7 +3,7 @@
 //! schedules with two workers, job validation, dependencies, diff and the
 //! radlab-json export round trip.
 
-mod common;
+use crate::common;
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};

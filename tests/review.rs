@@ -7,7 +7,7 @@
 //! re-interpolation after a keyframe edit, split and merge, and the
 //! Doppler hint.
 
-mod common;
+use crate::common;
 
 use std::collections::BTreeMap;
 

@@ -7,7 +7,7 @@
 //! at their own t*; the shifted box is a `track_jump`; bad queries are 400
 //! naming the parameter.
 
-mod common;
+use crate::common;
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::time::{Duration, Instant};

@@ -7,7 +7,7 @@
 //! store, moto's S3 server from the test virtualenv (`RADLAB_TEST_PYTHON`,
 //! set by `scripts/test.sh`).
 
-mod common;
+use crate::common;
 
 use std::collections::BTreeMap;
 use std::net::TcpListener;

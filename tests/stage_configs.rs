@@ -3,7 +3,7 @@
 //! provenance, followed by the transfer stage, and reused when nothing
 //! changed.
 
-mod common;
+use crate::common;
 
 use common::{Env, stderr_of};
 use serde_json::{Value, json};

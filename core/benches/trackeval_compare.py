@@ -12,7 +12,7 @@ the file, made dense here), so TrackEval is timed on its metric code only;
 radlab's time includes computing the IoUs.
 
     /tmp/te/bin/python core/benches/trackeval_compare.py cases SEED COUNT ROOT/data/golden/metrics
-    RADLAB_SHARED_DIR=ROOT cargo test -p radlab-core --test golden_metrics
+    RADLAB_SHARED_DIR=ROOT cargo test -p radlab-core --test integration -- golden_metrics::
 
 writes small tie-heavy random sequences with TrackEval's expected values in
 the golden layout, to check radlab against TrackEval beyond the shipped
@@ -73,7 +73,7 @@ def gen_cases(seed, count, out):
     """Write `count` small tie-heavy random sequences (boxes on a 0.5 m grid)
     with TrackEval's expected HOTA / CLEAR / Identity, in the golden fixture
     layout, to `out`. Check radlab against them with
-    `RADLAB_SHARED_DIR=<root> cargo test -p radlab-core --test golden_metrics`
+    `RADLAB_SHARED_DIR=<root> cargo test -p radlab-core --test integration -- golden_metrics::`
     where `out` = `<root>/data/golden/metrics`."""
     import os
 

@@ -3,7 +3,7 @@
 //! moving vehicle, boxes in between interpolated in the world frame at each
 //! box's own t* (constant velocity, GP), against the image tools' way
 //! (radar-frame box parameters linear between keyframes, at the scan
-//! timestamps). Figures: `cargo test -p radlab-core --test annotate_interp -- --nocapture`.
+//! timestamps). Figures: `cargo test -p radlab-core --test integration -- annotate_interp:: --nocapture`.
 //!
 //! Seeds: 11 (highway) and 5 (urban) were used while writing this; the
 //! assertions hold with margin on both (see the printed figures).

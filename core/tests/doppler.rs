@@ -3,8 +3,8 @@
 //! true positions of static poles, and the per-vehicle velocity prior
 //! against the truth radar boxes at t*.
 //!
-//! Figures are printed (`cargo test -p radlab-core --test doppler --release
-//! -- --nocapture`).
+//! Figures are printed (`cargo test -p radlab-core --test integration
+//! --release -- doppler:: --nocapture`).
 
 #![allow(clippy::needless_range_loop)]
 
@@ -20,8 +20,7 @@ use radlab_core::sim::{MemorySink, Scenario, SimConfig, cast, frames::Rig, simul
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-#[path = "../../tests/support/paths.rs"]
-mod paths;
+use crate::paths;
 
 fn quantile(v: &[f64], q: f64) -> f64 {
     let mut s = v.to_vec();

@@ -14,8 +14,7 @@ use std::path::{Path, PathBuf};
 
 use radlab_core::fuzzing::{HARNESSES, Harness, harness};
 
-#[path = "../../tests/support/paths.rs"]
-mod paths;
+use crate::paths;
 
 fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")

@@ -13,8 +13,7 @@ use radlab_core::metrics::{
 };
 use serde_json::Value;
 
-#[path = "../../tests/support/paths.rs"]
-mod paths;
+use crate::paths;
 
 fn golden_dir() -> PathBuf {
     paths::fixtures().join("data/golden/metrics")

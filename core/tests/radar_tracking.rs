@@ -6,8 +6,8 @@
 //! ground-truth velocity prior; evaluated against the same truth boxes with
 //! [`radlab_core::metrics`].
 //!
-//! Figures are printed: `cargo test -p radlab-core --test radar_tracking --
-//! --nocapture`. The 60 s table and throughput:
+//! Figures are printed: `cargo test -p radlab-core --test integration --
+//! radar_tracking:: --nocapture`. The 60 s table and throughput:
 //! `cargo bench -p radlab-core --bench radar_tracking` (which includes this
 //! file as a module for its helpers).
 

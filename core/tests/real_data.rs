@@ -14,8 +14,7 @@ use radlab_core::boreas::{
     parse_pose_csv, parse_transform_txt, render_cartesian, so3, write_label_file, write_pose_csv,
 };
 
-#[path = "../../tests/support/paths.rs"]
-mod paths;
+use crate::paths;
 
 fn real(rel: &str) -> PathBuf {
     paths::fixtures().join("data/real").join(rel)

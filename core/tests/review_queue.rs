@@ -8,7 +8,7 @@
 //! (`RADLAB_QUEUE_SEEDS=tune`); the figures reported and asserted are on
 //! seeds 201 (highway), 202 (urban) and 203 (mixed), never used for tuning.
 //!
-//! `cargo test -p radlab-core --test review_queue -- --nocapture` prints
+//! `cargo test -p radlab-core --test integration -- review_queue:: --nocapture` prints
 //! recall by speed bin and range band, visible (occluded share < 0.5) and
 //! all, parked separately, and the precision.
 

@@ -9,8 +9,7 @@ use radlab_core::boreas::radar::{self, RadarDecodeOptions, RadarScan};
 use radlab_core::labels::{LabelBox, LabelDocument};
 use radlab_core::sim::{MemorySink, Scenario, SimConfig, simulate};
 
-#[path = "../../tests/support/paths.rs"]
-mod paths;
+use crate::paths;
 
 fn sim(scenario: Scenario, seconds: f64, seed: u64) -> MemorySink {
     let cfg = SimConfig {

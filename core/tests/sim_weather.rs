@@ -7,7 +7,7 @@
 //! radar nearly unchanged, every drive deterministic.
 //!
 //! The figures of the README (20 s mixed drive, three weathers):
-//! `cargo test -p radlab-core --test sim_weather -- --ignored --nocapture`.
+//! `cargo test -p radlab-core --test integration -- sim_weather:: --ignored --nocapture`.
 
 use std::collections::{BTreeMap, BTreeSet};
 
@@ -601,7 +601,7 @@ impl radlab_core::sim::SimSink for FigureSink {
 /// band with at least one detector-view box, and the mean radar change
 /// against clear weather.
 ///
-/// `cargo test -p radlab-core --test sim_weather -- --ignored --nocapture`
+/// `cargo test -p radlab-core --test integration -- sim_weather:: --ignored --nocapture`
 /// (`RADLAB_WEATHER_SECONDS` for another length).
 #[test]
 #[ignore = "three 20 s drives with full lidar (minutes): run for the figures"]

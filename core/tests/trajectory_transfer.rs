@@ -3,7 +3,7 @@
 //! and the transfer at t* on a simulated highway drive against the
 //! simulator's truth boxes at t*, beside the nearest-lidar-frame baseline.
 //!
-//! Figures are printed (`cargo test -p radlab-core --test trajectory_transfer -- --nocapture`).
+//! Figures are printed (`cargo test -p radlab-core --test integration -- trajectory_transfer:: --nocapture`).
 
 #![allow(non_snake_case)]
 

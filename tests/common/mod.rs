@@ -12,7 +12,7 @@ use std::sync::{Mutex, OnceLock};
 use radlab_core::sim::{Scenario, SimConfig, SimSink, simulate};
 
 #[path = "../support/paths.rs"]
-mod paths;
+pub mod paths;
 #[allow(unused_imports)]
 pub use paths::{data_file, fixtures, python};
 

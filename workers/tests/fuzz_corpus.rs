@@ -4,7 +4,7 @@
 //! radlab-core are replayed by `core/tests/fuzz_corpus.rs`.
 //!
 //! The seeds are bags written by radlab's own writer; regenerate them with
-//! `cargo test -p radlab-workers --test fuzz_corpus -- --ignored write_mcap_seeds`.
+//! `cargo test -p radlab-workers --test integration -- --ignored fuzz_corpus::write_mcap_seeds`.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
