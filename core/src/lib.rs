@@ -19,8 +19,8 @@
 //! - [`fusion`]: kernel box fusion of detector views and temporal refinement.
 //! - [`tracking`]: the parameterised multi-object tracker (lidar offline, radar online).
 //! - [`lidar_ops`]: lidar scan deskewing and multi-sweep accumulation.
-//! - [`fuzzing`]: the fuzz harness of every decoder (used by `fuzz/` and
-//!   `tests/fuzz_corpus.rs`).
+//! - `fuzzing` (cargo feature `fuzzing`): the fuzz harness of every decoder
+//!   (used by `fuzz/` and `tests/fuzz_corpus.rs`).
 
 pub mod annotate;
 pub mod boreas;
@@ -28,6 +28,7 @@ pub mod detection_upload;
 pub mod doppler;
 pub mod error;
 pub mod fusion;
+#[cfg(feature = "fuzzing")]
 pub mod fuzzing;
 pub mod geometry;
 pub mod labels;

@@ -35,6 +35,7 @@ pub mod review;
 pub mod runs;
 pub mod schedules;
 pub mod sequences;
+#[cfg(feature = "testdb")]
 pub mod testdb;
 pub mod users;
 

@@ -466,6 +466,7 @@ pub fn stream_records<R: Read, E>(
 /// by `tests/fuzz_corpus.rs`): streams `data` as a bag and visits every
 /// record. Bad input must end in a [`StreamError`], never a panic, and the
 /// live allocation must stay within [`fuzz_alloc_bound`].
+#[cfg(feature = "fuzzing")]
 pub fn fuzz_stream(data: &[u8]) {
     let mut hashed = 0usize;
     let end = stream_records::<_, ()>(data, |b| hashed += b.len(), |_, _| Ok(()));
@@ -481,6 +482,7 @@ pub fn fuzz_stream(data: &[u8]) {
 /// bytes bound by the codec's largest ratio (LZ4 255:1; zstd more, so the
 /// bound is stated for the bags the fuzzer can build: 1024:1), plus 8 MiB
 /// of fixed buffers (zstd's window and tables).
+#[cfg(feature = "fuzzing")]
 pub fn fuzz_alloc_bound(input_len: usize) -> usize {
     input_len.saturating_mul(2 + 1024).saturating_add(10 << 20)
 }
