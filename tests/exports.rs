@@ -300,7 +300,7 @@ fn every_format_reads_back_as_its_convention_says() {
         // Every box inside the image rasterises to pixels.
         assert!(n[3] * 10 >= truth.len() * 9, "{n:?}");
     } else {
-        eprintln!("RADLAB_TEST_PYTHON unset: the pycocotools check did not run");
+        common::paths::skipped("RADLAB_TEST_PYTHON unset: the pycocotools check did not run");
     }
 
     // Errors: an unknown format and frames out of range name the option.

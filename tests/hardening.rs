@@ -837,7 +837,7 @@ impl Drop for SmallDisk {
 async fn a_full_disk_answers_503_and_leaves_nothing_half_written() {
     let env = Env::with_postgres(false);
     let Some(disk) = SmallDisk::mount(&env.path().join("radlab-data"), "24m") else {
-        eprintln!("SKIPPED: this process may not mount a tmpfs (needs root)");
+        common::paths::skipped("this process may not mount a tmpfs (needs root)");
         return;
     };
     let (seq, sid) = env.ingest_sim();

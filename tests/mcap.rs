@@ -1,6 +1,7 @@
 //! MCAP / ROS 2 ingest (issue 17), end to end over the real binary:
 //! - a bag written by the official Python `mcap` + `mcap-ros2-support`
-//!   packages (tests/mcap_from_folder.py, installed with pip if missing)
+//!   packages (tests/mcap_from_folder.py, run by the test virtualenv of
+//!   `RADLAB_TEST_PYTHON`, which has them: scripts/requirements-test.txt)
 //!   ingests to the same scans, frames, poses and calibration as the folder
 //!   ingest of the same simulated drive, reads back the same bytes through
 //!   the API (seeking into the bag), and `radlab label` gives the same
@@ -22,44 +23,31 @@ fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
 }
 
-/// Make sure the official Python packages are importable (pip install them
-/// otherwise); fails loudly rather than skipping.
-fn ensure_python_mcap() {
-    let ok = |_: ()| {
-        Command::new("python3")
-            .args(["-c", "import mcap, mcap_ros2.writer"])
-            .status()
-            .map(|s| s.success())
-            .unwrap_or(false)
-    };
-    if ok(()) {
-        return;
-    }
-    let out = Command::new("python3")
-        .args([
-            "-m",
-            "pip",
-            "install",
-            "--quiet",
-            "mcap",
-            "mcap-ros2-support",
-        ])
+/// The test virtualenv's Python (`RADLAB_TEST_PYTHON`, made by
+/// scripts/test.sh from scripts/requirements-test.txt), checked to import
+/// the official packages; fails loudly rather than skipping.
+fn ensure_python_mcap() -> String {
+    let python = std::env::var("RADLAB_TEST_PYTHON").unwrap_or_else(|_| {
+        panic!(
+            "RADLAB_TEST_PYTHON is unset: run scripts/test.sh, or set it to a Python with \
+             `pip install -r scripts/requirements-test.txt` (mcap, mcap-ros2-support, pillow)"
+        )
+    });
+    let out = Command::new(&python)
+        .args(["-c", "import mcap, mcap_ros2.writer, PIL"])
         .output()
-        .expect("python3 -m pip must run (CPython 3.11 + pip are required)");
+        .unwrap_or_else(|e| panic!("run {python}: {e}"));
     assert!(
         out.status.success(),
-        "pip install mcap mcap-ros2-support failed: {}",
+        "{python} lacks mcap / mcap_ros2 / Pillow (pip install -r scripts/requirements-test.txt): {}",
         String::from_utf8_lossy(&out.stderr)
     );
-    assert!(
-        ok(()),
-        "mcap / mcap_ros2 still not importable after pip install"
-    );
+    python
 }
 
 fn python_bag(drive: &Path, out: &Path, compression: &str) {
-    ensure_python_mcap();
-    let o = Command::new("python3")
+    let python = ensure_python_mcap();
+    let o = Command::new(&python)
         .arg(repo().join("tests/mcap_from_folder.py"))
         .args([
             drive.to_str().unwrap(),
@@ -68,7 +56,7 @@ fn python_bag(drive: &Path, out: &Path, compression: &str) {
             compression,
         ])
         .output()
-        .expect("run python3");
+        .expect("run the test Python");
     assert!(
         o.status.success(),
         "mcap_from_folder.py failed: {}",
@@ -696,25 +684,9 @@ fn navtech_driver_bags_ingest_to_the_folders_scans() {
     );
 
     // The official Python writer, same layout (Pillow reads the PNG rows).
-    ensure_python_mcap();
-    let has_pil = Command::new("python3")
-        .args(["-c", "import PIL"])
-        .status()
-        .map(|s| s.success())
-        .unwrap_or(false);
-    if !has_pil {
-        let o = Command::new("python3")
-            .args(["-m", "pip", "install", "--quiet", "pillow"])
-            .output()
-            .expect("pip");
-        assert!(
-            o.status.success(),
-            "pip install pillow: {}",
-            String::from_utf8_lossy(&o.stderr)
-        );
-    }
+    let python = ensure_python_mcap();
     let py = env.path().join("navtech-py.mcap");
-    let o = Command::new("python3")
+    let o = Command::new(&python)
         .arg(repo().join("tests/mcap_from_folder.py"))
         .args([
             drive.to_str().unwrap(),
@@ -725,7 +697,7 @@ fn navtech_driver_bags_ingest_to_the_folders_scans() {
             "navtech",
         ])
         .output()
-        .expect("run python3");
+        .expect("run the test Python");
     assert!(
         o.status.success(),
         "mcap_from_folder.py --radar navtech: {}",

@@ -48,10 +48,10 @@ fn python_with_pyboreas() -> Option<String> {
     if ok {
         return Some("python3".into());
     }
-    eprintln!(
-        "\n*** SKIPPED tests/pyboreas.rs: RADLAB_TEST_PYTHON is unset and python3 has no \
+    common::paths::skipped(
+        "tests/pyboreas.rs: RADLAB_TEST_PYTHON is unset and python3 has no \
          pyboreas. Run scripts/test.sh, or set RADLAB_TEST_PYTHON to a Python with \
-         `pip install -r scripts/requirements-test.txt`. ***\n"
+         `pip install -r scripts/requirements-test.txt`.",
     );
     None
 }

@@ -40,10 +40,10 @@ fn test_python() -> Option<String> {
     if ok {
         return Some("python3".into());
     }
-    eprintln!(
-        "\n*** SKIPPED tests/python_client.rs: RADLAB_TEST_PYTHON is unset and python3 has no \
+    common::paths::skipped(
+        "tests/python_client.rs: RADLAB_TEST_PYTHON is unset and python3 has no \
          numpy/pytest. Run scripts/test.sh, or set RADLAB_TEST_PYTHON to a Python with \
-         `pip install -r scripts/requirements-test.txt`. ***\n"
+         `pip install -r scripts/requirements-test.txt`.",
     );
     None
 }

@@ -38,10 +38,10 @@ fn python_with_schemathesis() -> Option<String> {
     if ok {
         return Some("python3".into());
     }
-    eprintln!(
-        "\n*** SKIPPED tests/schemathesis.rs: RADLAB_TEST_PYTHON is unset and python3 has no \
+    paths::skipped(
+        "tests/schemathesis.rs: RADLAB_TEST_PYTHON is unset and python3 has no \
          schemathesis. Run scripts/test.sh, or set RADLAB_TEST_PYTHON to a Python with \
-         `pip install -r scripts/requirements-test.txt`. ***\n"
+         `pip install -r scripts/requirements-test.txt`.",
     );
     None
 }

@@ -28,3 +28,16 @@ pub fn data_file(rel: &str) -> PathBuf {
 pub fn python() -> String {
     std::env::var("RADLAB_TEST_PYTHON").unwrap_or_else(|_| "python3".to_string())
 }
+
+/// Whether this is a CI run (`CI=true`): then a test whose dependency is
+/// missing fails instead of skipping.
+pub fn on_ci() -> bool {
+    std::env::var("CI").is_ok_and(|v| v == "true")
+}
+
+/// Says loudly that a test could not run here and why (the caller then
+/// returns); under CI ([`on_ci`]) it fails the test instead.
+pub fn skipped(reason: &str) {
+    assert!(!on_ci(), "CI=true, so this test may not skip: {reason}");
+    eprintln!("\n*** SKIPPED: {reason} ***\n");
+}
