@@ -14,7 +14,7 @@
 //! - radar images carry a strong ETag (304 on If-None-Match);
 //! - an auth refusal leaves the client's keep-alive connection usable.
 
-mod common;
+use crate::common;
 
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::TcpStream;
@@ -837,7 +837,7 @@ impl Drop for SmallDisk {
 async fn a_full_disk_answers_503_and_leaves_nothing_half_written() {
     let env = Env::with_postgres(false);
     let Some(disk) = SmallDisk::mount(&env.path().join("radlab-data"), "24m") else {
-        eprintln!("SKIPPED: this process may not mount a tmpfs (needs root)");
+        common::paths::skipped("this process may not mount a tmpfs (needs root)");
         return;
     };
     let (seq, sid) = env.ingest_sim();

@@ -12,7 +12,7 @@
 //! `python3` when it has numpy and pytest, and otherwise says loudly that it
 //! skipped.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -40,10 +40,10 @@ fn test_python() -> Option<String> {
     if ok {
         return Some("python3".into());
     }
-    eprintln!(
-        "\n*** SKIPPED tests/python_client.rs: RADLAB_TEST_PYTHON is unset and python3 has no \
+    common::paths::skipped(
+        "tests/python_client.rs: RADLAB_TEST_PYTHON is unset and python3 has no \
          numpy/pytest. Run scripts/test.sh, or set RADLAB_TEST_PYTHON to a Python with \
-         `pip install -r scripts/requirements-test.txt`. ***\n"
+         `pip install -r scripts/requirements-test.txt`.",
     );
     None
 }

@@ -27,8 +27,8 @@
 //!   label risks, lidar and detector support.
 //! - [`metrics`]: detection AP and tracking metrics (HOTA, CLEAR, Identity).
 //! - [`sim`]: the Boreas-RT drive simulator with ground truth (and weather).
-//! - [`fuzzing`]: the fuzz harness of every decoder (used by `fuzz/` and
-//!   `tests/fuzz_corpus.rs`).
+//! - `fuzzing` (cargo feature `fuzzing`): the fuzz harness of every decoder
+//!   (used by `fuzz/` and `tests/fuzz_corpus.rs`).
 //! - [`error`]: the crate's error type, naming the field at fault.
 //!
 //! Design notes for these modules: `docs/design/` at the repository root.
@@ -39,6 +39,7 @@ pub mod detection_upload;
 pub mod doppler;
 pub mod error;
 pub mod fusion;
+#[cfg(feature = "fuzzing")]
 pub mod fuzzing;
 pub mod geometry;
 pub mod labels;

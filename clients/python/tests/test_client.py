@@ -2,7 +2,7 @@
 
 The offline tests (PNG decoder, BLAKE3, box arrays) always run. The
 server tests run against a real radlab server named by the environment
-(``cargo test -p radlab-server --test python_client`` sets it up):
+(``cargo test -p radlab-server --test e2e -- python_client::`` sets it up):
 
 - ``RADLAB_URL``, ``RADLAB_TOKEN`` (a read-only token);
 - ``RADLAB_EXPECT``: a JSON object ``{"dataset_id", "train_sequence_id",
