@@ -71,7 +71,7 @@ echo "phase SQLite tests: $((SECONDS - start)) s"
 # (libtest runs a test that matches any of them once).
 if [ $# -eq 0 ]; then
   start=$SECONDS
-  RADLAB_TEST_DB=postgres cargo test -p radlab-server --no-fail-fast --test e2e -- \
+  RADLAB_TEST_DB=postgres cargo test --workspace --no-fail-fast --test e2e -- \
     api:: api_contract:: auth:: queue:: review:: review_queue:: exports:: \
     ingest:: detections:: evaluation:: stage_configs:: python_client:: || status=$?
   echo "phase Postgres pass: $((SECONDS - start)) s"

@@ -6,9 +6,7 @@
 //! `RADLAB_SCREENSHOT_DIR=docs/screenshots` writes viewer-signed-in.png
 //! there (the README's figure).
 
-#[path = "support/browser.rs"]
-mod browser_support;
-mod common;
+use crate::{browser_support, common};
 
 use std::time::{Duration, Instant};
 

@@ -9,9 +9,7 @@
 //! `RADLAB_SCREENSHOT_DIR=docs/screenshots` writes editor.png,
 //! review.png and queue.png there (the README's figures).
 
-#[path = "support/browser.rs"]
-mod browser_support;
-mod common;
+use crate::{browser_support, common};
 
 use std::time::{Duration, Instant};
 
@@ -431,26 +429,43 @@ async fn editor_draws_edits_interpolates_resolves_conflicts_and_reviews() {
         assert!(drawn["track_id"].is_string(), "a drawn box starts a track");
         assert!(drawn["t_us"].is_i64(), "the server gave it its azimuth time");
 
-        // ---- move and rotate it with keys (one autosaved edit) ----
-        let n = saves(&a).await;
+        // ---- move and rotate it with keys (autosaved: one edit, or more
+        // when the keys arrive further apart than the autosave's delay) ----
+        let n_move = saves(&a).await;
         keys(&a, Key::Up + Key::Up + Key::Up).await;
         keys(&a, Key::Shift + Key::Right).await;
         keys(&a, "ee").await;
-        wait_saved(&a, n).await;
-        let moved = find_box(&get(&admin, &scan_url(5)).await, &box_id).clone();
-        assert!((f(&moved["x"]) - (f(&drawn["x"]) + 0.3)).abs() < 1e-3, "{moved}");
-        assert!((f(&moved["y"]) - (f(&drawn["y"]) + 1.0)).abs() < 1e-3, "{moved}");
-        assert!((f(&moved["yaw"]) - (f(&drawn["yaw"]) - 2f64.to_radians())).abs() < 1e-3, "{moved}");
+        wait_saved(&a, n_move).await;
+        let is_moved = |b: &Value| {
+            (f(&b["x"]) - (f(&drawn["x"]) + 0.3)).abs() < 1e-3
+                && (f(&b["y"]) - (f(&drawn["y"]) + 1.0)).abs() < 1e-3
+                && (f(&b["yaw"]) - (f(&drawn["yaw"]) - 2f64.to_radians())).abs() < 1e-3
+        };
+        let deadline = Instant::now() + Duration::from_secs(30);
+        let moved = loop {
+            let b = find_box(&get(&admin, &scan_url(5)).await, &box_id).clone();
+            if is_moved(&b) && js(&a, "return document.getElementById('save-state').getAttribute('data-state');").await.as_str() == Some("saved") {
+                break b;
+            }
+            assert!(Instant::now() < deadline, "the moved box was never saved: {b}");
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        };
+        let move_edits = saves(&a).await - n_move;
+        assert!(move_edits >= 1, "the move was saved");
 
-        // ---- undo and redo (server-side) ----
-        let n = saves(&a).await;
-        keys(&a, Key::Control + "z").await;
-        wait_saved(&a, n).await;
+        // ---- undo and redo (server-side), one step per edit of the move ----
+        for _ in 0..move_edits {
+            let n = saves(&a).await;
+            keys(&a, Key::Control + "z").await;
+            wait_saved(&a, n).await;
+        }
         let undone = find_box(&get(&admin, &scan_url(5)).await, &box_id).clone();
         assert!((f(&undone["x"]) - f(&drawn["x"])).abs() < 1e-3 && (f(&undone["yaw"]) - f(&drawn["yaw"])).abs() < 1e-3, "{undone}");
-        let n = saves(&a).await;
-        keys(&a, Key::Control + Key::Shift + "z").await;
-        wait_saved(&a, n).await;
+        for _ in 0..move_edits {
+            let n = saves(&a).await;
+            keys(&a, Key::Control + Key::Shift + "z").await;
+            wait_saved(&a, n).await;
+        }
         let redone = find_box(&get(&admin, &scan_url(5)).await, &box_id).clone();
         assert!((f(&redone["x"]) - f(&moved["x"])).abs() < 1e-3 && (f(&redone["yaw"]) - f(&moved["yaw"])).abs() < 1e-3, "{redone}");
 

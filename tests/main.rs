@@ -6,15 +6,14 @@
 //! `every_test_file_is_a_module` fails until it is.
 
 mod common;
+// The WebDriver helpers of the two browser test files.
+#[path = "support/browser.rs"]
+mod browser_support;
 
 mod api;
 mod api_contract;
 mod auth;
-// These two declare `common` and their browser helpers themselves (through
-// `#[path]`, which resolves their own `mod` lines from this folder).
-#[path = "browser.rs"]
 mod browser;
-#[path = "browser_editor.rs"]
 mod browser_editor;
 mod cli;
 mod detections;

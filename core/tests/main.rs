@@ -11,6 +11,7 @@
 mod paths;
 
 mod annotate_interp;
+mod doc_links;
 mod doppler;
 mod fuzz_corpus;
 mod golden_metrics;
