@@ -16,8 +16,5 @@ mod modules;
 
 #[test]
 fn every_test_file_is_a_module() {
-    modules::check_every_file_is_declared(
-        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests"),
-        include_str!("main.rs"),
-    );
+    modules::check_every_file_is_declared("tests", include_str!("main.rs"));
 }

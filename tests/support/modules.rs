@@ -5,11 +5,11 @@
 
 use std::path::Path;
 
-/// Panics naming every `*.rs` file directly in `dir` (other than `main.rs`)
-/// that `main_rs`, the text of the binary's root, does not declare as
-/// `mod <file>;`.
-pub fn check_every_file_is_declared(dir: impl AsRef<Path>, main_rs: &str) {
-    let dir = dir.as_ref();
+/// Panics naming every `*.rs` file directly in `dir` (relative to the
+/// including crate's manifest folder; other than `main.rs`) that `main_rs`,
+/// the text of the binary's root, does not declare as `mod <file>;`.
+pub fn check_every_file_is_declared(dir: &str, main_rs: &str) {
+    let dir = &Path::new(env!("CARGO_MANIFEST_DIR")).join(dir);
     let declared = |name: &str| main_rs.lines().any(|l| l.trim() == format!("mod {name};"));
     let mut missing: Vec<String> = std::fs::read_dir(dir)
         .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
